@@ -29,6 +29,16 @@ Quadrature
 A single wavelength gets ``w = 1``. After white balance the overall scale of ``w`` cancels; only the relative weights
 matter.
 
+* ``"projected"`` (camera-matched): the reflectance is taken as piecewise linear between the nodes (constant beyond
+  the outer ones) and integrated against the illuminant and sensitivities tabulated on a 1 nm grid over
+  ``spectral_range_nm``: ``raw_c = Σ_i K_ci R(λ_i)`` with ``K_ci = ∫ E(λ) S_c(λ) φ_i(λ) dλ`` (``φ_i`` the hat
+  function of node ``i``; :func:`projected_kernel`). The camera curves are then never undersampled, however few
+  nodes are solved; only the reflectance is interpolated. With :func:`camera_matched_wavelengths` the nodes sit at
+  quantiles of the camera's white signal. ``skinoptics bench`` measures both schemes against a 1 nm render.
+
+Whatever the scheme, :attr:`Camera.kernel` ``(3, L)`` holds the per-node weights the camera applies
+(``S_c(λ_i) E(λ_i) w_i`` for the sampled rules).
+
 Camera geometry
 ---------------
 The dermatoscope images the skin plane at the working distance ``d`` (6 mm in VCT-Derma). The field of view at the
@@ -72,6 +82,8 @@ __all__ = [
     "FFT_MIN_KERNEL_PSF",
     "FFT_MIN_KERNEL_GAUSSIAN",
     "quadrature_weights",
+    "projected_kernel",
+    "camera_matched_wavelengths",
     "load_illuminant",
     "load_sensitivities",
     "spectral_to_raw",
@@ -179,6 +191,103 @@ def quadrature_weights(wavelengths: torch.Tensor, method: str = "trapezoid") -> 
         w[0] = d[0]
         w[-1] = d[-1]
     return w
+
+
+#: Step [nm] of the fine grid on which the projected quadrature integrates the camera curves.
+PROJECTED_STEP_NM = 1.0
+
+
+def _fine_grid(nodes: np.ndarray, lo: float, hi: float, step: float = PROJECTED_STEP_NM) -> np.ndarray:
+    """1 nm grid over [lo, hi] with the nodes inside it added (so the hat functions are integrated exactly)."""
+    grid = np.arange(lo, hi + 1e-9, step)
+    inside = nodes[(nodes > lo) & (nodes < hi)]
+    return np.unique(np.concatenate([grid, inside, [lo, hi]]))
+
+
+def _hat_matrix(fine: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+    """``(F, L)`` linear-interpolation weights from the nodes to the fine grid; constant beyond the outer nodes."""
+    F, L = fine.size, nodes.size
+    P = np.zeros((F, L))
+    if L == 1:
+        P[:, 0] = 1.0
+        return P
+    j = np.clip(np.searchsorted(nodes, fine, side="right") - 1, 0, L - 2)
+    t = np.clip((fine - nodes[j]) / (nodes[j + 1] - nodes[j]), 0.0, 1.0)
+    rows = np.arange(F)
+    P[rows, j] += 1.0 - t
+    P[rows, j + 1] += t
+    return P
+
+
+def projected_kernel(wavelengths, illuminant_fine: np.ndarray, sensitivities_fine: np.ndarray,
+                     fine: np.ndarray) -> np.ndarray:
+    """Camera-matched (projected) quadrature kernel ``K (3, L)``: ``K_ci = ∫ E S_c φ_i dλ`` on the fine grid.
+
+    Parameters
+    ----------
+    wavelengths : array ``(L,)``
+        Nodes [nm] at which the reflectance is known (strictly increasing).
+    illuminant_fine, sensitivities_fine : arrays ``(F,)`` and ``(3, F)``
+        Illuminant and channel sensitivities on ``fine``.
+    fine : array ``(F,)``
+        Increasing fine grid [nm] spanning the integration range (trapezoidal rule on it).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(3, L)``; ``raw_c = Σ_i K_ci R(λ_i)`` is exact for a reflectance piecewise linear between the nodes and
+        constant beyond the outer ones (up to the fine trapezoidal rule).
+    """
+    nodes = np.asarray(wavelengths, dtype=np.float64)
+    w = quadrature_weights(torch.as_tensor(fine, dtype=torch.float64)).numpy()
+    return (np.asarray(sensitivities_fine) * (np.asarray(illuminant_fine) * w)[None]) @ _hat_matrix(fine, nodes)
+
+
+def camera_matched_wavelengths(n: int, *, illuminant=None, sensitivities=None,
+                               spectral_range_nm: tuple[float, float] = (400.0, 700.0),
+                               dtype: torch.dtype = torch.float64) -> torch.Tensor:
+    """``n`` wavelength nodes [nm] placed where the camera looks, for ``Camera(..., quadrature="projected")``.
+
+    The white signal of each channel, ``E(λ) S_c(λ)``, is normalised to unit area and the three are averaged
+    (each channel counts equally); the nodes are its ``(k + 1/2) / n`` quantiles, k = 0…n-1, so every node carries
+    the same share of the camera's signal. Rounded to 0.1 nm.
+
+    Parameters
+    ----------
+    n : int
+        Number of nodes, >= 1.
+    illuminant, sensitivities :
+        As for :class:`Camera` (defaults ``DEFAULT_ILLUMINANT``, ``DEFAULT_SENSITIVITIES``).
+    spectral_range_nm : (float, float)
+        Range [nm] the signal is taken over; the same range should be given to the camera.
+    """
+    if not (isinstance(n, int) and not isinstance(n, bool) and n >= 1):
+        raise ValidationError("n", n, "an integer >= 1", source="camera_matched_wavelengths")
+    lo, hi = _check_range(spectral_range_nm, "camera_matched_wavelengths")
+    fine = torch.as_tensor(_fine_grid(np.array([]), lo, hi))
+    E = load_illuminant(DEFAULT_ILLUMINANT if illuminant is None else illuminant, fine)
+    S = load_sensitivities(DEFAULT_SENSITIVITIES if sensitivities is None else sensitivities, fine, illuminant=E)
+    sig = (S * E[None]).abs().numpy()
+    w = quadrature_weights(fine).numpy()
+    sig = (sig / (sig * w[None]).sum(-1, keepdims=True)).mean(0) * w
+    cdf = np.cumsum(sig) - 0.5 * sig
+    cdf = cdf / cdf[-1]
+    nodes = np.round(np.interp((np.arange(n) + 0.5) / n, cdf, fine.numpy()), 1)
+    if np.unique(nodes).size != n:
+        raise ValidationError("n", n, f"at most the number of distinct 0.1 nm nodes in {lo:g}-{hi:g} nm",
+                              source="camera_matched_wavelengths")
+    return torch.as_tensor(nodes, dtype=dtype)
+
+
+def _check_range(spectral_range_nm, source: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in spectral_range_nm)
+    except (TypeError, ValueError):
+        raise ValidationError("spectral_range_nm", spectral_range_nm, "(lo, hi) in nm", source=source) from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ValidationError("spectral_range_nm", spectral_range_nm, "finite (lo, hi) with lo < hi [nm]",
+                              source=source)
+    return lo, hi
 
 
 def _range_check(wl: np.ndarray, domain: np.ndarray, name: str) -> None:
@@ -797,8 +906,12 @@ class Camera(nn.Module):
         Add shot + read noise (:func:`add_sensor_noise`).
     full_well_electrons, read_noise_electrons : float
         Noise parameters [e⁻].
-    quadrature : {"trapezoid", "riemann"}
-        Spectral quadrature (:func:`quadrature_weights`).
+    quadrature : {"trapezoid", "riemann", "projected"}
+        Spectral quadrature (module docstring): the sampled rules of :func:`quadrature_weights`, or ``"projected"``
+        (camera curves integrated on a 1 nm grid against the piecewise-linear reflectance; needs L >= 2 nodes).
+    spectral_range_nm : (float, float), optional
+        Integration range [nm] of ``"projected"`` (default: first to last node; the reflectance is held constant
+        beyond the outer nodes). Only for ``"projected"``.
     colour_correction : bool
         Map white-balanced camera RGB to linear sRGB with a 3x3 matrix fitted on the ColorChecker
         (:func:`colour_correction_matrix`); folded into :attr:`sensitivities`. Camera sensitivities only.
@@ -820,9 +933,18 @@ class Camera(nn.Module):
                  exposure=1.0, white_balance: bool = True, response: str = "srgb", gamma: float = 2.2,
                  blur_sigma_mm=None, psf: torch.Tensor | None = None, geometry: CameraGeometry | None = None,
                  noise: bool = False, full_well_electrons: float = 10000.0, read_noise_electrons: float = 5.0,
-                 quadrature: str = "trapezoid", colour_correction: bool = False):
+                 quadrature: str = "trapezoid", colour_correction: bool = False,
+                 spectral_range_nm: tuple[float, float] | None = None):
         super().__init__()
         wl = _check_wavelengths(wavelengths)
+        if quadrature not in ("trapezoid", "riemann", "projected"):
+            raise ValidationError("quadrature", quadrature, "'trapezoid', 'riemann' or 'projected'", source="Camera")
+        if spectral_range_nm is not None and quadrature != "projected":
+            raise ValidationError("spectral_range_nm", spectral_range_nm, "None unless quadrature='projected'",
+                                  source="Camera")
+        if quadrature == "projected" and wl.numel() < 2:
+            raise ValidationError("wavelengths", f"{wl.numel()} node", ">= 2 nodes for quadrature='projected'",
+                                  source="Camera")
         if response not in ("srgb", "gamma", "linear"):
             raise ValidationError("response", response, "'srgb', 'gamma' or 'linear'", source="Camera")
         _positive("exposure", exposure, "(0, inf)")
@@ -835,9 +957,26 @@ class Camera(nn.Module):
         self.geometry = geometry if geometry is not None else CameraGeometry()
         self.illuminant_name = illuminant if isinstance(illuminant, str) else "custom"
         self.sensitivities_name = sensitivities if isinstance(sensitivities, str) else "custom"
-        E = load_illuminant(illuminant, wl)
-        S = load_sensitivities(sensitivities, wl, illuminant=E, quadrature=quadrature)
-        w = quadrature_weights(wl, quadrature)
+        self.quadrature = quadrature
+        projected = quadrature == "projected"
+        if projected:
+            if isinstance(illuminant, torch.Tensor) or isinstance(sensitivities, torch.Tensor):
+                raise ValidationError("quadrature", quadrature, "'trapezoid' or 'riemann' with tensor illuminant or "
+                                      "sensitivities (the projected rule resamples them on a 1 nm grid)",
+                                      source="Camera")
+            nodes = wl.detach().cpu().double().numpy()
+            lo, hi = (float(nodes[0]), float(nodes[-1])) if spectral_range_nm is None else _check_range(
+                spectral_range_nm, "Camera")
+            self.spectral_range_nm = (lo, hi)
+            fine = torch.as_tensor(_fine_grid(nodes, lo, hi))
+            grid = fine.to(wl.dtype)  # everything below (white balance, colour correction) is done on the fine grid
+        else:
+            self.spectral_range_nm = (float(wl[0]), float(wl[-1]))
+            grid = wl
+        q = "trapezoid" if projected else quadrature
+        E = load_illuminant(illuminant, grid)
+        S = load_sensitivities(sensitivities, grid, illuminant=E, quadrature=q)
+        w = quadrature_weights(grid, q)
         self.colour_correction_matrix = None
         if colour_correction:
             if not white_balance:
@@ -845,14 +984,30 @@ class Camera(nn.Module):
             if isinstance(sensitivities, str) and _observer_name(sensitivities) is not None:
                 raise ValidationError("colour_correction", True, "False for a CIE observer (already sRGB)",
                                       source="Camera")
-            m = colour_correction_matrix(S, E, w, wl, quadrature)
+            m = colour_correction_matrix(S, E, w, grid, q)
             self.colour_correction_matrix = m
             S = m @ (white_balance_gains(E, S, w)[:, None] * S)
+        if projected:
+            kernel = torch.as_tensor(projected_kernel(nodes, E.double().numpy(), S.double().numpy(),
+                                                      fine.numpy()), dtype=wl.dtype, device=wl.device)
+            fn = fine.numpy()
+            at_nodes = lambda x: torch.as_tensor(np.interp(nodes, fn, x), dtype=wl.dtype, device=wl.device)  # noqa: E731
+            E = at_nodes(E.double().numpy())
+            S = torch.stack([at_nodes(c) for c in S.double().numpy()])
+            w = quadrature_weights(wl)
+        else:
+            kernel = S * (E * w)[None, :]
         self.register_buffer("wavelengths", wl)
-        self.register_buffer("illuminant", E)
-        self.register_buffer("sensitivities", S)
+        self.register_buffer("illuminant", E)  # (L,) on the nodes (informative for "projected")
+        self.register_buffer("sensitivities", S)  # (3, L) after colour correction, on the nodes
         self.register_buffer("weights", w)
-        self.register_buffer("gains", white_balance_gains(E, S, w, per_channel=white_balance))
+        #: (3, L) weights applied to R(λ_i): raw_c = Σ_i kernel[c, i] R(λ_i)
+        self.register_buffer("kernel", kernel)
+        white = kernel.sum(-1)
+        if bool((white <= 0).any()):
+            raise ValidationError("white response", white.tolist(), "> 0 in every channel", source="Camera",
+                                  hint="illuminant and sensitivities do not overlap on this grid")
+        self.register_buffer("gains", 1.0 / white if white_balance else (1.0 / white.max()).expand(3).clone())
         self.exposure = exposure
         self.response = response
         self.gamma = gamma
@@ -879,7 +1034,7 @@ class Camera(nn.Module):
             raise ValidationError("reflectance", "non-finite values", "finite values >= 0", source="Camera")
         if lo < 0:
             raise ValidationError("reflectance", f"min {lo:.4g}", "[0, inf)", source="Camera")
-        raw = spectral_to_raw(reflectance, self.illuminant, self.sensitivities, self.weights)
+        raw = torch.einsum("cl,blhw->bchw", self.kernel.to(reflectance), reflectance)
         raw = lens_blur(raw, sigma_mm=self.blur_sigma_mm, pixel_pitch_mm=self.pixel_pitch_mm, psf=self.psf)
         exposure = self.exposure
         if isinstance(exposure, torch.Tensor) and exposure.ndim == 1:
@@ -916,7 +1071,7 @@ class Camera(nn.Module):
         return self(ones)
 
     def extra_repr(self) -> str:
-        return (f"L={self.wavelengths.numel()}, illuminant={self.illuminant_name!r}, "
+        return (f"L={self.wavelengths.numel()}, quadrature={self.quadrature!r}, illuminant={self.illuminant_name!r}, "
                 f"sensitivities={self.sensitivities_name!r}, response={self.response!r}, "
                 f"pitch={self.pixel_pitch_mm:.4g} mm/px")
 

@@ -41,7 +41,7 @@ def camera_band(camera: Camera, tolerance: float = 1e-4) -> tuple[Tensor, float]
     |E(λ) S_c(λ) w(λ)| / Σ_λ E S_c w, is at least ``tolerance``, and the worst channel's summed share of the dropped
     ones, which bounds the relative error of that channel for any reflectance in [0, 1].
     """
-    contrib = (camera.illuminant[None] * camera.sensitivities * camera.weights[None]).abs()  # (3, L)
+    contrib = camera.kernel.abs()  # (3, L): what each wavelength contributes to each channel
     share = contrib / contrib.sum(-1, keepdim=True)
     keep = (share >= tolerance).any(0)
     bound = float((share * (~keep)[None]).sum(-1).max())

@@ -38,7 +38,7 @@ def _band_vectors(camera, so2: float) -> Tensor:
     wl = camera.wavelengths
     mel = spectra.absorption("eumelanin", wl)
     hb = so2 * spectra.absorption("oxyhaemoglobin", wl) + (1 - so2) * spectra.absorption("deoxyhaemoglobin", wl)
-    wgt = camera.weights[None] * camera.illuminant[None] * camera.sensitivities  # (3, L)
+    wgt = camera.kernel.clone()  # (3, L)
     wgt = wgt / wgt.sum(-1, keepdim=True)
     return torch.stack([wgt @ mel, wgt @ hb, torch.ones(3, dtype=wl.dtype, device=wl.device)], -1)  # (3, 3)
 

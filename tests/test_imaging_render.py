@@ -213,3 +213,22 @@ def test_depth_map_interpolation_continuous_and_exact_at_nodes(model2):
     step = float((out[1e-8] - out[-1e-8]).abs().max())
     kernel_change = float((out[0.002] - out[-0.002]).abs().max())
     assert kernel_change > 1e-5 and step < 1e-5 * kernel_change
+
+
+@pytest.mark.slow
+def test_compiled_render_equals_eager():
+    """torch.compile of the 1-D solver (compiles for tens of seconds, so marked slow)."""
+    import torch
+
+    from skinoptics.imaging import Camera, CameraGeometry, Dermatoscope, disk_mask
+    from skinoptics.tissue import load_phantom
+
+    n = 16
+    wl = torch.linspace(400, 700, 4, dtype=torch.float64)
+    cam = Camera(wl, response="linear", geometry=CameraGeometry(6.0, (n, n)))
+    maps = {"epidermal_melanin": torch.linspace(0.01, 0.04, n * n, dtype=torch.float64).reshape(1, n, n),
+            "lesion_mask": disk_mask((n, n), cam.pixel_pitch_mm, 1.5)[:, 0].double()}
+    model = load_phantom("vct-derma-model2")
+    eager = Dermatoscope(cam, method="km").render(model, maps, lesion_depth_mm=0.1).linear
+    comp = Dermatoscope(cam, method="km", compile=True).render(model, maps, lesion_depth_mm=0.1).linear
+    torch.testing.assert_close(comp, eager, rtol=1e-10, atol=1e-12)

@@ -42,8 +42,9 @@ lesion (μa ≈ 10 /mm) nothing below the lesion matters (A < 1e-14): those colu
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import Mapping, NamedTuple
 
 import torch
 import torch.utils.checkpoint
@@ -161,7 +162,8 @@ def _fold_constant_maps(model: SkinModel, md: dict[str, Tensor]) -> tuple[SkinMo
 
 def render_reflectance(model: SkinModel, wavelengths: Tensor, maps=None, *, map_names=None, method: str = "km",
                        illumination: str = "collimated", skip: SkipRules = SkipRules(), chunk_columns: int | None = None,
-                       lesion_depth_mm=None, checkpoint: bool | None = None, **solver_options) -> SpectralImage:
+                       lesion_depth_mm=None, checkpoint: bool | None = None, compile: bool = False,
+                       **solver_options) -> SpectralImage:
     """Spectral reflectance images of a phantom with per-pixel maps.
 
     Parameters
@@ -187,6 +189,11 @@ def render_reflectance(model: SkinModel, wavelengths: Tensor, maps=None, *, map_
         Default: on when maps require grad and there is more than one chunk.
     lesion_depth_mm : float, optional
         Scalar lesion depth [mm] used where a ``lesion_mask`` is given without a depth map.
+    compile : bool
+        Run the 1-D solver through :func:`torch.compile` (dynamic shapes; one compiled function per method and
+        illumination, cached for the process). The first call of each new layer count compiles (tens of seconds
+        on a CPU, needs a C++ compiler); later calls are faster for large images (``skinoptics bench`` measures the
+        ratio). Results equal the eager ones to rounding.
 
     Returns
     -------
@@ -255,7 +262,13 @@ def render_reflectance(model: SkinModel, wavelengths: Tensor, maps=None, *, map_
         for idx, sub in groups:
             stats["slabs_solved"] = max(stats["slabs_solved"], sub.n_layers)
             sub = _broadcast_indices(sub)
-            res = solvers.reflectance(sub, method=method, illumination=illumination, **solver_options)
+            if compile:
+                fn = _compiled_solver(method, illumination, tuple(sorted(solver_options.items())))
+                with warnings.catch_warnings():  # dynamo traces through the lru_cache of the quadrature nodes
+                    warnings.filterwarnings("ignore", message=".*lru_cache.*")
+                    res = fn(sub.mua, sub.mus, sub.g, sub.n, sub.thickness, sub.n_above, sub.n_below)
+            else:
+                res = solvers.reflectance(sub, method=method, illumination=illumination, **solver_options)
             if idx is None:
                 d_part, s_part = res.diffuse, res.specular
                 continue
@@ -289,6 +302,31 @@ def render_reflectance(model: SkinModel, wavelengths: Tensor, maps=None, *, map_
         diffuse, specular = diffuse[inverse], specular[inverse]  # scatter the unique columns back: (P, L)
     to_img = lambda x: x.reshape(B, H, W, L).permute(0, 3, 1, 2)  # noqa: E731
     return SpectralImage(to_img(diffuse), to_img(specular), wl, stats)
+
+
+_COMPILED: dict = {}
+
+
+def _compiled_solver(method: str, illumination: str, options: tuple):
+    """A cached ``torch.compile``d 1-D solve taking the raw property tensors (validated upstream)."""
+    key = (method, illumination, options)
+    if key not in _COMPILED:
+        from ..tissue.properties import OpticalProperties
+
+        opts = dict(options)
+
+        def solve(mua, mus, g, n, thickness, n_above, n_below):
+            props = OpticalProperties.from_tensors(mua, mus, g, n, thickness, n_above, n_below, validate=False)
+            res = solvers.reflectance(props, method=method, illumination=illumination, **opts)
+            return _Solved(res.diffuse, res.specular)
+
+        _COMPILED[key] = torch.compile(solve, dynamic=True)
+    return _COMPILED[key]
+
+
+class _Solved(NamedTuple):
+    diffuse: Tensor
+    specular: Tensor
 
 
 def unique_rows(flat: Tensor) -> tuple[Tensor, Tensor]:

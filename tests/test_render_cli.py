@@ -143,3 +143,22 @@ def test_registered_in_main_cli_when_listed():
     parser = main_cli.build_parser()
     args = parser.parse_args(["render", "-o", "x.png"])
     assert args.func is render_cmd.run
+
+
+def test_default_grid_is_camera_matched_with_projected_quadrature():
+    res, m = render_cmd.render_lesion_image(pixels=16, field_of_view_mm=3.0, lateral=False)
+    assert m["wavelengths_nm"].shape == (12,) and str(m["quadrature"]) == "projected"
+    assert str(m["method"]) == "km-calibrated"
+    assert np.all(np.diff(m["wavelengths_nm"]) > 0)
+
+
+@pytest.mark.parametrize("kw, field", [
+    (dict(wavelengths="camera:1"), "wavelengths"),
+    (dict(wavelengths="camera:x"), "wavelengths"),
+    (dict(wavelengths="camera:6", quadrature="trapezoid"), "quadrature"),
+    (dict(wavelengths="400:700:5", quadrature="simpson"), "quadrature"),
+])
+def test_bad_camera_grid(kw, field):
+    with pytest.raises(ValidationError) as e:
+        render_cmd.render_lesion_image(pixels=8, field_of_view_mm=3.0, lateral=False, **kw)
+    assert e.value.field == field

@@ -30,6 +30,21 @@ SHAPES = ("disk", "ellipse", "irregular")
 _SRC = "skinoptics render"
 
 
+#: Range [nm] of the camera-matched grids (``camera:N``).
+CAMERA_GRID_RANGE_NM = (400.0, 700.0)
+
+
+def _camera_grid(text: str, illuminant, sensitivities, dtype=torch.float64):
+    """``"camera:N"`` → N camera-matched nodes [nm] (:func:`skinoptics.imaging.camera_matched_wavelengths`)."""
+    from ..imaging import camera_matched_wavelengths
+
+    n = text.split(":", 1)[1]
+    if not n.isdigit() or int(n) < 2:
+        raise ValidationError("wavelengths", text, "'camera:N' with N >= 2 nodes, e.g. camera:12", source=_SRC)
+    return camera_matched_wavelengths(int(n), illuminant=illuminant, sensitivities=sensitivities,
+                                      spectral_range_nm=CAMERA_GRID_RANGE_NM, dtype=dtype)
+
+
 def _wavelength_grid(text: str, dtype=torch.float64) -> torch.Tensor:
     """``"start:stop:count"`` [nm] → ``(count,)`` tensor (inclusive ends)."""
     parts = text.split(":")
@@ -38,7 +53,8 @@ def _wavelength_grid(text: str, dtype=torch.float64) -> torch.Tensor:
         if len(parts) != 3:
             raise ValueError
     except (ValueError, IndexError):
-        raise ValidationError("wavelengths", text, "'START:STOP:COUNT' [nm], e.g. 400:700:31", source=_SRC) from None
+        raise ValidationError("wavelengths", text, "'START:STOP:COUNT' [nm], e.g. 400:700:31, or 'camera:N'",
+                              source=_SRC) from None
     if not (0 < start < stop and count >= 2):
         raise ValidationError("wavelengths", text, "0 < START < STOP [nm] and COUNT >= 2", source=_SRC)
     return torch.linspace(start, stop, count, dtype=dtype)
@@ -48,11 +64,13 @@ def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk
                         semi_axes_mm=None, angle_deg: float = 0.0, irregularity: float = 0.25, seed: int = 0,
                         depth_mm: float | None = None, thickness_mm: float | None = None, pixels=(256, 256),
                         pixel_pitch_mm: float | None = None, field_of_view_mm: float | None = None,
-                        working_distance_mm: float = 6.0, method: str = "km", sensitivities: str | None = None,
+                        working_distance_mm: float = 6.0, method: str = "km-calibrated",
+                        sensitivities: str | None = None,
                         illuminant: str | None = None, colour_correction: bool = True, polarised: bool = True,
                         contact_plate: bool = False, exposure: float = 1.0, blur_sigma_mm: float | None = None,
-                        lateral: bool = True, wavelengths="400:700:31", response: str = "srgb",
-                        noise: bool = False, noise_seed: int = 0, edge_width_px: float = 1.0):
+                        lateral: bool = True, wavelengths="camera:12", response: str = "srgb",
+                        noise: bool = False, noise_seed: int = 0, edge_width_px: float = 1.0,
+                        quadrature: str | None = None):
     """Render one lesion image.
 
     Parameters
@@ -71,8 +89,8 @@ def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk
         Pixel pitch [mm/pixel] or imaged width [mm]; at most one (default: a 10 mm field).
     working_distance_mm : float
         Lens-to-skin distance [mm].
-    method : {"km", "diffusion"}
-        Analytic solver.
+    method : {"km-calibrated", "km", "diffusion"}
+        Analytic solver (default ``km-calibrated``, the most accurate against Monte Carlo in ``skinoptics bench``).
     sensitivities, illuminant : str, optional
         Camera curves and light (names from colour-science; default ``Nikon 5100 (NPL)`` and ``LED-B3``).
     colour_correction : bool
@@ -84,7 +102,14 @@ def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk
     lateral : bool
         Depth-dependent lateral spread of the lesion contrast.
     wavelengths : str or Tensor
-        ``"start:stop:count"`` [nm] or a ``(L,)`` tensor.
+        ``"start:stop:count"`` [nm], ``"camera:N"`` (N nodes matched to the camera over 400-700 nm,
+        :func:`skinoptics.imaging.camera_matched_wavelengths`) or a ``(L,)`` tensor. The default ``camera:12`` with
+        the projected quadrature is the configuration ``skinoptics bench`` recommends (numerical error about 0.1
+        ΔE00 against a 1 nm render).
+    quadrature : {"trapezoid", "projected"}, optional
+        Spectral quadrature of the camera (:class:`skinoptics.imaging.Camera`); ``"projected"`` integrates the
+        camera curves on a 1 nm grid and is the more accurate one on coarse grids. Default: projected for
+        ``camera:N``, trapezoid otherwise.
 
     Returns
     -------
@@ -116,12 +141,24 @@ def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk
     if model.lesion is None:
         raise ValidationError("phantom", phantom, "a phantom with a [lesion] table", source=_SRC)
     depth = model.lesion.default_depth_mm if depth_mm is None else float(depth_mm)
-    wl = _wavelength_grid(wavelengths) if isinstance(wavelengths, str) else torch.as_tensor(wavelengths)
     sens = sensitivities or DEFAULT_SENSITIVITIES
+    light = illuminant or DEFAULT_ILLUMINANT
+    spectral_range = None
+    if isinstance(wavelengths, str) and wavelengths.startswith("camera:"):
+        if quadrature not in (None, "projected"):
+            raise ValidationError("quadrature", quadrature, "'projected' with camera-matched wavelengths "
+                                  f"({wavelengths})", source=_SRC)
+        wl = _camera_grid(wavelengths, light, sens)
+        quadrature, spectral_range = "projected", CAMERA_GRID_RANGE_NM
+    else:
+        wl = _wavelength_grid(wavelengths) if isinstance(wavelengths, str) else torch.as_tensor(wavelengths)
+    quadrature = quadrature or "trapezoid"
+    if quadrature not in ("trapezoid", "projected"):
+        raise ValidationError("quadrature", quadrature, "'trapezoid' or 'projected'", source=_SRC)
     correct = colour_correction and not sens.lower().startswith("cie")
-    cam = Camera(wl, illuminant=illuminant or DEFAULT_ILLUMINANT, sensitivities=sens, exposure=exposure,
+    cam = Camera(wl, illuminant=light, sensitivities=sens, exposure=exposure,
                  response=response, blur_sigma_mm=blur_sigma_mm, geometry=geometry, noise=noise,
-                 colour_correction=correct)
+                 colour_correction=correct, quadrature=quadrature, spectral_range_nm=spectral_range)
     if shape == "disk":
         mask = disk_mask((h, w), pitch, radius_mm, edge_width_px=edge_width_px, dtype=wl.dtype)
     elif shape == "ellipse":
@@ -144,7 +181,7 @@ def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk
                  working_distance_mm=np.float64(working_distance_mm), wavelengths_nm=wl.cpu().numpy(),
                  phantom=np.str_(model.name), shape=np.str_(shape), seed=np.int64(seed), method=np.str_(method),
                  sensitivities=np.str_(sens), illuminant=np.str_(cam.illuminant_name),
-                 polarised=np.bool_(polarised), exposure=np.float64(exposure))
+                 polarised=np.bool_(polarised), exposure=np.float64(exposure), quadrature=np.str_(quadrature))
     return result, saved
 
 
@@ -231,8 +268,9 @@ def add_parser(subparsers):
     x.add_argument("--fov-mm", type=float, metavar="MM", help="imaged width [mm] (default 10)")
     g.add_argument("--working-distance-mm", type=float, default=6.0, metavar="MM", help="default 6")
     g = p.add_argument_group("optics and camera")
-    g.add_argument("--solver", choices=("km", "km-calibrated", "diffusion"), default="km",
-                   help="analytic solver (default km; km-calibrated is more accurate for collimated light)")
+    g.add_argument("--solver", choices=("km", "km-calibrated", "diffusion"), default="km-calibrated",
+                   help="analytic solver (default km-calibrated, the most accurate against Monte Carlo; km is the "
+                        "classic Star mapping)")
     g.add_argument("--camera", metavar="NAME", help="camera sensitivities (colour-science name, e.g. "
                    "'Nikon 5100 (NPL)', the default) or 'cie1931' (XYZ -> sRGB)")
     g.add_argument("--illuminant", metavar="NAME", help="illuminant (colour-science name; default LED-B3, or D65 …)")
@@ -248,8 +286,12 @@ def add_parser(subparsers):
     g.add_argument("--blur-sigma-mm", type=float, metavar="MM", help="Gaussian lens blur [mm at the skin]")
     g.add_argument("--response", choices=("srgb", "gamma", "linear"), default="srgb", help="default srgb")
     g.add_argument("--no-lateral", action="store_true", help="skip the lateral light spread")
-    g.add_argument("--wavelengths", default="400:700:31", metavar="START:STOP:COUNT",
-                   help="wavelength grid [nm] (default 400:700:31)")
+    g.add_argument("--wavelengths", default="camera:12", metavar="START:STOP:COUNT|camera:N",
+                   help="wavelength grid [nm]: uniform START:STOP:COUNT, or camera:N, N nodes matched to the camera "
+                        "over 400-700 nm (default camera:12, the configuration skinoptics bench recommends)")
+    g.add_argument("--quadrature", choices=("trapezoid", "projected"), default=None,
+                   help="spectral quadrature of the camera: trapezoid on the grid or projected (camera curves on a "
+                        "1 nm grid; more accurate on coarse grids). Default: projected for camera:N, else trapezoid")
     g.add_argument("--noise", action="store_true", help="add shot and read noise")
     g.add_argument("--noise-seed", type=int, default=0, help="noise seed (default 0)")
     p.set_defaults(func=run)
@@ -273,7 +315,7 @@ def run(args) -> int:
             illuminant=args.illuminant, colour_correction=not args.no_colour_correction, polarised=args.polarised,
             contact_plate=args.contact_plate, exposure=args.exposure, blur_sigma_mm=args.blur_sigma_mm,
             lateral=not args.no_lateral, wavelengths=args.wavelengths, response=args.response, noise=args.noise,
-            noise_seed=args.noise_seed)
+            noise_seed=args.noise_seed, quadrature=args.quadrature)
         written = _write_all(paths, result, maps)
     except (SkinOpticsError, OSError) as exc:
         print(f"skinoptics: error: {exc}", file=sys.stderr)

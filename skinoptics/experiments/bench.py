@@ -37,11 +37,13 @@ camera and is compared with
    (spectral sampling, dtype, skip rules, compilation), separate from the solver's physics error. The MC reference
    cannot resolve this part: its own lesion-core colour noise is about 1.8 ΔE00.
 
-Speed side: wall time [s] of the 4 validation images per configuration (median of repeats; 24² images, where the
-skip rules collapse the uniform scene to a few columns); the skip rules one at a time on the same scene at 256²;
-and a scaling run of each solver at 64²…1024² on a heterogeneous scene (random per-pixel melanin, blood, SO2 plus
-the lesion disk, so the unique-column rule cannot collapse the image), forward and forward+backward, each in a
-fresh subprocess that reports its peak resident memory (VmHWM), plus eager against compiled in one subprocess. The
+Speed side: per configuration, the wall time [s] of the 4 validation images (median of 3; 24² images, which the
+skip rules collapse to a few columns) and of one 64² heterogeneous image (``seconds_het``, median of 2: random
+per-pixel melanin, blood, SO2 plus the lesion disk, so the unique-column rule cannot collapse it; per-pixel costs
+dominate from this size up, so this time ranks the configurations); the skip rules one at a time on the validation
+scene at 256²; a scaling run of each solver at 64²…1024² on the heterogeneous scene, forward and forward+backward,
+one fresh subprocess per solver and mode reporting its peak resident memory (VmHWM); and eager against compiled in
+one subprocess. The
 MC time is a fresh short MC run timed in the same bench run, extrapolated linearly in photons to the reference's
 4 × 200 000 photons.
 
@@ -307,7 +309,7 @@ def _error_rows(scene, configs, repeats, dev, machine, progress):
                                   **{k: v for k, v in e.items() if k != "self_pixels"}))
         n_wl = int(grid_nodes(cfg.grid)[0].numel())
         self_px = np.concatenate([e["self_pixels"] for e in errs])
-        het = _het_seconds(cfg, scene.device, repeats)
+        het = _het_seconds(cfg, scene.device, min(repeats, 2))
         row = dict(config=cfg.name, solver=cfg.solver, grid=cfg.grid, grid_kind=cfg.grid[0], n_wl=n_wl,
                    dtype=cfg.dtype, skip=cfg.skip, compiled=cfg.compiled,
                    seconds_het=het, seconds=float(np.median(times)), images=len(scene.depths),
@@ -441,28 +443,43 @@ def _peak_mb(device) -> float:
     return float("nan")
 
 
-def _timing_child(cfg: dict) -> dict:
-    """Run in a fresh process: time one heterogeneous render; report wall time and peak memory [MB]."""
+def _timing_child(cfg: dict) -> list[dict]:
+    """Run in a fresh process: time the heterogeneous render of one solver and mode at increasing sizes; report
+    wall time and peak memory [MB] per size. The peak is the process's high-water mark after that size (VmHWM; on a
+    GPU the peak allocation of that size); as the sizes increase it is the size's own peak. A size whose predicted
+    time (the previous size's, scaled by the pixel count) exceeds ``cfg["budget_s"]`` is skipped."""
     import torch
 
     from ..imaging import Dermatoscope
 
     torch.set_num_threads(1)
     device = cfg.get("device", "cpu")
-    model, cam, maps = _het_scene(cfg["n"], cfg["grid"], cfg["dtype"], device)
-    scope = Dermatoscope(cam, method=cfg["solver"])
-    backward = cfg["backward"]
-    times = []
-    for _ in range(cfg["repeats"]):
-        m = {k: (v.clone().requires_grad_() if backward and k != "lesion_mask" else v) for k, v in maps.items()}
-        t0 = time.perf_counter()
-        with torch.set_grad_enabled(backward):
-            y = scope.render(model, m, lesion_depth_mm=0.1).linear
-            if backward:
-                y.sum().backward()
-        _sync(device)
-        times.append(time.perf_counter() - t0)
-    return dict(seconds=float(min(times)), peak_mb=_peak_mb(device), finite=bool(torch.isfinite(y).all()))
+    backward, budget, out, prev = cfg["backward"], cfg.get("budget_s"), [], None
+    for n in cfg["sizes"]:
+        if budget is not None and prev is not None and prev[1] * (n / prev[0]) ** 2 > budget:
+            pred = prev[1] * (n / prev[0]) ** 2
+            out.append(dict(n=n, seconds=float("nan"), peak_mb=float("nan"), finite=False,
+                            skipped=f"predicted {pred:.0f} s > {budget:.0f} s budget (run with --full)"))
+            continue
+        model, cam, maps = _het_scene(n, cfg["grid"], cfg["dtype"], device)
+        scope = Dermatoscope(cam, method=cfg["solver"])
+        if str(device).startswith("cuda"):
+            torch.cuda.reset_peak_memory_stats()
+        times = []
+        for _ in range(2 if n < 256 else 1):
+            m = {k: (v.clone().requires_grad_() if backward and k != "lesion_mask" else v) for k, v in maps.items()}
+            t0 = time.perf_counter()
+            with torch.set_grad_enabled(backward):
+                y = scope.render(model, m, lesion_depth_mm=0.1).linear
+                if backward:
+                    y.sum().backward()
+            _sync(device)
+            times.append(time.perf_counter() - t0)
+        prev = (n, min(times))
+        out.append(dict(n=n, seconds=float(min(times)), peak_mb=_peak_mb(device),
+                        finite=bool(torch.isfinite(y).all())))
+        del y, m
+    return out
 
 
 def _compile_child(cfg: dict) -> list[dict]:
@@ -512,29 +529,23 @@ def _run_child(func: str, cfg: dict, timeout: float):
 
 
 def _timing_rows(plan, grid, dtype, machine, device, budget_s, progress):
-    """``plan``: (solver, size, backward) triples in order. A row whose predicted time (the largest smaller size of
-    the same solver and mode, scaled by the pixel count) exceeds ``budget_s`` is recorded as skipped, not run."""
-    rows, last = [], {}
-    for solver, n, backward in plan:
+    """``plan``: (solver, sizes, backward) in order; one fresh subprocess per entry (:func:`_timing_child`)."""
+    rows = []
+    for solver, sizes, backward in plan:
         mode = "forward+backward" if backward else "forward"
-        base = dict(solver=solver, pixels=n * n, size=f"{n}x{n}", grid=grid, dtype=dtype, mode=mode, **machine)
-        smaller = [m for (s_, md, m) in last if s_ == solver and md == mode and m < n]
-        pred = last[(solver, mode, max(smaller))] * (n / max(smaller)) ** 2 if smaller else None
-        if budget_s is not None and pred is not None and pred > budget_s:
-            rows.append(dict(base, seconds=float("nan"), peak_mb=float("nan"), finite=False,
-                             skipped=f"predicted {pred:.0f} s > {budget_s:.0f} s budget (run with --full)"))
-            if progress:
-                _bar_write(f"  {solver:<14} {n:>4}²  {mode:<17} skipped ({rows[-1]['skipped']})")
-            continue
-        cfg = dict(solver=solver, n=n, grid=grid, dtype=dtype, backward=backward, repeats=1 if n >= 256 else 2,
-                   device=device)
-        res, err = _run_child("_timing_child", cfg, 1800)
+        cfg = dict(solver=solver, sizes=list(sizes), grid=grid, dtype=dtype, backward=backward, device=device,
+                   budget_s=budget_s)
+        res, err = _run_child("_timing_child", cfg, 3600)
         if res is None:
-            res = dict(seconds=float("nan"), peak_mb=float("nan"), finite=False, error=err)
-        rows.append(dict(base, **res))
-        last[(solver, mode, n)] = res["seconds"]
-        if progress:
-            _bar_write(f"  {solver:<14} {n:>4}²  {mode:<17} {res['seconds']:8.3f} s  peak {res['peak_mb']:7.0f} MB")
+            res = [dict(n=n, seconds=float("nan"), peak_mb=float("nan"), finite=False, error=err) for n in sizes]
+        for r in res:
+            n = r.pop("n")
+            rows.append(dict(solver=solver, pixels=n * n, size=f"{n}x{n}", grid=grid, dtype=dtype, mode=mode, **r,
+                             **machine))
+            if progress:
+                t = f"{r['seconds']:8.3f} s  peak {r['peak_mb']:7.0f} MB" if math.isfinite(r["seconds"]) else \
+                    r.get("skipped", r.get("error", "failed"))
+                _bar_write(f"  {solver:<14} {n:>4}²  {mode:<17} {t}")
     return rows
 
 
@@ -756,8 +767,8 @@ def _summary(rows, front, front_self, skip_rows, timing, compiled, mc, machine, 
     L += ["", "All rows: `bench_errors.csv` (per depth: `bench_errors_per_depth.csv`).", ""]
     if timing:
         t = timing[0]
-        L += [f"## Scaling (heterogeneous scene, grid {t['grid']}, {t['dtype']}, skip rules on, fresh process per row, "
-              f"{device})", ""]
+        L += [f"## Scaling (heterogeneous scene, grid {t['grid']}, {t['dtype']}, skip rules on, {device}; one fresh "
+              "process per solver and mode, sizes in increasing order, peak = the process's high-water mark)", ""]
         L += _fmt_table(timing, [("solver", lambda r: r["solver"]), ("size", lambda r: r["size"]),
                                  ("mode", lambda r: r["mode"]),
                                  ("time [s]", lambda r: f"{r['seconds']:.3f}" if math.isfinite(r["seconds"])
@@ -881,11 +892,11 @@ def run_bench(quick: bool = False, out_dir=DEFAULT_OUT, *, mc_ref=MC_REF, regene
     if progress:
         print("scaling:", flush=True)
     if quick:
-        plan = [(solver, 64, False), (solver, 64, True)]
+        plan = [(solver, (64,), False), (solver, (64,), True)]
     else:
         others = [s for s in SOLVERS if s != solver]
-        plan = [(solver, n, b) for b in (False, True) for n in (64, 128, 256, 512, 1024)]
-        plan += [(s, n, b) for s in others for b in (False, True) for n in (64, 256, 1024)]  # budget-guarded
+        plan = [(solver, (64, 128, 256, 512, 1024), b) for b in (False, True)]
+        plan += [(s, (64, 256, 1024), b) for s in others for b in (False, True)]  # budget-guarded
     timing = _timing_rows(plan, SCALING_GRID, SCALING_DTYPE, machine, device, None if full else ROW_BUDGET_S,
                           progress)
     compiled = []

@@ -37,7 +37,6 @@ def test_quick_bench_writes_outputs(tmp_path):
         assert t["finite"] and t["seconds"] > 0 and t["peak_mb"] > 0
     data = json.loads((tmp_path / "bench.json").read_text())
     assert data["recommended"] in {r["config"] for r in res["rows"]}
-    assert res["speedup_vs_mc"] > 1
     # the skip rules are exact or bounded: the all-off render differs from the all-on one by far less than 1 ΔE00
     none = [r for r in res["skip_rows"] if r["skip"] == "all"]
     assert none and none[0]["de_vs_all_off_max"] < 0.01

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from skinoptics.errors import ValidationError
-from skinoptics.imaging import Camera, camera_band, camera_matched_wavelengths
+from skinoptics.imaging import Camera, camera_matched_wavelengths
 
 pytestmark = pytest.mark.filterwarnings("ignore::colour.utilities.ColourRuntimeWarning")
 
@@ -47,18 +47,6 @@ def test_projected_holds_the_reflectance_constant_beyond_the_outer_nodes():
     torch.testing.assert_close(got, ref, rtol=1e-9, atol=1e-12)
 
 
-def test_projected_beats_sampled_on_a_coarse_grid_for_a_skin_like_spectrum():
-    """Few nodes: the sampled rule undersamples the camera curves, the projected one does not (ColorChecker patch
-    'dark skin' as the test spectrum, colour-science data)."""
-    sd = colour.SDS_COLOURCHECKERS["ColorChecker N Ohta"]["dark skin"]
-    spec = lambda wl: torch.as_tensor(np.asarray(sd[wl.numpy()]), dtype=torch.float64)  # noqa: E731
-    ref = Camera(FINE, response="linear", colour_correction=True).linear(_img(spec(FINE)))
-    wl = torch.linspace(400, 700, 4, dtype=torch.float64)
-    sampled = Camera(wl, response="linear", colour_correction=True).linear(_img(spec(wl)))
-    projected = Camera(wl, response="linear", colour_correction=True, quadrature="projected").linear(_img(spec(wl)))
-    assert float((projected - ref).abs().max()) < float((sampled - ref).abs().max())
-
-
 def test_camera_matched_nodes_split_the_signal_evenly():
     n = 5
     nodes = camera_matched_wavelengths(n).numpy()
@@ -74,11 +62,24 @@ def test_camera_matched_nodes_split_the_signal_evenly():
     np.testing.assert_allclose(share_below, (np.arange(n) + 0.5) / n, atol=0.01)
 
 
-def test_camera_band_uses_the_projected_kernel():
+def test_projected_default_range_covers_400_to_700_nm():
+    """Camera-matched nodes lie inside 400-700 nm; without an explicit range the camera still integrates the whole
+    400-700 nm (constant reflectance beyond the outer nodes), like giving the range explicitly."""
     wl = camera_matched_wavelengths(6)
-    cam = Camera(wl, response="linear", quadrature="projected", spectral_range_nm=(400, 700))
-    keep, bound = camera_band(cam, 1e-4)
-    assert bool(keep.all()) and bound == 0.0
+    a = Camera(wl, response="linear", quadrature="projected")
+    b = Camera(wl, response="linear", quadrature="projected", spectral_range_nm=(400, 700))
+    assert a.spectral_range_nm == (400.0, 700.0)
+    torch.testing.assert_close(a.kernel, b.kernel)
+
+
+def test_projected_float32_and_single_gain():
+    wl = torch.linspace(400, 700, 5)
+    cam = Camera(wl, response="linear", colour_correction=True, quadrature="projected")
+    assert cam.kernel.dtype == torch.float32
+    torch.testing.assert_close(cam.white_image(), torch.ones(1, 3, 1, 1))
+    cam = Camera(wl.double(), response="linear", white_balance=False, quadrature="projected")
+    white = cam.white_image()[0, :, 0, 0]
+    assert float(white.max()) == pytest.approx(1.0) and float(white.min()) < 1.0  # the LED's colour cast stays
 
 
 @pytest.mark.parametrize("kwargs, field", [
@@ -87,6 +88,8 @@ def test_camera_band_uses_the_projected_kernel():
     (dict(wavelengths=torch.tensor([450.0, 550.0]), quadrature="projected", spectral_range_nm=(700, 400)),
      "spectral_range_nm"),
     (dict(wavelengths=torch.tensor([450.0, 550.0]), quadrature="simpson"), "quadrature"),
+    (dict(wavelengths=torch.tensor([350.0, 550.0]), quadrature="projected", spectral_range_nm=(400, 700)),
+     "wavelengths"),
 ])
 def test_bad_quadrature_arguments(kwargs, field):
     wl = kwargs.pop("wavelengths")
@@ -95,6 +98,10 @@ def test_bad_quadrature_arguments(kwargs, field):
     assert e.value.field == field
 
 
-def test_camera_matched_bad_n():
-    with pytest.raises(ValidationError):
+def test_camera_matched_bad_arguments():
+    with pytest.raises(ValidationError) as e:
         camera_matched_wavelengths(0)
+    assert e.value.field == "n"
+    with pytest.raises(ValidationError) as e:
+        camera_matched_wavelengths(4, illuminant=torch.ones(301))
+    assert e.value.field == "illuminant"

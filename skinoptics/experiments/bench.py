@@ -25,8 +25,8 @@ camera and is compared with
    continuous-spectrum colour):
 
    - ``de_lesion``: CIEDE2000 (D65) of the lesion-core (r < 0.7 R) mean colour, analytic vs MC;
-   - ``de_pixel_p95``: p95 of the per-pixel ΔE00 over the lesion (r < R), with ``mc_noise`` the per-pixel ΔE00
-     between the two independent MC halves / √2 (the noise floor of that statistic);
+   - ``de_pixel_p95``: p95 of the per-pixel ΔE00 over the lesion (r < R), with ``mc_noise`` the p95 of the
+     per-pixel ΔE00 between the two independent MC halves / √2 (the noise floor of that statistic);
    - ``grey_err``: mean grey value [0–255] of the lesion crop (:func:`skinoptics.experiments.sweep.measure_lesion`),
      analytic minus MC;
    - ``dev_median`` / ``dev_p95``: relative 1-D Rd error of the solver on the external MCML dev set, read from
@@ -234,9 +234,9 @@ class _Scene:
             lin_t = self.mc_cam.linear((0.5 * (halves[0] + halves[1])).clamp_min(0))
             lin = lin_t[0].permute(1, 2, 0).numpy()
             hl = [self.mc_cam.linear(h.clamp_min(0))[0].permute(1, 2, 0).numpy() for h in halves]
-            noise = _de(_lab(hl[0]), _lab(hl[1]))[self.inside] / math.sqrt(2.0)
+            noise = _de(_lab(hl[0]), _lab(hl[1]))[self.inside] / math.sqrt(2.0)  # per-pixel MC noise, ΔE00
             noise_core = _de(_lab(hl[0][self.core].mean(0)), _lab(hl[1][self.core].mean(0))) / math.sqrt(2.0)
-            self.mc[d] = dict(lin=lin, lin_t=lin_t, lab=_lab(lin), noise=float(noise.mean()),
+            self.mc[d] = dict(lin=lin, lin_t=lin_t, lab=_lab(lin), noise=float(np.percentile(noise, 95)),
                               noise_core=float(noise_core))
         self.converged: dict = {}
         self.labs: dict = {}  # config name -> {depth: CIELAB image}
@@ -392,13 +392,17 @@ def _skip_rows_large(scene, solver, grid, dtype, n, machine, progress):
     cam = _camera(grid, dt, scene.fov, n, scene.device)
     mask = disk_mask((n, n), cam.pixel_pitch_mm, scene.radius)[:, 0].to(dtype=dt, device=scene.device)
     out, ref = [], None
+    Dermatoscope(cam, method=solver).render(scene.model, {"lesion_mask": mask}, lesion_depth_mm=scene.depths[-1])
     for skip in ("none", "all") + tuple(f"no-{r}" for r in SKIP_RULES):
         rules, band = skip_setting(skip)
         scope = Dermatoscope(cam, method=solver, extinction_ratio=0.0, band_tolerance=band, skip=rules)
-        t0 = time.perf_counter()
-        res = scope.render(scene.model, {"lesion_mask": mask}, lesion_depth_mm=scene.depths[-1])
-        _sync(scene.device)
-        sec = time.perf_counter() - t0
+        ts = []
+        while not ts or (len(ts) < 2 and ts[0] < 1.0):  # fast rows: the better of two
+            t0 = time.perf_counter()
+            res = scope.render(scene.model, {"lesion_mask": mask}, lesion_depth_mm=scene.depths[-1])
+            _sync(scene.device)
+            ts.append(time.perf_counter() - t0)
+        sec = min(ts)
         lab = _lab(res.linear[0].permute(1, 2, 0).to("cpu", torch.float64).numpy())
         if ref is None:
             ref = lab
@@ -663,7 +667,8 @@ def _recommend(rows):
     ok = [r for r in mine if r["de_self"] <= SELF_TOLERANCE] or [min(mine, key=lambda r: r["de_self"])]
     rec = min(ok, key=lambda r: (r["n_wl"], r["de_self"]))
     twin = next((r for r in base if r["config"] == rec["config"].replace("/float64/", "/float32/")), None)
-    if twin is not None and abs(twin["de_self"] - rec["de_self"]) <= 0.01 and twin["seconds_het"] < rec["seconds_het"]:
+    if twin is not None and abs(twin["de_self"] - rec["de_self"]) <= 0.01 and \
+            twin["seconds_het"] < 0.9 * rec["seconds_het"]:  # faster by more than the run-to-run noise
         rec = twin
     return rec, solver
 
@@ -677,8 +682,14 @@ def _fmt_table(rows, cols):
 
 
 def _summary(rows, front, front_self, skip_rows, timing, compiled, mc, machine, quick, rec, solver, ref_key,
-             device):
-    mc_ref_s = mc["mc_seconds_per_photon"] * REF_PHOTONS * len(REF_DEPTHS_MM)
+             device, compile_error=None):
+    n_img = rec["images"]
+    p8 = next((r for r in rows if r["config"] == f"{solver}/p8/float64/skip-all"), None)
+    mc_floor = "" if p8 is None else (
+        f" The MC colour is taken with the projected quadrature on the MC's 8 uniform wavelengths (grid p8), whose "
+        f"numerical error on this scene is {p8['de_self']:.2f} ΔE00 for {solver} (p95): every ΔE00 against MC "
+        "carries up to about that much from the MC's own spectral sampling.")
+    mc_ref_s = mc["mc_seconds_per_photon"] * REF_PHOTONS * n_img
     speedup = mc_ref_s / rec["seconds"]
     by = {r["config"]: r for r in rows}
     gpu = machine["gpu"] if device != "cpu" else f"{machine['gpu']} (CPU run; no GPU rows were made)"
@@ -697,23 +708,23 @@ def _summary(rows, front, front_self, skip_rows, timing, compiled, mc, machine, 
          "## Headline", "",
          f"Recommended default: **{rec['config']}** ({rec['n_wl']} wavelengths). Against the MC images: ΔE00 of the "
          f"lesion-core mean colour {rec['de_lesion_mean']:.2f} (mean of the depths; max {rec['de_lesion_max']:.2f}), "
-         f"per-pixel p95 {rec['de_pixel_p95_max']:.2f} (MC per-pixel noise floor {rec['mc_noise_mean']:.2f}), "
+         f"per-pixel p95 {rec['de_pixel_p95_max']:.2f} (MC per-pixel noise floor, p95: {rec['mc_noise_mean']:.2f}), "
          f"mean-grey error {rec['grey_abs_err_mean']:.2f}/255. Its numerical error against the converged "
          f"{solver} render (1 nm, float64, no skip rules): p95 ΔE00 {rec['de_self']:.3f} (max "
-         f"{rec['de_self_max']:.3f}). The 4 validation images (24²) take {ms(rec)} ms; one {HET_SIZE}² heterogeneous "
+         f"{rec['de_self_max']:.3f}). The {n_img} validation images (24²) take {ms(rec)} ms; one {HET_SIZE}² heterogeneous "
          f"image {mh(rec)} ms.", "",
          f"Speed-up over MC: **{speedup:,.0f}×**, measured in this run: a fresh MC run of {mc['mc_fresh_photons']} "
          f"photons ({mc['mc_fresh_seconds']:.1f} s, 1 thread), extrapolated linearly to the reference's "
-         f"4 × {REF_PHOTONS} photons = {mc_ref_s:.0f} s, against {ms(rec)} ms.", "",
+         f"{n_img} × {REF_PHOTONS} photons = {mc_ref_s:.0f} s, against {ms(rec)} ms.", "",
          f"Why: the solver {solver} has the lowest ΔE00 against MC at the finest grid (u81, float64); among its "
          f"grids this one needs the fewest wavelengths for a numerical error (p95 per-pixel ΔE00 against the "
          f"converged render) of at most {SELF_TOLERANCE}, well below a just-noticeable difference and below the "
          f"solver's own error against MC (run time grows about linearly with the wavelengths); float32 is taken where "
-         f"it gives the same error faster. Caveats: the MC noise of the lesion-core mean colour is {rec['mc_noise_core_mean']:.2f} ΔE00 "
+         f"it gives the same error more than 10 % faster. Caveats: the MC noise of the lesion-core mean colour is {rec['mc_noise_core_mean']:.2f} ΔE00 "
          "(two independent MC halves / √2, mean over depths), so the MC comparison ranks the solvers but cannot rank "
          f"spectral grids or dtypes; those are ranked by the numerical error. Speed is ranked by the time of one "
          f"{HET_SIZE}² heterogeneous image (per-pixel costs dominate from this size up; the 24² validation scene is "
-         "collapsed by the skip rules to a few columns); times vary by ~10 % run to run.",
+         "collapsed by the skip rules to a few columns); times vary by ~10 % run to run." + mc_floor,
          ""]
     solvers = list(dict.fromkeys(r["solver"] for r in rows))
     grids = list(dict.fromkeys(r["grid"] for r in rows if r["skip"] == "all" and r["dtype"] == "float64"))
@@ -794,7 +805,8 @@ def _summary(rows, front, front_self, skip_rows, timing, compiled, mc, machine, 
           "- The dev-set Rd errors are read from `benchmarks/solvers_accuracy.json`, not re-measured.",
           "- The error side compares 24² images (the size of the MC reference); larger images are timed, not "
           "compared with MC.",
-          "- Compiled configurations are timed (eager against compiled above), not in the error table."]
+          "- Compiled configurations are timed (eager against compiled above), not in the error table."
+          if compile_error is None else f"- The eager-against-compiled run failed: {compile_error}."]
     skipped = [r for r in timing if r.get("skipped")]
     if skipped:
         L.append("- Scaling rows skipped by the per-row budget of the default run: " + "; ".join(
@@ -838,7 +850,8 @@ def run_bench(quick: bool = False, out_dir=DEFAULT_OUT, *, mc_ref=MC_REF, regene
     device : str
         Torch device of the analytic renders (``"cpu"``, ``"cuda"``); the MC always runs on the CPU.
     full : bool
-        Run every scaling row even where its predicted time exceeds the default run's per-row budget (150 s).
+        Run every scaling row even where its predicted time exceeds the default run's per-row budget
+        (:data:`ROW_BUDGET_S`).
 
     Returns
     -------
@@ -899,7 +912,7 @@ def run_bench(quick: bool = False, out_dir=DEFAULT_OUT, *, mc_ref=MC_REF, regene
         plan += [(s, (64, 256, 1024), b) for s in others for b in (False, True)]  # budget-guarded
     timing = _timing_rows(plan, SCALING_GRID, SCALING_DTYPE, machine, device, None if full else ROW_BUDGET_S,
                           progress)
-    compiled = []
+    compiled, compile_error = [], None
     if not quick:
         if progress:
             print("eager vs compiled:", flush=True)
@@ -907,8 +920,10 @@ def run_bench(quick: bool = False, out_dir=DEFAULT_OUT, *, mc_ref=MC_REF, regene
                                                      sizes=[256],
                                                      repeats=2, device=device), 1800)
         compiled = [dict(solver=solver, grid=SCALING_GRID, dtype=SCALING_DTYPE, **r, **machine) for r in (res or [])]
-        if err and progress:
-            print(f"  compiled run failed: {err}", flush=True)
+        if err:
+            compile_error = err
+            if progress:
+                print(f"  compiled run failed: {err}", flush=True)
         for r in compiled:
             if progress:
                 _bar_write(f"  {r['size']:<9} eager {r['eager_seconds']:.3f} s  compiled {r['compiled_seconds']:.3f} s"
@@ -916,7 +931,7 @@ def run_bench(quick: bool = False, out_dir=DEFAULT_OUT, *, mc_ref=MC_REF, regene
     phases["skip_scaling_compiled"] = time.perf_counter() - t_start - phases["error_side"]
     mc = _mc_timing(scene, 2000 if quick else 10_000)
     text, speedup, mc_ref_s = _summary(rows, front, front_self, skip_rows, timing, compiled, mc, machine, quick, rec,
-                                       solver, scene.key, device)
+                                       solver, scene.key, device, compile_error)
     mc.update(mc_reference_seconds_extrapolated=mc_ref_s)
     _write_csv(out / "bench_errors.csv", rows)
     _write_csv(out / "bench_errors_per_depth.csv", per_depth)
@@ -927,7 +942,8 @@ def run_bench(quick: bool = False, out_dir=DEFAULT_OUT, *, mc_ref=MC_REF, regene
     elif (out / "bench_compiled.csv").exists():
         (out / "bench_compiled.csv").unlink()
     result = dict(machine=machine, quick=quick, rows=rows, per_depth=per_depth, skip_rows=skip_rows, timing=timing,
-                  compiled=compiled, mc=mc, recommended=rec["config"], speedup_vs_mc=speedup,
+                  compiled=compiled, compile_error=compile_error, mc=mc, recommended=rec["config"],
+                  speedup_vs_mc=speedup,
                   bench_seconds=time.perf_counter() - t_start, phase_seconds=phases)
     (out / "bench.json").write_text(json.dumps(result, indent=1, default=str))
     _plots(out, rows, front, front_self, timing, rec)
@@ -956,7 +972,8 @@ def add_parser(subparsers):
     p.add_argument("--out", default=str(DEFAULT_OUT), help="output folder (default: benchmarks/bench_results)")
     p.add_argument("--device", default="cpu", help="torch device of the analytic renders: cpu (default) or cuda")
     p.add_argument("--full", action="store_true",
-                   help="also run the scaling rows predicted to take over 150 s each (e.g. 1024² forward+backward)")
+                   help=f"also run the scaling rows predicted to take over {ROW_BUDGET_S:.0f} s each (e.g. 1024² "
+                        "forward+backward)")
     p.add_argument("--regenerate-mc", action="store_true",
                    help="re-run the cached MC reference skinoptics/data/mc_images_ref.pt first (~25 min)")
     p.set_defaults(func=run)

@@ -108,7 +108,8 @@ def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk
         ΔE00 against a 1 nm render).
     quadrature : {"trapezoid", "projected"}, optional
         Spectral quadrature of the camera (:class:`skinoptics.imaging.Camera`); ``"projected"`` integrates the
-        camera curves on a 1 nm grid and is the more accurate one on coarse grids. Default: projected for
+        camera curves on a 1 nm grid against the linearly interpolated reflectance (on the bench's skin scene it
+        beats the trapezoid at 3-8 uniform wavelengths and loses at 12-16; not in general). Default: projected for
         ``camera:N``, trapezoid otherwise.
 
     Returns
@@ -290,8 +291,9 @@ def add_parser(subparsers):
                    help="wavelength grid [nm]: uniform START:STOP:COUNT, or camera:N, N nodes matched to the camera "
                         "over 400-700 nm (default camera:12, the configuration skinoptics bench recommends)")
     g.add_argument("--quadrature", choices=("trapezoid", "projected"), default=None,
-                   help="spectral quadrature of the camera: trapezoid on the grid or projected (camera curves on a "
-                        "1 nm grid; more accurate on coarse grids). Default: projected for camera:N, else trapezoid")
+                   help="spectral quadrature of the camera: trapezoid on the grid, or projected (camera curves on a "
+                        "1 nm grid against the interpolated reflectance; see skinoptics bench for when it is the "
+                        "more accurate). Default: projected for camera:N, else trapezoid")
     g.add_argument("--noise", action="store_true", help="add shot and read noise")
     g.add_argument("--noise-seed", type=int, default=0, help="noise seed (default 0)")
     p.set_defaults(func=run)

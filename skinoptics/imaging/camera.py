@@ -33,8 +33,10 @@ matter.
   the outer ones) and integrated against the illuminant and sensitivities tabulated on a 1 nm grid over
   ``spectral_range_nm``: ``raw_c = Σ_i K_ci R(λ_i)`` with ``K_ci = ∫ E(λ) S_c(λ) φ_i(λ) dλ`` (``φ_i`` the hat
   function of node ``i``; :func:`projected_kernel`). The camera curves are then never undersampled, however few
-  nodes are solved; only the reflectance is interpolated. With :func:`camera_matched_wavelengths` the nodes sit at
-  quantiles of the camera's white signal. ``skinoptics bench`` measures both schemes against a 1 nm render.
+  nodes are solved; only the reflectance is interpolated, linearly. Which rule is closer to the 1 nm result depends
+  on the spectrum: on the bench's skin scene the projected rule wins at 3-8 uniform nodes and loses at 12-16, and
+  on some ColorChecker patches the sampled rule wins at 4 nodes. With :func:`camera_matched_wavelengths` the nodes
+  sit at quantiles of the camera's white signal. ``skinoptics bench`` measures the schemes against a 1 nm render.
 
 Whatever the scheme, :attr:`Camera.kernel` ``(3, L)`` holds the per-node weights the camera applies
 (``S_c(λ_i) E(λ_i) w_i`` for the sampled rules).
@@ -195,6 +197,8 @@ def quadrature_weights(wavelengths: torch.Tensor, method: str = "trapezoid") -> 
 
 #: Step [nm] of the fine grid on which the projected quadrature integrates the camera curves.
 PROJECTED_STEP_NM = 1.0
+#: Default integration range [nm] of the projected quadrature (widened to the node span where needed).
+DEFAULT_PROJECTED_RANGE_NM = (400.0, 700.0)
 
 
 def _fine_grid(nodes: np.ndarray, lo: float, hi: float, step: float = PROJECTED_STEP_NM) -> np.ndarray:
@@ -235,8 +239,8 @@ def projected_kernel(wavelengths, illuminant_fine: np.ndarray, sensitivities_fin
     Returns
     -------
     numpy.ndarray
-        ``(3, L)``; ``raw_c = Σ_i K_ci R(λ_i)`` is exact for a reflectance piecewise linear between the nodes and
-        constant beyond the outer ones (up to the fine trapezoidal rule).
+        ``(3, L)`` [units of E·S × nm]; ``raw_c = Σ_i K_ci R(λ_i)`` is exact for a reflectance piecewise linear
+        between the nodes and constant beyond the outer ones (up to the fine trapezoidal rule).
     """
     nodes = np.asarray(wavelengths, dtype=np.float64)
     w = quadrature_weights(torch.as_tensor(fine, dtype=torch.float64)).numpy()
@@ -256,13 +260,24 @@ def camera_matched_wavelengths(n: int, *, illuminant=None, sensitivities=None,
     ----------
     n : int
         Number of nodes, >= 1.
-    illuminant, sensitivities :
-        As for :class:`Camera` (defaults ``DEFAULT_ILLUMINANT``, ``DEFAULT_SENSITIVITIES``).
+    illuminant, sensitivities : str, optional
+        Names as for :class:`Camera` (defaults ``DEFAULT_ILLUMINANT``, ``DEFAULT_SENSITIVITIES``). For a CIE observer
+        the magnitude of the negative lobes counts as signal.
     spectral_range_nm : (float, float)
-        Range [nm] the signal is taken over; the same range should be given to the camera.
+        Range [nm] the signal is taken over; give the camera the same range (its default, 400-700 nm, is this
+        default).
+
+    Returns
+    -------
+    torch.Tensor
+        ``(n,)`` strictly increasing nodes [nm] inside ``spectral_range_nm``, of ``dtype``.
     """
     if not (isinstance(n, int) and not isinstance(n, bool) and n >= 1):
         raise ValidationError("n", n, "an integer >= 1", source="camera_matched_wavelengths")
+    for name, value in (("illuminant", illuminant), ("sensitivities", sensitivities)):
+        if value is not None and not isinstance(value, str):
+            raise ValidationError(name, type(value).__name__, "a name (str): the nodes are placed on a 1 nm grid "
+                                  "resampled from colour-science's data", source="camera_matched_wavelengths")
     lo, hi = _check_range(spectral_range_nm, "camera_matched_wavelengths")
     fine = torch.as_tensor(_fine_grid(np.array([]), lo, hi))
     E = load_illuminant(DEFAULT_ILLUMINANT if illuminant is None else illuminant, fine)
@@ -910,8 +925,9 @@ class Camera(nn.Module):
         Spectral quadrature (module docstring): the sampled rules of :func:`quadrature_weights`, or ``"projected"``
         (camera curves integrated on a 1 nm grid against the piecewise-linear reflectance; needs L >= 2 nodes).
     spectral_range_nm : (float, float), optional
-        Integration range [nm] of ``"projected"`` (default: first to last node; the reflectance is held constant
-        beyond the outer nodes). Only for ``"projected"``.
+        Integration range [nm] of ``"projected"``: default 400-700 nm, widened to the first and last node where
+        they lie outside it; the reflectance is held constant beyond the outer nodes. Every node must lie inside
+        the range. Only for ``"projected"``.
     colour_correction : bool
         Map white-balanced camera RGB to linear sRGB with a 3x3 matrix fitted on the ColorChecker
         (:func:`colour_correction_matrix`); folded into :attr:`sensitivities`. Camera sensitivities only.
@@ -965,8 +981,14 @@ class Camera(nn.Module):
                                       "sensitivities (the projected rule resamples them on a 1 nm grid)",
                                       source="Camera")
             nodes = wl.detach().cpu().double().numpy()
-            lo, hi = (float(nodes[0]), float(nodes[-1])) if spectral_range_nm is None else _check_range(
-                spectral_range_nm, "Camera")
+            if spectral_range_nm is None:
+                lo, hi = min(DEFAULT_PROJECTED_RANGE_NM[0], float(nodes[0])), max(DEFAULT_PROJECTED_RANGE_NM[1],
+                                                                                  float(nodes[-1]))
+            else:
+                lo, hi = _check_range(spectral_range_nm, "Camera")
+                if nodes[0] < lo or nodes[-1] > hi:
+                    raise ValidationError("wavelengths", f"[{nodes[0]:g}, {nodes[-1]:g}] nm",
+                                          f"nodes inside spectral_range_nm [{lo:g}, {hi:g}] nm", source="Camera")
             self.spectral_range_nm = (lo, hi)
             fine = torch.as_tensor(_fine_grid(nodes, lo, hi))
             grid = fine.to(wl.dtype)  # everything below (white balance, colour correction) is done on the fine grid
@@ -985,7 +1007,7 @@ class Camera(nn.Module):
                 raise ValidationError("colour_correction", True, "False for a CIE observer (already sRGB)",
                                       source="Camera")
             m = colour_correction_matrix(S, E, w, grid, q)
-            self.colour_correction_matrix = m
+            self.colour_correction_matrix = m.to(wl.device)
             S = m @ (white_balance_gains(E, S, w)[:, None] * S)
         if projected:
             kernel = torch.as_tensor(projected_kernel(nodes, E.double().numpy(), S.double().numpy(),
@@ -1001,7 +1023,7 @@ class Camera(nn.Module):
         self.register_buffer("illuminant", E)  # (L,) on the nodes (informative for "projected")
         self.register_buffer("sensitivities", S)  # (3, L) after colour correction, on the nodes
         self.register_buffer("weights", w)
-        #: (3, L) weights applied to R(λ_i): raw_c = Σ_i kernel[c, i] R(λ_i)
+        #: (3, L) weights [E·S units × nm] applied to R(λ_i): raw_c = Σ_i kernel[c, i] R(λ_i)
         self.register_buffer("kernel", kernel)
         white = kernel.sum(-1)
         if bool((white <= 0).any()):

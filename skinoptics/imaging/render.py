@@ -38,8 +38,9 @@ def camera_band(camera: Camera, tolerance: float = 1e-4) -> tuple[Tensor, float]
     """Wavelengths that matter to the camera.
 
     Returns ``(keep, bound)``: a bool mask ``(L,)`` of wavelengths whose share of some channel's white signal,
-    |E(λ) S_c(λ) w(λ)| / Σ_λ E S_c w, is at least ``tolerance``, and the worst channel's summed share of the dropped
-    ones, which bounds the relative error of that channel for any reflectance in [0, 1].
+    |K_ci| / Σ_i |K_ci| (dimensionless; ``K = camera.kernel``, which is E(λ_i) S_c(λ_i) w_i for the sampled
+    quadratures), is at least ``tolerance``, and the worst channel's summed share of the dropped ones, which bounds
+    the relative error of that channel for any reflectance in [0, 1].
     """
     contrib = camera.kernel.abs()  # (3, L): what each wavelength contributes to each channel
     share = contrib / contrib.sum(-1, keepdim=True)

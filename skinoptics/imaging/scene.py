@@ -200,6 +200,8 @@ def render_reflectance(model: SkinModel, wavelengths: Tensor, maps=None, *, map_
     SpectralImage
         ``diffuse`` and ``specular`` ``(B, L, H, W)``.
     """
+    if not isinstance(compile, bool):
+        raise ValidationError("compile", compile, "True or False", source="render_reflectance")
     wl = torch.as_tensor(wavelengths)
     md = maps_to_dict(maps, map_names)
     if not md:

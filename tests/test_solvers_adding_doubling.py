@@ -58,3 +58,20 @@ def test_raise_exception():
     q = _props([[0.1], [0.1]], [[10.0], [10.0]], [[0.8], [0.8]], [[1.4], [1.5]], [1.0])
     with pytest.raises(ValidationError):
         reflectance(q, "adding-doubling")
+
+
+def test_stacks_with_different_empty_layers_in_one_call():
+    """A batch whose stacks have different zero-thickness layers (the lesion slab layout): each stack's result equals
+    the same stack solved alone with its empty layers removed."""
+    mua, mus, g, n = [0.1, 2.0, 0.05], [20.0, 30.0, 10.0], [0.9, 0.7, 0.8], [1.5, 1.5, 1.4]
+    d = [[0.05, 0.1, 1.0], [0.05, 0.0, 1.0], [0.0, 0.1, 1.0]]
+    t = lambda x: torch.tensor(x, dtype=F64)  # noqa: E731
+    batch = OpticalProperties.from_tensors(t([[mua]]), t([[mus]]), t([[g]]), t([[n]]), t(d)[:, None, :])
+    rb = reflectance(batch, "adding-doubling")
+    assert rb.diffuse.shape == (3, 1)
+    for i, keep in enumerate(([0, 1, 2], [0, 2], [1, 2])):
+        pick = lambda v: [[v[j] for j in keep]]  # noqa: E731
+        r = reflectance(_props(pick(mua), pick(mus), pick(g), pick(n), [d[i][j] for j in keep]), "adding-doubling")
+        torch.testing.assert_close(rb.diffuse[i], r.diffuse.reshape(1), rtol=1e-12, atol=1e-14)
+        torch.testing.assert_close(rb.transmittance[i], r.transmittance.reshape(1), rtol=1e-12, atol=1e-14)
+    assert float((rb.energy_balance() - 1).abs().max()) < 1e-12

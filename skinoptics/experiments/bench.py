@@ -78,6 +78,10 @@ REPO = Path(__file__).resolve().parents[2]
 MC_REF = Path(str(resources.files("skinoptics.data").joinpath("mc_images_ref.pt")))
 DEFAULT_OUT = REPO / "benchmarks" / "bench_results"
 SOLVERS = ("km", "km-calibrated", "diffusion")
+#: Reference solvers: compared with MC on the 24² validation scene only (too slow for images: adding-doubling
+#: needs minutes for a 64² heterogeneous image), so they are neither timed on larger images nor recommended.
+REFERENCE_SOLVERS = ("adding-doubling",)
+REFERENCE_GRIDS = ("u16", "c12")
 DEV_KEYS = {"km": "KM, Star mapping", "km-calibrated": "KM, calibrated mapping",
             "diffusion": "δ-P1 diffusion, Fresnel steps"}
 REF_DEPTHS_MM = (0.0258, 0.0858, 0.1458, 0.2858)
@@ -279,8 +283,8 @@ class _Scene:
         lin = lin_t[0].permute(1, 2, 0).numpy()
         lab = _lab(lin)
         per_pixel = _de(lab, mc["lab"])[self.inside]
-        conv = self.converged_lab(solver, depth)
-        self_px = _de(lab, conv)
+        self_px = np.full(lab.shape[:-1], np.nan) if solver in REFERENCE_SOLVERS else \
+            _de(lab, self.converged_lab(solver, depth))
         g_a = measure_lesion(lin_t, self.pitch, self.radius)["mean_grey"]
         g_m = measure_lesion(mc["lin_t"], self.pitch, self.radius)["mean_grey"]
         return dict(de_lesion=float(_de(_lab(lin[self.core].mean(0)), _lab(mc["lin"][self.core].mean(0)))),
@@ -297,7 +301,7 @@ def _error_rows(scene, configs, repeats, dev, machine, progress):
     scene.render(configs[0], scene.depths[0])  # warm-up (first-call costs)
     for cfg in _bar(configs, progress, "configurations"):
         errs, times = [], []
-        for _ in range(repeats):
+        for _ in range(1 if cfg.solver in REFERENCE_SOLVERS else repeats):
             t0 = time.perf_counter()
             lins = {d: scene.render(cfg, d) for d in scene.depths}
             times.append(time.perf_counter() - t0)
@@ -309,7 +313,7 @@ def _error_rows(scene, configs, repeats, dev, machine, progress):
                                   **{k: v for k, v in e.items() if k != "self_pixels"}))
         n_wl = int(grid_nodes(cfg.grid)[0].numel())
         self_px = np.concatenate([e["self_pixels"] for e in errs])
-        het = _het_seconds(cfg, scene.device, min(repeats, 2))
+        het = float("nan") if cfg.solver in REFERENCE_SOLVERS else _het_seconds(cfg, scene.device, min(repeats, 2))
         row = dict(config=cfg.name, solver=cfg.solver, grid=cfg.grid, grid_kind=cfg.grid[0], n_wl=n_wl,
                    dtype=cfg.dtype, skip=cfg.skip, compiled=cfg.compiled,
                    seconds_het=het, seconds=float(np.median(times)), images=len(scene.depths),
@@ -370,9 +374,12 @@ def _bar_write(text):
 
 
 def pareto_front(rows, x="seconds", y="de_lesion_mean") -> list[int]:
-    """Indices of the non-dominated rows (lower ``x`` and lower ``y`` are better)."""
+    """Indices of the non-dominated rows (lower ``x`` and lower ``y`` are better; rows with a NaN are left out)."""
     front = []
+    rows = [r if math.isfinite(r[x]) and math.isfinite(r[y]) else dict(r, **{x: math.inf, y: math.inf}) for r in rows]
     for i, a in enumerate(rows):
+        if not math.isfinite(a[x]):
+            continue
         dominated = any((b[x] <= a[x] and b[y] <= a[y]) and (b[x] < a[x] or b[y] < a[y])
                         for j, b in enumerate(rows) if j != i)
         if not dominated:
@@ -659,7 +666,7 @@ def _recommend(rows):
     of ranking by the measured times keeps the choice stable between runs (the times of equal-size grids differ by
     less than the run-to-run noise).
     """
-    base = [r for r in rows if r["skip"] == "all" and not r["compiled"]]
+    base = [r for r in rows if r["skip"] == "all" and not r["compiled"] and r["solver"] not in REFERENCE_SOLVERS]
     cand = [r for r in base if r["grid"] == "u81" and r["dtype"] == "float64"] or base or rows
     solver = min(cand, key=lambda r: r["de_lesion_mean"])["solver"]
     mine = [r for r in base if r["solver"] == solver and r["dtype"] == "float64"] or \
@@ -726,8 +733,9 @@ def _summary(rows, front, front_self, skip_rows, timing, compiled, mc, machine, 
          f"{HET_SIZE}² heterogeneous image (per-pixel costs dominate from this size up; the 24² validation scene is "
          "collapsed by the skip rules to a few columns); times vary by ~10 % run to run." + mc_floor,
          ""]
-    solvers = list(dict.fromkeys(r["solver"] for r in rows))
-    grids = list(dict.fromkeys(r["grid"] for r in rows if r["skip"] == "all" and r["dtype"] == "float64"))
+    solvers = [s for s in dict.fromkeys(r["solver"] for r in rows) if s not in REFERENCE_SOLVERS]
+    grids = list(dict.fromkeys(r["grid"] for r in rows if r["skip"] == "all" and r["dtype"] == "float64"
+                               and r["solver"] not in REFERENCE_SOLVERS))
     L += [f"## Spectral sampling (float64, skip rules on): ΔE00 vs MC / numerical error p95 / {HET_SIZE}² time [ms]",
           "",
           "| grid | λ | " + " | ".join(solvers) + " |", "|---|---|" + "---|" * len(solvers)]
@@ -739,6 +747,20 @@ def _summary(rows, front, front_self, skip_rows, timing, compiled, mc, machine, 
         nwl = next(r["n_wl"] for r in rows if r["grid"] == g)
         L.append(f"| {g} | {nwl} | " + " | ".join(cells) + " |")
     L.append("")
+    refs = [r for r in rows if r["solver"] in REFERENCE_SOLVERS]
+    if refs:
+        L += ["## Reference 1-D solver on the 24² validation scene (not timed on images: a 64² heterogeneous image "
+              "takes minutes)", "",
+              "Radiative transport by adding-doubling in each pixel column, with the same lateral-spread and camera "
+              "model: its distance to MC bounds what a better 1-D solver alone could gain.", ""]
+        L += _fmt_table(refs, [("config", lambda r: r["config"]), ("4×24² time [ms]", ms),
+                               ("ΔE00 vs MC", lambda r: f"{r['de_lesion_mean']:.2f}"),
+                               ("max", lambda r: f"{r['de_lesion_max']:.2f}"),
+                               ("|grey err|", lambda r: f"{r['grey_abs_err_mean']:.2f}"),
+                               (f"{solver} on the same grid", lambda r: (
+                                   lambda t: f"{t['de_lesion_mean']:.2f}" if t else "–")(
+                                   by.get(r["config"].replace(r["solver"], solver, 1))))])
+        L.append("")
     f32 = [r for r in rows if r["dtype"] == "float32"]
     if f32:
         L += ["## float32 against float64 (skip rules on)", ""]
@@ -826,7 +848,8 @@ def _configs(quick: bool, solver: str | None = None):
             return [BenchConfig(s, "u8") for s in SOLVERS] + [BenchConfig("km-calibrated", "p12")]
         return [BenchConfig(solver, "p12", "float32"), BenchConfig(solver, "u8", skip="none")]
     if solver is None:
-        return [BenchConfig(s, g) for s in SOLVERS for g in GRIDS]
+        return [BenchConfig(s, g) for s in SOLVERS for g in GRIDS] + \
+            [BenchConfig(s, g) for s in REFERENCE_SOLVERS for g in REFERENCE_GRIDS]
     errs = [BenchConfig(solver, g, "float32") for g in GRIDS]
     errs += [BenchConfig(s, "u8", "float32") for s in SOLVERS if s != solver]
     errs += [BenchConfig(s, "u8", skip=k) for s in SOLVERS for k in ("none",) + tuple(f"no-{r}" for r in SKIP_RULES)]

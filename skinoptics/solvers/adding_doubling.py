@@ -68,6 +68,39 @@ def _legendre(mu: Tensor, L: int) -> Tensor:
     return torch.stack(P[:L], dim=-1)
 
 
+def _by_empty_layers(props, per_segment: int, thin: float) -> ReflectanceResult:
+    """Stacks whose empty (zero-thickness) layers differ: solve each group of stacks that share the same empty
+    layers on its own (the direction grid depends on which interfaces exist) and put the results back in order."""
+    from dataclasses import replace
+
+    batch, L, N = props.mua.shape[:-2], props.n_wavelengths, props.n_layers
+    flat = props.reshape_batch(-1)
+    full = flat.thickness.expand(flat.mua.shape) > 0  # (B, L, N)
+    if not bool((full == full[:, :1]).all()):
+        raise ValidationError("thickness", "empty at some wavelengths only", "the same empty layers at every "
+                              "wavelength of a stack", source="adding_doubling")
+    patterns, inverse = torch.unique(full[:, 0], dim=0, return_inverse=True)
+    B = full.shape[0]
+    def take(x, idx):  # keep batch-shared (stride-0) fields shared, so the indices stay one set for the call
+        x = x.expand(B, *x.shape[1:])
+        return x[:1].expand(idx.numel(), *x.shape[1:]) if x.stride(0) == 0 else x[idx]
+
+    parts = []
+    for k in range(patterns.shape[0]):
+        idx = (inverse == k).nonzero().squeeze(1)
+        sub = replace(flat, **{f: take(getattr(flat, f), idx)
+                               for f in ("mua", "mus", "g", "n", "thickness", "n_above", "n_below")})
+        parts.append((idx, adding_doubling_reflectance(sub, "collimated", per_segment, thin)))
+    out = {}
+    for name in ("diffuse", "specular", "transmittance", "absorbed"):
+        first = getattr(parts[0][1], name)
+        buf = first.new_zeros((B,) + tuple(first.shape[1:]))
+        for idx, res in parts:
+            buf = buf.index_copy(0, idx, getattr(res, name))
+        out[name] = buf.reshape(*batch, *buf.shape[1:])
+    return ReflectanceResult(**out)
+
+
 def adding_doubling_reflectance(props, illumination: str = "collimated", per_segment: int = 8,
                                 thin: float = 1e-9) -> ReflectanceResult:
     """Rd, specular, Tt and absorption per layer by adding-doubling (module docstring).
@@ -94,8 +127,7 @@ def adding_doubling_reflectance(props, illumination: str = "collimated", per_seg
     n_list = [float(v) for v in n_ext.reshape(-1)]
     N = props.n_layers
     if math.prod(src.shape[:-1]) != 1 and not bool((src == src.reshape(-1, N + 2)[:1]).all()):
-        raise ValidationError("thickness", "zero in some stacks only", "the same empty layers for the whole call",
-                              source="adding_doubling")
+        return _by_empty_layers(props, per_segment, thin)
     src_v = [int(v) for v in src.reshape(-1, N + 2)[0]]
     n_eff = [n_list[i] for i in src_v]
     breaks = sorted(set(n_eff))  # empty layers are no-ops: their index must not shape the grid

@@ -27,10 +27,8 @@ Scenes (float32, 31 wavelengths 400–700 nm, VCT-Derma model 2, 10 mm field of 
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -181,19 +179,10 @@ def configs(groups, threads, repeats, slow_s, big=1024):
 
 
 def environment(threads) -> dict:
-    import torch
+    """The machine record of ``skinoptics bench`` plus the load average at the start (the machine is shared)."""
+    from skinoptics.experiments.bench import machine_info
 
-    cpu = "unknown"
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return dict(date_utc=datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), cpu=cpu,
-                cores=os.cpu_count(), threads=threads, torch=torch.__version__, python=platform.python_version(),
-                load_average=os.getloadavg())
+    return dict(machine_info(threads), load_average=os.getloadavg())
 
 
 def fmt(r):
@@ -206,9 +195,9 @@ def fmt(r):
 
 def report(env, results) -> str:
     lines = ["# Image-formation benchmark: skip rules, resolution scaling, heterogeneous maps", "",
-             f"Command: `python benchmarks/imaging_skip.py` ({env['date_utc']}).",
-             f"Machine: {env['cpu']}, {env['cores']} cores, torch {env['torch']} (CPU), Python {env['python']}, "
-             f"{env['threads']} intra-op thread(s); load average at the start "
+             f"Command: `python benchmarks/imaging_skip.py` ({env['date_utc']} UTC).",
+             f"Machine: {env['cpu']}, {env['logical_cores']} cores, torch {env['torch']} (CPU), Python {env['python']}, "
+             f"{env['torch_threads']} intra-op thread(s); load average at the start "
              f"{', '.join(f'{x:.1f}' for x in env['load_average'])} (the machine is shared with other sessions).",
              "", "Times are medians of all timed renders (seconds; each subprocess renders once to warm up first; with "
              "--rounds every configuration runs once per round, round-robin); peak memory is the subprocess's "

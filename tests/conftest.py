@@ -30,3 +30,21 @@ def f64():
     torch.set_default_dtype(torch.float64)
     yield torch.float64
     torch.set_default_dtype(old)
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    """One intra-op thread for a module of many tiny tensor ops: on a shared 2-core machine, more threads only add
+    spin-wait. Use with ``pytestmark = pytest.mark.usefixtures("one_thread")``."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+@pytest.fixture(scope="session")
+def model2():
+    """The VCT-Derma Model 2 phantom."""
+    import skinoptics as so
+
+    return so.load_phantom("vct-derma-model2")

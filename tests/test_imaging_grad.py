@@ -18,23 +18,11 @@ from skinoptics.imaging import Camera, CameraGeometry
 from skinoptics.imaging.render import Dermatoscope
 from skinoptics.imaging.scene import SkipRules
 
+pytestmark = pytest.mark.usefixtures("one_thread")
+
 MAPS = ("epidermal_melanin", "blood", "so2", "carotene", "lesion_depth_mm", "lesion_thickness_mm", "lesion_mask",
         "lesion_melanin")
 N = 3  # 3×3 pixels
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """These tests are many tiny tensor ops: on a shared 2-core machine, intra-op threads only add spin-wait."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
-
-@pytest.fixture(scope="module")
-def model2():
-    return so.load_phantom("vct-derma-model2")
 
 
 @pytest.fixture(scope="module")

@@ -10,21 +10,9 @@ from skinoptics.imaging.lateral import apply_lateral_spread, kernel_rms_radius_m
 from skinoptics.imaging.render import Dermatoscope, camera_band
 from skinoptics.imaging.scene import SkipRules, render_reflectance
 
+pytestmark = pytest.mark.usefixtures("one_thread")
+
 WL = torch.linspace(420, 680, 6, dtype=torch.float64)
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """These tests are many tiny tensor ops: on a shared 2-core machine, intra-op threads only add spin-wait."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
-
-@pytest.fixture(scope="module")
-def model2():
-    return so.load_phantom("vct-derma-model2")
 
 
 def lesion_maps(n=24, pitch=0.1, radius=0.8):

@@ -18,23 +18,16 @@ import pytest
 import torch
 from scipy.stats import chi2  # scipy comes with scikit-image
 
-from skinoptics import OpticalProperties
 from skinoptics.montecarlo import simulate
+
+from helpers import load_mcml_dev, mcml_case_props
 
 DATA = Path(__file__).resolve().parent / "data" / "mc_mcml_layered_subset.json"
 K = 4.0
 
 
-def case_props(case) -> OpticalProperties:
-    layers = case["layers"]
-    col = lambda key: torch.tensor([[lay[key] for lay in layers]], dtype=torch.float64)  # noqa: E731
-    return OpticalProperties.from_tensors(col("mua_per_mm"), col("mus_per_mm"), col("g"), col("n"),
-                                          col("thickness_mm")[0], case["n_above"], case["n_below"],
-                                          layer_names=[lay["name"] for lay in layers])
-
-
 def check_case(case, n_photons, seed):
-    props = case_props(case)
+    props = mcml_case_props(case)
     dr = case["radial_bin_mm"]
     ref_prof = torch.tensor(case["radial_reflectance_per_mm2"], dtype=torch.float64)
     nbins = ref_prof.numel()
@@ -77,7 +70,7 @@ def test_mcml_dev_subset(case):
 
 @pytest.mark.slow
 def test_mcml_dev_all_20(shared_dir):
-    cases = json.loads((shared_dir / "data" / "reference" / "mcml_layered_dev.json").read_text())["cases"]
+    cases = load_mcml_dev(shared_dir)
     assert len(cases) == 20
     for i, case in enumerate(cases):
         check_case(case, 100_000, seed=100 + i)

@@ -10,15 +10,9 @@ from skinoptics.errors import ValidationError
 from skinoptics.experiments import render as render_cmd
 from skinoptics.imaging.io import read_png
 
+pytestmark = pytest.mark.usefixtures("one_thread")
+
 FAST = ["--size", "24", "--fov-mm", "3", "--wavelengths", "400:700:7"]
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
 
 
 def cli(argv):

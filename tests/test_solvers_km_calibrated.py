@@ -19,6 +19,8 @@ from skinoptics.solvers.kubelka_munk import (CALIBRATED_PARAMS, km_coefficients,
                                              transport_albedo)
 from skinoptics.tissue.properties import OpticalProperties
 
+from helpers import load_mcml_dev, mcml_case_props
+
 F64 = torch.float64
 REPO = Path(__file__).resolve().parents[1]
 FIT = REPO / "benchmarks" / "data" / "km_calibration_fit.json"
@@ -128,23 +130,11 @@ def test_float32():
     assert b.dtype == torch.float32 and abs(float(b) - float(a)) < 1e-6
 
 
-def _dev(shared_dir):
-    return json.loads((shared_dir / "data" / "reference" / "mcml_layered_dev.json").read_text())["cases"]
-
-
-def _stack(c):
-    L = c["layers"]
-    t = lambda k: torch.tensor([[l[k] for l in L]], dtype=F64)  # noqa: E731
-    return OpticalProperties.from_tensors(t("mua_per_mm"), t("mus_per_mm"), t("g"), t("n"),
-                                          torch.tensor([l["thickness_mm"] for l in L], dtype=F64),
-                                          c["n_above"], c["n_below"])
-
-
 def test_dev_set_calibrated_beats_star(shared_dir):
     # external MCML stacks as a test set (nothing was fitted to them): better median and p95 than Star's mapping
-    cases = _dev(shared_dir)
+    cases = load_mcml_dev(shared_dir)
     mc = np.array([c["diffuse_reflectance"] for c in cases])
-    err = {m: np.abs(np.array([float(reflectance(_stack(c), "km", mapping=m).diffuse) for c in cases]) / mc - 1)
+    err = {m: np.abs(np.array([float(reflectance(mcml_case_props(c), "km", mapping=m).diffuse) for c in cases]) / mc - 1)
            for m in ("star", "calibrated")}
     assert np.median(err["calibrated"]) < np.median(err["star"])
     assert np.percentile(err["calibrated"], 95) < np.percentile(err["star"], 95)

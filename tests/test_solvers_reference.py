@@ -5,7 +5,6 @@ profile integrates to its total. The slow test holds the adding-doubling referen
 targets (median ≤ 3 %, p95 ≤ 8 %); KM and diffusion miss those targets (docs/accuracy.md) and are not asserted.
 """
 
-import json
 
 import numpy as np
 import pytest
@@ -13,26 +12,15 @@ import torch
 
 from skinoptics.solvers import reflectance
 from skinoptics.solvers.diffusion import diffusion_radial_binned
-from skinoptics.tissue.properties import OpticalProperties
+
+from helpers import load_mcml_dev, mcml_case_props
 
 F64 = torch.float64
 
 
-def _cases(shared_dir):
-    return json.loads((shared_dir / "data" / "reference" / "mcml_layered_dev.json").read_text())["cases"]
-
-
-def _stack(c):
-    L = c["layers"]
-    t = lambda k: torch.tensor([[l[k] for l in L]], dtype=F64)  # noqa: E731
-    return OpticalProperties.from_tensors(t("mua_per_mm"), t("mus_per_mm"), t("g"), t("n"),
-                                          torch.tensor([l["thickness_mm"] for l in L], dtype=F64),
-                                          c["n_above"], c["n_below"])
-
-
 def test_dev_stacks_valid(shared_dir):
-    for c in _cases(shared_dir):
-        p = _stack(c)
+    for c in load_mcml_dev(shared_dir):
+        p = mcml_case_props(c)
         for m in ("km", "diffusion"):
             r = reflectance(p, m)
             assert 0 < float(r.diffuse) < 1
@@ -41,17 +29,17 @@ def test_dev_stacks_valid(shared_dir):
 
 
 def test_dev_radial_profile_total(shared_dir):
-    c = _cases(shared_dir)[0]
+    c = load_mcml_dev(shared_dir)[0]
     edges = torch.cat([torch.arange(101, dtype=F64) * 0.05, torch.logspace(np.log10(5.5), 2, 60, dtype=F64)])
-    prof = diffusion_radial_binned(_stack(c), edges)
+    prof = diffusion_radial_binned(mcml_case_props(c), edges)
     total = float((prof * torch.pi * (edges[1:] ** 2 - edges[:-1] ** 2)).sum())
-    assert abs(total / float(reflectance(_stack(c), "diffusion").diffuse) - 1) < 2e-3
+    assert abs(total / float(reflectance(mcml_case_props(c), "diffusion").diffuse) - 1) < 2e-3
 
 
 @pytest.mark.slow
 def test_adding_doubling_meets_targets(shared_dir):
-    cases = _cases(shared_dir)
-    err = np.array([float(reflectance(_stack(c), "adding-doubling").diffuse) / c["diffuse_reflectance"] - 1
+    cases = load_mcml_dev(shared_dir)
+    err = np.array([float(reflectance(mcml_case_props(c), "adding-doubling").diffuse) / c["diffuse_reflectance"] - 1
                     for c in cases])
     a = np.abs(err)
     assert np.median(a) <= 0.03 and np.percentile(a, 95) <= 0.08

@@ -8,8 +8,6 @@ double-``where`` idiom (the argument of a risky branch is replaced inside the br
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-
 import torch
 from torch import Tensor
 
@@ -25,7 +23,6 @@ __all__ = ["ReflectanceResult", "check_props", "phi1", "divided_exp", "effective
 BIG_THICKNESS_MM = 1e12
 
 
-@dataclass(frozen=True)
 class ReflectanceResult:
     """Output of :func:`skinoptics.solvers.reflectance`.
 
@@ -42,12 +39,35 @@ class ReflectanceResult:
         Total transmittance out of the bottom of the stack (collimated + diffuse), ``(*batch, L)``.
     absorbed : Tensor
         Fraction absorbed in each layer, ``(*batch, L, N)``.
+
+    A solver may hand over ``transmittance`` and ``absorbed`` as a callable ``rest`` instead (the Rd-only fast
+    path of :func:`skinoptics.solvers.reflectance`): the full solve then runs on first access of either, once,
+    in the autograd mode that was active when the result was made, and both are cached.
     """
 
-    diffuse: Tensor
-    specular: Tensor
-    transmittance: Tensor
-    absorbed: Tensor
+    __slots__ = ("diffuse", "specular", "_transmittance", "_absorbed", "_rest")
+
+    def __init__(self, diffuse: Tensor, specular: Tensor, transmittance: Tensor | None = None,
+                 absorbed: Tensor | None = None, *, rest=None):
+        if (transmittance is None or absorbed is None) and rest is None:
+            raise ValueError("ReflectanceResult: give transmittance and absorbed, or a callable rest")
+        self.diffuse, self.specular = diffuse, specular
+        self._transmittance, self._absorbed, self._rest = transmittance, absorbed, rest
+
+    def _fill(self):
+        if self._absorbed is None:
+            self._transmittance, self._absorbed = self._rest()
+            self._rest = None
+
+    @property
+    def transmittance(self) -> Tensor:
+        self._fill()
+        return self._transmittance
+
+    @property
+    def absorbed(self) -> Tensor:
+        self._fill()
+        return self._absorbed
 
     @property
     def total(self) -> Tensor:
@@ -179,7 +199,8 @@ def interface_terms(props: OpticalProperties):
     """
     n_ext, src = stack_indices(props)
     a, b = src[..., :-1], src[..., 1:]
-    return (pair_values(_diffuse_reflectivity, n_ext, a, b), pair_values(_diffuse_reflectivity, n_ext, b, a),
+    return (pair_values(fresnel.diffuse_reflectivity, n_ext, a, b),
+            pair_values(fresnel.diffuse_reflectivity, n_ext, b, a),
             pair_values(fresnel.normal_incidence, n_ext, a, b))
 
 
@@ -187,24 +208,4 @@ def interface_reflectivities(n_seq: Tensor) -> tuple[Tensor, Tensor]:
     """Hemispherical Fresnel reflectivities of consecutive indices ``n_seq`` ``(..., M + 1)`` → two ``(..., M)``:
     light arriving from above (n_j → n_{j+1}) and from below (n_{j+1} → n_j)."""
     n1, n2 = n_seq[..., :-1], n_seq[..., 1:]
-    return _diffuse_reflectivity(n1, n2), _diffuse_reflectivity(n2, n1)
-
-
-def _diffuse_reflectivity(n1: Tensor, n2: Tensor) -> Tensor:
-    """:func:`skinoptics.fresnel.diffuse_reflectivity` evaluated in blocks of ≤ 64 values.
-
-    fresnel's own distinct-pair path recurses without end for more than 64 distinct pairs (reported to the
-    lead) and is not traceable by torch.compile; here large eager inputs are reduced to distinct pairs with
-    ``torch.unique`` first, and small or compiled ones are evaluated block by block.
-    """
-    n1, n2 = torch.broadcast_tensors(n1, n2)
-    if n1.numel() <= 64 or n1.requires_grad or n2.requires_grad:
-        return fresnel.diffuse_reflectivity(n1, n2)
-    a, b = n1.reshape(-1), n2.reshape(-1)
-    if a.numel() > 4096 and not torch.compiler.is_compiling():
-        pairs, inverse = torch.unique(torch.stack([a, b], dim=-1), dim=0, return_inverse=True)
-        a, b = pairs[:, 0], pairs[:, 1]
-    else:
-        inverse = None
-    r = torch.cat([fresnel.diffuse_reflectivity(a[i:i + 64], b[i:i + 64]) for i in range(0, a.shape[0], 64)])
-    return (r if inverse is None else r[inverse]).reshape(n1.shape)
+    return fresnel.diffuse_reflectivity(n1, n2), fresnel.diffuse_reflectivity(n2, n1)

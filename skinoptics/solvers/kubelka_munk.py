@@ -91,7 +91,8 @@ from torch import Tensor
 from ..errors import ValidationError
 from ._common import BIG_THICKNESS_MM, ReflectanceResult, check_props, divided_exp, interface_terms
 
-__all__ = ["km_coefficients", "km_collimated_coefficients", "km_layer", "km_layer_collimated", "km_reflectance",
+__all__ = ["km_coefficients", "km_collimated_coefficients", "km_layer", "km_layer_collimated", "km_layer_all",
+           "km_reflectance", "solve_stack", "solve_rd",
            "transport_albedo", "MAPPINGS", "CALIBRATED_PARAMS"]
 
 MAPPINGS = ("star", "pathlength", "classic", "calibrated")
@@ -182,6 +183,17 @@ def _layer_terms(K: Tensor, S: Tensor, d: Tensor, K2S: Tensor | None = None):
     return k, s, x, rho, one_m_rho, E
 
 
+def _diffuse_layer(rho: Tensor, one_m_rho: Tensor, x: Tensor, E: Tensor):
+    """R, T of a symmetric KM layer from its :func:`_layer_terms`, plus 1 − E² and 1 − ρ²E² (reused by the
+    collimated response)."""
+    one_m_E2 = -torch.expm1(-2.0 * x)
+    one_m_rhoE = one_m_rho - rho * torch.expm1(-x)        # 1 − ρE = (1 − ρ) + ρ(1 − E)
+    den = one_m_rhoE * (1.0 + rho * E)                     # 1 − ρ²E²
+    R = rho * one_m_E2 / den
+    T = E * one_m_rho * (1.0 + rho) / den
+    return R, T, one_m_E2, den
+
+
 def km_layer(K: Tensor, S: Tensor, d: Tensor, K2S: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """Diffuse reflectance and transmittance of one KM layer (symmetric), exp-only, overflow-free.
 
@@ -204,12 +216,7 @@ def km_layer(K: Tensor, S: Tensor, d: Tensor, K2S: Tensor | None = None) -> tupl
         [dimensionless], broadcast shape.
     """
     _, _, x, rho, one_m_rho, E = _layer_terms(K, S, d, K2S)
-    one_m_E2 = -torch.expm1(-2.0 * x)
-    one_m_rhoE = one_m_rho - rho * torch.expm1(-x)        # 1 − ρE = (1 − ρ) + ρ(1 − E)
-    den = one_m_rhoE * (1.0 + rho * E)                     # 1 − ρ²E²
-    R = rho * one_m_E2 / den
-    T = E * one_m_rho * (1.0 + rho) / den
-    return R, T
+    return _diffuse_layer(rho, one_m_rho, x, E)[:2]
 
 
 def km_layer_collimated(K: Tensor, S: Tensor, sigma: Tensor, S1: Tensor, S2: Tensor, d: Tensor,
@@ -238,21 +245,27 @@ def km_layer_collimated(K: Tensor, S: Tensor, sigma: Tensor, S1: Tensor, S2: Ten
         Diffuse light leaving the top, diffuse light leaving the bottom, collimated light leaving the bottom
         [dimensionless, per unit incident collimated power].
     """
+    return km_layer_all(K, S, sigma, S1, S2, d, K2S)[2:]
+
+
+def km_layer_all(K: Tensor, S: Tensor, sigma: Tensor, S1: Tensor, S2: Tensor, d: Tensor,
+                 K2S: Tensor | None = None):
+    """:func:`km_layer` and :func:`km_layer_collimated` of the same layer in one pass (the shared terms — β, R∞,
+    e^{−βd}, 1 − R∞²E² — are computed once): returns ``R, T, Rc, Tcd, Tcc`` [dimensionless]."""
     k, s, x, rho, one_m_rho, E = _layer_terms(K, S, d, K2S)
+    R, T, one_m_E2, den = _diffuse_layer(rho, one_m_rho, x, E)
     sg, s1, s2 = sigma * d, S1 * d, S2 * d
     eps = torch.exp(-sg)
-    one_m_E2 = -torch.expm1(-2.0 * x)
     one_m_rho2 = one_m_rho * (1.0 + rho)
-    one_m_rhoE = one_m_rho - rho * torch.expm1(-x)
-    den = one_m_rhoE * (1.0 + rho * E)                      # 1 − ρ²E²
     dd = divided_exp(x, sg)                                 # (e^{−σd} − e^{−βd}) / ((β − σ) d)
-    a_num = s1 * (k + s + sg) + s * s2
-    b_num = s2 * (k + s - sg) + s * s1
+    ks = k + s
+    b_num = s2 * (ks - sg) + s * s1
+    a_num = s1 * (ks + sg) + s * s2
     q = s2 + rho * s1
-    xs = x + sg
-    Rc = (q * one_m_E2 - b_num * one_m_rho2 * E * dd) / (xs * den)
-    Tcd = (a_num * one_m_rho2 * dd - rho * eps * one_m_E2 * q) / (xs * den)
-    return Rc, Tcd, eps
+    inv = 1.0 / ((x + sg) * den)
+    Rc = (q * one_m_E2 - b_num * one_m_rho2 * E * dd) * inv
+    Tcd = (a_num * one_m_rho2 * dd - rho * eps * one_m_E2 * q) * inv
+    return R, T, Rc, Tcd, eps
 
 
 def _add_below(Ra_bot, Ea_down, R_top, R_bot, T_down, T_up, E_up, E_down):
@@ -297,8 +310,27 @@ def _stack(elements, ext_down):
     return u, d
 
 
+def _coefficients(mua: Tensor, mus: Tensor, g: Tensor, mapping: str, params, collimated: bool):
+    """K, S and (collimated) σ, S₁, S₂ [1/mm] of :func:`km_coefficients` / :func:`km_collimated_coefficients`,
+    with the transport albedo and μs' of the calibrated mapping computed once."""
+    musp = mus * (1.0 - g)
+    if mapping != "calibrated":
+        K, S = km_coefficients(mua, musp, mapping, params)
+        return (K, S) + ((mua + musp, 0.5 * musp, 0.5 * musp) if collimated else (None, None, None))
+    th = CALIBRATED_PARAMS if params is None else params
+    u = 1.0 - transport_albedo(mua, musp)
+    K = 2.0 * mua * (1.0 + th[3] * u + th[5] * u * u)
+    S = musp * th[0] * torch.exp(-(th[1] + th[6] * u) * u)
+    if not collimated:
+        return K, S, None, None, None
+    ok = g < 1.0                                            # (1 − g)^θ₄ with a safe base (double-where)
+    one_m_g = torch.where(ok, 1.0 - g, torch.ones_like(g))
+    S2 = 0.5 * musp * torch.where(ok, torch.exp(th[4] * torch.log(one_m_g) - th[2] * u), torch.zeros_like(g))
+    return K, S, mua + musp, musp - S2, S2
+
+
 def km_reflectance(props, illumination: str = "collimated", mapping: str = "star",
-                   params=None) -> ReflectanceResult:
+                   params=None, *, full: bool = False) -> ReflectanceResult:
     """Kubelka-Munk reflectance, transmittance and absorption of a layered stack.
 
     Parameters
@@ -313,6 +345,10 @@ def km_reflectance(props, illumination: str = "collimated", mapping: str = "star
         How K and S follow from μa and μs' (module docstring).
     params : sequence of 7 floats or Tensor, optional
         θ of the ``"calibrated"`` mapping (default :data:`CALIBRATED_PARAMS`; for refitting only).
+    full : bool
+        Solve for every output at once. Default False: Rd and the specular part come from one adding sweep
+        (:func:`solve_rd`, equal to the full solve to rounding) and the transmittance and per-layer absorption
+        are solved only if they are read (:class:`ReflectanceResult`).
 
     Returns
     -------
@@ -322,26 +358,82 @@ def km_reflectance(props, illumination: str = "collimated", mapping: str = "star
     props = check_props(props, "kubelka_munk")
     if illumination not in ("collimated", "diffuse"):
         raise ValidationError("illumination", illumination, "'collimated' or 'diffuse'", source="kubelka_munk")
-    mua, musp = props.mua, props.musp
-    d = torch.where(torch.isinf(props.thickness), torch.full_like(props.thickness, BIG_THICKNESS_MM),
-                    props.thickness)
     if mapping not in MAPPINGS:
         raise ValidationError("mapping", mapping, f"one of {MAPPINGS}", source="kubelka_munk")
-    K, S = km_coefficients(mua, musp, mapping, params)
-    R, T = km_layer(K, S, d)
+    th = props.thickness
+    d = torch.where(torch.isinf(th), torch.full_like(th, BIG_THICKNESS_MM), th)
     collimated = illumination == "collimated"
+    K, S, sigma, S1, S2 = _coefficients(props.mua, props.mus, props.g, mapping, params, collimated)
     if collimated:
-        sigma, S1, S2 = km_collimated_coefficients(mua, props.mus, props.g, mapping, params)
-        Rc, Tcd, Tcc = km_layer_collimated(K, S, sigma, S1, S2, d)
-
+        layers = km_layer_all(K, S, sigma, S1, S2, d)
+    else:
+        layers = km_layer(K, S, d) + (None, None, None)
     r_down, r_up, r_norm = interface_terms(props)
-    interfaces = (r_down, r_up, 1.0 - r_down, 1.0 - r_up)
     specular = r_norm[..., 0] if collimated else r_down[..., 0]
-    layers = (R, T, Rc, Tcd, Tcc) if collimated else (R, T, None, None, None)
-    u0, d_last, P_out, absorbed = solve_stack(layers, interfaces, r_norm if collimated else None)
-    diffuse = u0 - (0.0 if collimated else specular)
-    return ReflectanceResult(diffuse=diffuse, specular=specular.expand_as(diffuse), transmittance=d_last + P_out,
-                             absorbed=absorbed)
+    if full:
+        interfaces = (r_down, r_up, 1.0 - r_down, 1.0 - r_up)
+        u0, d_last, P_out, absorbed = solve_stack(layers, interfaces, r_norm if collimated else None)
+        diffuse = u0 - (0.0 if collimated else specular)
+        return ReflectanceResult(diffuse, specular.expand_as(diffuse), d_last + P_out, absorbed)
+    diffuse = solve_rd(layers, (r_down, r_up), r_norm if collimated else None)
+    grad_mode = torch.is_grad_enabled()
+
+    def rest():
+        with torch.set_grad_enabled(grad_mode):
+            res = km_reflectance(props, illumination, mapping, params, full=True)
+        return res.transmittance, res.absorbed
+
+    return ReflectanceResult(diffuse, specular.expand_as(diffuse), rest=rest)
+
+
+def solve_rd(layers, interfaces, r_norm=None) -> Tensor:
+    """Diffuse reflectance Rd of a stack by one bottom-up adding sweep (no fluxes at the inner cuts, no
+    absorption): the same Rd as :func:`solve_stack` to rounding, in about half its operations.
+
+    Parameters
+    ----------
+    layers : tuple (R, T, Rc, Tcd, Tcc)
+        As :func:`solve_stack` (the last three None for diffuse illumination), each ``(..., N)``.
+    interfaces : tuple (r_down, r_up)
+        Hemispherical reflectivities of the N + 1 interfaces for light arriving from above and from below,
+        broadcastable to ``(..., N + 1)``; the transmittances are 1 − r.
+    r_norm : Tensor or None
+        ``(..., N + 1)`` normal-incidence reflectance of each interface (collimated light); None for diffuse
+        light entering as a unit downward flux above interface 0.
+
+    Returns
+    -------
+    Tensor ``(...)``
+        Rd, specular excluded [dimensionless].
+    """
+    R, T, Rc, Tcd, Tcc = layers
+    r_down, r_up = interfaces
+    N = R.shape[-1]
+    collimated = r_norm is not None
+    if collimated:  # collimated power entering layer i and arriving at interface i + 1 (top-down products)
+        P_in, P_at = [], []
+        P = 1.0 - r_norm[..., 0]
+        for i in range(N):
+            P_in.append(P)
+            P = P * Tcc[..., i]
+            P_at.append(P)
+            if i + 1 < N:
+                P = P * (1.0 - r_norm[..., i + 1])
+    Rb = r_down[..., N]                                     # the bottom interface on top of nothing
+    Eb = P_at[N - 1] * r_norm[..., N] if collimated else None
+    for i in range(N - 1, -1, -1):
+        Ri, Ti = R[..., i], T[..., i]                       # layer i (symmetric) on top of the stack below
+        inv = 1.0 / (1.0 - Ri * Rb)
+        if collimated:
+            Eb = P_in[i] * Rc[..., i] + Ti * (Eb + Rb * P_in[i] * Tcd[..., i]) * inv
+        Rb = Ri + Ti * Rb * Ti * inv
+        rd, ru = r_down[..., i], r_up[..., i]               # interface i on top
+        inv = 1.0 / (1.0 - ru * Rb)
+        t_up = 1.0 - ru
+        if collimated:
+            Eb = t_up * Eb * inv + (P_at[i - 1] * r_norm[..., i] if i > 0 else 0.0)
+        Rb = rd + (1.0 - rd) * Rb * t_up * inv
+    return Eb if collimated else Rb - r_down[..., 0]
 
 
 def solve_stack(layers, interfaces, r_norm=None):

@@ -53,7 +53,7 @@ from torch import Tensor
 from .. import fresnel
 from ..errors import ShapeError, ValidationError
 from ..tissue import OpticalProperties
-from .camera import psf_blur
+from .camera.blur import psf_blur
 
 __all__ = ["homogenised_optics", "lesion_kernel", "kernel_rms_radius_mm", "apply_lateral_spread", "spread",
            "SAMPLED_DEPTH_MARGIN_MM"]

@@ -1,0 +1,136 @@
+"""The bench's configuration grammar: solver × grid × dtype × skip rules × eager/compiled, and the run constants."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from importlib import resources
+from pathlib import Path
+
+from ...errors import ValidationError
+
+__all__ = ["BenchConfig", "grid_nodes", "skip_setting", "bench_camera", "error_configs", "progress_bar",
+           "progress_write"]
+
+#: Cached Monte Carlo reference images, shipped as package data (``skinoptics/data``) so an installed wheel has it.
+MC_REF = Path(str(resources.files("skinoptics.data").joinpath("mc_images_ref.pt")))
+#: Default output folder, relative to the current directory.
+DEFAULT_OUT = Path("bench_results")
+#: Default record of the solvers' 1-D error on the MCML dev set (``dev_median``/``dev_p95`` columns), relative to the
+#: current directory (the repository root when run there); absent → the columns are NaN.
+DEFAULT_DEV_ACCURACY = Path("benchmarks") / "solvers_accuracy.json"
+SOLVERS = ("km", "km-calibrated", "diffusion")
+#: Reference solvers: compared with MC on the 24² validation scene only (too slow for images: adding-doubling
+#: needs minutes for a 64² heterogeneous image), so they are neither timed on larger images nor recommended.
+REFERENCE_SOLVERS = ("adding-doubling",)
+REFERENCE_GRIDS = ("u16", "c12")
+DEV_KEYS = {"km": "KM, Star mapping", "km-calibrated": "KM, calibrated mapping",
+            "diffusion": "δ-P1 diffusion, Fresnel steps"}
+REF_DEPTHS_MM = (0.0258, 0.0858, 0.1458, 0.2858)
+REF_PHOTONS = 200_000
+SPECTRAL_RANGE_NM = (400.0, 700.0)
+#: The converged spectral grid (1 nm) of the self-reference render.
+CONVERGED_GRID = "u301"
+#: Grids of the default run.
+GRIDS = ("u3", "u4", "u8", "u12", "u16", "u31", "u81", "p3", "p4", "p8", "p12", "p16", "c3", "c4", "c8", "c12")
+#: Grid and dtype of the scaling rows (the MC reference's grid; run time grows about linearly with the number of
+#: wavelengths, which the ``seconds_het`` column of the error table shows for every grid).
+SCALING_GRID, SCALING_DTYPE = "u8", "float64"
+#: Side [px] of the heterogeneous image every error configuration is also timed on.
+HET_SIZE = 64
+#: Default per-row time budget [s] of the scaling run (``--full`` lifts it).
+ROW_BUDGET_S = 100.0
+SKIP_RULES = ("unique_columns", "constant_maps", "zero_slabs", "substrate", "band")
+#: Negligible-wavelength threshold of the ``band`` rule (the Dermatoscope default).
+BAND_TOLERANCE = 1e-4
+#: A configuration's numerical error (``de_self``, ΔE00) must stay below this for it to be recommended: well under
+#: the just-noticeable difference (about 1) and under the solvers' physics error against MC.
+SELF_TOLERANCE = 0.5
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """One forward configuration (see the module docstring for the grid and skip names)."""
+
+    solver: str
+    grid: str = "u8"
+    dtype: str = "float64"
+    skip: str = "all"
+    compiled: bool = False
+
+    @property
+    def name(self) -> str:
+        return f"{self.solver}/{self.grid}/{self.dtype}/skip-{self.skip}" + ("/compiled" if self.compiled else "")
+
+
+def grid_nodes(grid: str, dtype=None):
+    """``(wavelengths [nm] (L,), quadrature, spectral_range_nm or None)`` of a grid name ``u<n>``, ``p<n>``, ``c<n>``."""
+    import torch
+
+    from ...imaging import camera_matched_wavelengths
+
+    dtype = dtype or torch.float64
+    kind, n = grid[:1], grid[1:]
+    if kind not in "upc" or not n.isdigit() or int(n) < (1 if kind == "u" else 2):
+        raise ValidationError("grid", grid, "u<n> (n >= 1), p<n> or c<n> (n >= 2)", source="skinoptics bench")
+    n = int(n)
+    if kind == "c":
+        return camera_matched_wavelengths(n, spectral_range_nm=SPECTRAL_RANGE_NM, dtype=dtype), "projected", \
+            SPECTRAL_RANGE_NM
+    wl = torch.linspace(*SPECTRAL_RANGE_NM, n, dtype=dtype) if n > 1 else torch.tensor([550.0], dtype=dtype)
+    return (wl, "trapezoid", None) if kind == "u" else (wl, "projected", SPECTRAL_RANGE_NM)
+
+
+def skip_setting(skip: str):
+    """``(SkipRules, band_tolerance)`` of a skip name: ``all``, ``none`` or ``no-<rule>``."""
+    from ...imaging import SkipRules
+
+    if skip == "all":
+        return SkipRules(), BAND_TOLERANCE
+    if skip == "none":
+        return SkipRules.none(), 0.0
+    rule = skip[3:] if skip.startswith("no-") else None
+    if rule == "band":
+        return SkipRules(), 0.0
+    if rule in SKIP_RULES:
+        return replace(SkipRules(), **{rule: False}), BAND_TOLERANCE
+    raise ValidationError("skip", skip, "'all', 'none' or 'no-<rule>' with <rule> in " + ", ".join(SKIP_RULES),
+                          source="skinoptics bench")
+
+
+def bench_camera(grid, dtype, fov, n, device):
+    from ...imaging import Camera, CameraGeometry
+
+    wl, quad, rng = grid_nodes(grid, dtype)
+    return Camera(wl.to(device), response="linear", colour_correction=True, quadrature=quad, spectral_range_nm=rng,
+                  geometry=CameraGeometry(fov, (n, n)))
+
+
+def error_configs(quick: bool, solver: str | None = None):
+    """Error-side configurations. Phase 1 (``solver=None``): every solver × grid in float64 with the skip rules on.
+    Phase 2 (the solver phase 1 recommends): that solver in float32 on every grid, float32 u8 for the other solvers,
+    and each skip rule off alone (u8, float64) for every solver."""
+    if quick:
+        if solver is None:
+            return [BenchConfig(s, "u8") for s in SOLVERS] + [BenchConfig("km-calibrated", "p12")]
+        return [BenchConfig(solver, "p12", "float32"), BenchConfig(solver, "u8", skip="none")]
+    if solver is None:
+        return [BenchConfig(s, g) for s in SOLVERS for g in GRIDS] + \
+            [BenchConfig(s, g) for s in REFERENCE_SOLVERS for g in REFERENCE_GRIDS]
+    errs = [BenchConfig(solver, g, "float32") for g in GRIDS]
+    errs += [BenchConfig(s, "u8", "float32") for s in SOLVERS if s != solver]
+    errs += [BenchConfig(s, "u8", skip=k) for s in SOLVERS for k in ("none",) + tuple(f"no-{r}" for r in SKIP_RULES)]
+    return errs
+
+
+def progress_bar(items, progress, desc):
+    if not progress:
+        return items
+    from tqdm.auto import tqdm
+
+    return tqdm(items, desc=desc, leave=False)
+
+
+def progress_write(text):
+    from tqdm.auto import tqdm
+
+    tqdm.write(text)

@@ -1,0 +1,260 @@
+"""The bench's scenes: the image-validation scene with its MC reference (error side) and the heterogeneous scene
+(speed side); the error rows, the skip-rule rows and the heterogeneous timing of a configuration."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from ...errors import SkinOpticsError
+from .config import (
+    CONVERGED_GRID,
+    DEV_KEYS,
+    HET_SIZE,
+    REFERENCE_SOLVERS,
+    SKIP_RULES,
+    SPECTRAL_RANGE_NM,
+    BenchConfig,
+    bench_camera,
+    grid_nodes,
+    progress_bar,
+    progress_write,
+    skip_setting,
+)
+
+__all__ = ["ErrorScene", "dev_errors", "error_rows", "het_scene", "het_seconds", "skip_rule_rows", "sync_device"]
+
+
+def sync_device(device):
+    import torch
+
+    if str(device).startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+def dev_errors(path: Path) -> dict:
+    if not path.is_file():
+        return {}
+    summ = json.loads(path.read_text()).get("dev_summary", {})
+    out = {}
+    for solver, prefix in DEV_KEYS.items():
+        for k, v in summ.items():
+            if k.startswith(prefix):
+                out[solver] = dict(dev_median=v["median"], dev_p95=v["p95"])
+                break
+    return out
+
+
+class ErrorScene:
+    """The validation scene at the reference's size, with the MC images in linear sRGB / CIELAB."""
+
+    def __init__(self, ref_path, depths, device="cpu"):
+        import torch
+
+        from ...imaging import Camera, CameraGeometry, disk_mask
+        from ...tissue import load_phantom
+        from ..validate_images import _de, _lab
+
+        stored = torch.load(ref_path)
+        key, images = stored["key"], stored["images"]
+        self.key, self.device = key, device
+        self.model = load_phantom(key["model"])
+        ref_wl = torch.tensor(key["wl"], dtype=torch.float64)
+        n = key["px"]
+        self.n, self.fov, self.radius = n, key["fov"], key["r"]
+        self.mc_cam = Camera(ref_wl, response="linear", colour_correction=True, quadrature="projected",
+                             spectral_range_nm=SPECTRAL_RANGE_NM, geometry=CameraGeometry(self.fov, (n, n)))
+        pitch = self.pitch = self.mc_cam.pixel_pitch_mm
+        yy, xx = np.mgrid[0:n, 0:n]
+        r = np.hypot((xx + 0.5 - n / 2) * pitch, (yy + 0.5 - n / 2) * pitch)
+        self.core, self.inside = r < 0.7 * self.radius, r < self.radius
+        self.mask = disk_mask((n, n), pitch, self.radius)[:, 0]
+        self.depths = [d for d in depths if d in images]
+        if not self.depths:
+            raise SkinOpticsError(f"MC reference {ref_path} holds none of the depths {depths}")
+        self._cams: dict = {}
+        self.mc = {}
+        for d in self.depths:
+            halves = images[d]
+            lin_t = self.mc_cam.linear((0.5 * (halves[0] + halves[1])).clamp_min(0))
+            lin = lin_t[0].permute(1, 2, 0).numpy()
+            hl = [self.mc_cam.linear(h.clamp_min(0))[0].permute(1, 2, 0).numpy() for h in halves]
+            noise = _de(_lab(hl[0]), _lab(hl[1]))[self.inside] / math.sqrt(2.0)  # per-pixel MC noise, ΔE00
+            noise_core = _de(_lab(hl[0][self.core].mean(0)), _lab(hl[1][self.core].mean(0))) / math.sqrt(2.0)
+            self.mc[d] = dict(lin=lin, lin_t=lin_t, lab=_lab(lin), noise=float(np.percentile(noise, 95)),
+                              noise_core=float(noise_core))
+        self.converged: dict = {}
+        self.labs: dict = {}  # config name -> {depth: CIELAB image}
+
+    def camera(self, grid, dtype):
+        k = (grid, dtype)
+        if k not in self._cams:
+            self._cams[k] = bench_camera(grid, dtype, self.fov, self.n, self.device)
+        return self._cams[k]
+
+    def render(self, cfg: BenchConfig, depth):
+        """Linear sRGB ``(1, 3, H, W)`` float64 (CPU) of one configuration at one depth, by its own camera."""
+        import torch
+
+        from ...imaging import Dermatoscope
+
+        dtype = getattr(torch, cfg.dtype)
+        skip, band = skip_setting(cfg.skip)
+        scope = Dermatoscope(self.camera(cfg.grid, dtype), method=cfg.solver, lateral=True, polarised=True,
+                             extinction_ratio=0.0, band_tolerance=band, skip=skip, compile=cfg.compiled)
+        out = scope.render(self.model, {"lesion_mask": self.mask.to(dtype=dtype, device=self.device)},
+                           lesion_depth_mm=depth)
+        sync_device(self.device)
+        return out.linear.to("cpu", torch.float64)
+
+    def converged_lab(self, solver, depth):
+        k = (solver, depth)
+        if k not in self.converged:
+            from ..validate_images import _lab
+
+            lin = self.render(BenchConfig(solver, CONVERGED_GRID, "float64", "none"), depth)
+            self.converged[k] = _lab(lin[0].permute(1, 2, 0).numpy())
+        return self.converged[k]
+
+    def errors(self, lin_t, depth, solver):
+        from ..sweep import measure_lesion
+        from ..validate_images import _de, _lab
+
+        mc = self.mc[depth]
+        lin = lin_t[0].permute(1, 2, 0).numpy()
+        lab = _lab(lin)
+        per_pixel = _de(lab, mc["lab"])[self.inside]
+        self_px = np.full(lab.shape[:-1], np.nan) if solver in REFERENCE_SOLVERS else \
+            _de(lab, self.converged_lab(solver, depth))
+        g_a = measure_lesion(lin_t, self.pitch, self.radius)["mean_grey"]
+        g_m = measure_lesion(mc["lin_t"], self.pitch, self.radius)["mean_grey"]
+        return dict(de_lesion=float(_de(_lab(lin[self.core].mean(0)), _lab(mc["lin"][self.core].mean(0)))),
+                    de_pixel_mean=float(per_pixel.mean()), de_pixel_p95=float(np.percentile(per_pixel, 95)),
+                    mc_noise=mc["noise"], mc_noise_core=mc["noise_core"], grey_analytic=g_a, grey_mc=g_m,
+                    grey_err=g_a - g_m, de_self_p95=float(np.percentile(self_px, 95)),
+                    de_self_max=float(self_px.max()), self_pixels=self_px.ravel())
+
+
+def error_rows(scene, configs, repeats, dev, machine, progress):
+    from ..validate_images import _de, _lab
+
+    per_depth, rows = [], []
+    scene.render(configs[0], scene.depths[0])  # warm-up (first-call costs)
+    for cfg in progress_bar(configs, progress, "configurations"):
+        errs, times = [], []
+        for _ in range(1 if cfg.solver in REFERENCE_SOLVERS else repeats):
+            t0 = time.perf_counter()
+            lins = {d: scene.render(cfg, d) for d in scene.depths}
+            times.append(time.perf_counter() - t0)
+        scene.labs[cfg.name] = {d: _lab(lins[d][0].permute(1, 2, 0).numpy()) for d in scene.depths}
+        for d in scene.depths:
+            e = scene.errors(lins[d], d, cfg.solver)
+            errs.append(e)
+            per_depth.append(dict(config=cfg.name, depth_um=round(d * 1000, 3),
+                                  **{k: v for k, v in e.items() if k != "self_pixels"}))
+        n_wl = int(grid_nodes(cfg.grid)[0].numel())
+        self_px = np.concatenate([e["self_pixels"] for e in errs])
+        het = float("nan") if cfg.solver in REFERENCE_SOLVERS else het_seconds(cfg, scene.device, min(repeats, 2))
+        row = dict(config=cfg.name, solver=cfg.solver, grid=cfg.grid, grid_kind=cfg.grid[0], n_wl=n_wl,
+                   dtype=cfg.dtype, skip=cfg.skip, compiled=cfg.compiled,
+                   seconds_het=het, seconds=float(np.median(times)), images=len(scene.depths),
+                   pixels=scene.n ** 2,
+                   de_lesion_mean=float(np.mean([e["de_lesion"] for e in errs])),
+                   de_lesion_max=float(np.max([e["de_lesion"] for e in errs])),
+                   de_pixel_p95_max=float(np.max([e["de_pixel_p95"] for e in errs])),
+                   mc_noise_mean=float(np.mean([e["mc_noise"] for e in errs])),
+                   mc_noise_core_mean=float(np.mean([e["mc_noise_core"] for e in errs])),
+                   grey_abs_err_mean=float(np.mean([abs(e["grey_err"]) for e in errs])),
+                   de_self=float(np.percentile(self_px, 95)), de_self_max=float(self_px.max()),
+                   **dev.get(cfg.solver, dict(dev_median=float("nan"), dev_p95=float("nan"))), **machine)
+        if cfg.skip != "all":  # what the rule(s) change: largest ΔE00 against the same configuration, rules all on
+            ref = scene.labs.get(replace(cfg, skip="all").name)
+            row["de_vs_skip_all_max"] = float(max(_de(scene.labs[cfg.name][d], ref[d]).max() for d in scene.depths)) \
+                if ref is not None else float("nan")
+        rows.append(row)
+        if progress:
+            progress_write(f"  {cfg.name:<44} {row['seconds_het'] * 1000:8.1f} ms {HET_SIZE}² "
+                       f"{row['seconds'] * 1000:6.1f} ms 4×24²  ΔE00 vs MC {row['de_lesion_mean']:.2f} "
+                       f"(max {row['de_lesion_max']:.2f})  grey {row['grey_abs_err_mean']:.2f}  "
+                       f"self p95 {row['de_self']:.3f}")
+    return rows, per_depth
+
+
+def het_seconds(cfg: BenchConfig, device, repeats: int) -> float:
+    """Median wall time [s] of one forward render of the heterogeneous :data:`HET_SIZE`² scene (per-pixel costs
+    dominate there, unlike in the 24² validation scene that the skip rules collapse)."""
+    import torch
+
+    from ...imaging import Dermatoscope
+
+    model, cam, maps = het_scene(HET_SIZE, cfg.grid, cfg.dtype, device)
+    skip, band = skip_setting(cfg.skip)
+    scope = Dermatoscope(cam, method=cfg.solver, band_tolerance=band, skip=skip, compile=cfg.compiled)
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            scope.render(model, maps, lesion_depth_mm=0.1)
+        sync_device(device)
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
+def skip_rule_rows(scene, solver, grid, dtype, n, machine, progress):
+    """Each skip rule off alone on the validation scene at ``n``² (uniform skin + the lesion disk), deepest depth:
+    time and the largest ΔE00 against the all-off render."""
+    import torch
+
+    from ...imaging import Dermatoscope, disk_mask
+    from ..validate_images import _de, _lab
+
+    dt = getattr(torch, dtype)
+    cam = bench_camera(grid, dt, scene.fov, n, scene.device)
+    mask = disk_mask((n, n), cam.pixel_pitch_mm, scene.radius)[:, 0].to(dtype=dt, device=scene.device)
+    out, ref = [], None
+    Dermatoscope(cam, method=solver).render(scene.model, {"lesion_mask": mask}, lesion_depth_mm=scene.depths[-1])
+    for skip in ("none", "all") + tuple(f"no-{r}" for r in SKIP_RULES):
+        rules, band = skip_setting(skip)
+        scope = Dermatoscope(cam, method=solver, extinction_ratio=0.0, band_tolerance=band, skip=rules)
+        ts = []
+        while not ts or (len(ts) < 2 and ts[0] < 1.0):  # fast rows: the better of two
+            t0 = time.perf_counter()
+            res = scope.render(scene.model, {"lesion_mask": mask}, lesion_depth_mm=scene.depths[-1])
+            sync_device(scene.device)
+            ts.append(time.perf_counter() - t0)
+        sec = min(ts)
+        lab = _lab(res.linear[0].permute(1, 2, 0).to("cpu", torch.float64).numpy())
+        if ref is None:
+            ref = lab
+        st = res.stats["with_lesion"]
+        row = dict(solver=solver, grid=grid, dtype=dtype, size=f"{n}x{n}", skip=skip, seconds=sec,
+                   de_vs_all_off_max=float(_de(lab, ref).max()), columns_solved=st.get("columns_solved"),
+                   slabs_solved=st.get("slabs_solved"), slabs=st.get("slabs"),
+                   wavelengths_solved=res.stats.get("wavelengths_solved"), **machine)
+        out.append(row)
+        if progress:
+            progress_write(f"  skip-{skip:<16} {n}²  {sec:7.3f} s  max ΔE00 vs all off {row['de_vs_all_off_max']:.2e}"
+                       f"  columns {row['columns_solved']}  slabs {row['slabs_solved']}/{row['slabs']}  "
+                       f"λ {row['wavelengths_solved']}")
+    return out
+
+
+def het_scene(n, grid, dtype, device):
+    import torch
+
+    from ...imaging import disk_mask
+    from ...tissue import load_phantom
+
+    dt = getattr(torch, dtype)
+    cam = bench_camera(grid, dt, 6.0, n, device)
+    g = torch.Generator().manual_seed(0)
+    u = lambda lo, hi: (lo + (hi - lo) * torch.rand(1, n, n, generator=g, dtype=torch.float64)).to(  # noqa: E731
+        dtype=dt, device=device)
+    maps = {"epidermal_melanin": u(0.005, 0.05), "blood": u(0.005, 0.05), "so2": u(0.5, 0.95),
+            "lesion_mask": disk_mask((n, n), cam.pixel_pitch_mm, 1.5)[:, 0].to(dtype=dt, device=device)}
+    return load_phantom("vct-derma-model2"), cam, maps

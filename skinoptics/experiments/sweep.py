@@ -22,13 +22,11 @@ Measurement choices (documented, all parameters of :class:`SweepConfig`):
 
 from __future__ import annotations
 
-import csv
-import json
 import math
 import shutil
 import tempfile
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +34,7 @@ import torch
 
 from ..errors import SkinOpticsError, ValidationError
 from ..tissue import load_phantom
+from .sweep_report import write_report
 
 __all__ = ["SweepConfig", "run_sweep", "PAPER_TABLE3", "PAPER_TABLE4", "DEFAULT_DEPTHS_MM", "add_parser"]
 
@@ -197,7 +196,8 @@ def run_sweep(out_dir, config: SweepConfig | None = None, *, force: bool = False
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=out.name + ".tmp-", dir=out.parent))
     try:
-        files = _write_report(tmp, cfg, rows, summary, tyndall, images, mc_rows, analytic_seconds, seconds)
+        files = write_report(tmp, cfg, rows, summary, tyndall, images, mc_rows, analytic_seconds, seconds,
+                             paper_tables=PAPER, paper_depths_mm=DEFAULT_DEPTHS_MM)
         if out.exists():
             shutil.rmtree(out)
         tmp.rename(out)
@@ -249,152 +249,6 @@ def _mc_overlay(cfg, models, cam, pitch, progress) -> list[dict]:
             rows.append(dict(model=name, depth_um=round(depth * 1000, 3), photons=cfg.mc_photons,
                              **measure_lesion(linear, pitch, cfg.lesion_radius_mm, cfg.crop_factor)))
     return rows
-
-
-def _write_report(folder: Path, cfg, rows, summary, tyndall, images, mc_rows, analytic_seconds, seconds) -> list[str]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from skimage.io import imsave
-
-    files = []
-    (folder / "images").mkdir()
-    for (name, depth), img in images.items():
-        f = f"images/{name}_depth_{depth * 1000:06.1f}um.png"
-        imsave(folder / f, (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8), check_contrast=False)
-        files.append(f)
-    # figure grids (the paper's Figures 3 and 4)
-    for name in cfg.models:
-        ds = [d for (m, d) in images if m == name]
-        cols = min(7, len(ds))
-        nrow = math.ceil(len(ds) / cols)
-        fig, axes = plt.subplots(nrow, cols, figsize=(2.0 * cols, 2.2 * nrow), squeeze=False)
-        for ax in axes.flat:
-            ax.axis("off")
-        for ax, d in zip(axes.flat, ds):
-            ax.imshow(np.clip(images[(name, d)], 0, 1), interpolation="nearest")
-            ax.set_title(f"{d * 1000:.1f} µm", fontsize=9)
-        fig.suptitle(f"{name}: lesion top depth ({cfg.field_of_view_mm:g} mm field; sRGB display of the linear camera)",
-                     fontsize=10)
-        fig.tight_layout()
-        f = f"figure_grid_{name}.png"
-        fig.savefig(folder / f, dpi=110)
-        plt.close(fig)
-        files.append(f)
-    # every metric, one row per image
-    scalar_keys = [k for k in rows[0] if not isinstance(rows[0][k], list) and k != "abcd_colours"]
-    with open(folder / "sweep.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(scalar_keys + ["lesion_srgb", "skin_srgb", "abcd_colours"])
-        for r in rows:
-            w.writerow([r[k] for k in scalar_keys] + [" ".join(f"{v:.2f}" for v in r["lesion_srgb"]),
-                                                       " ".join(f"{v:.2f}" for v in r["skin_srgb"]),
-                                                       " ".join(r["abcd_colours"] or [])])
-    files.append("sweep.csv")
-    # grey vs depth beside the paper
-    default_grid = tuple(cfg.depths_mm) == DEFAULT_DEPTHS_MM
-    heads, csv_head = ["depth [µm]"], ["depth_um"]
-    for m in cfg.models:
-        heads.append(f"{m} (ours)")
-        csv_head.append(f"{m}_ours")
-        if m in PAPER:
-            heads.append(f"{m} (paper {PAPER[m][2]})")
-            csv_head.append(f"{m}_paper")
-    lines = ["| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
-    grey_csv = [csv_head]
-    for i, d in enumerate(cfg.depths_mm):
-        cells, csv_row = [f"{d * 1000:.1f}"], [round(d * 1000, 3)]
-        for m in cfg.models:
-            ours = next(r["mean_grey"] for r in rows if r["model"] == m and r["depth_um"] == round(d * 1000, 3))
-            cells.append(f"{ours:.2f}")
-            csv_row.append(round(ours, 4))
-            if m in PAPER:
-                paper = PAPER[m][0][i] if default_grid else None
-                cells.append(f"{paper:.2f}" if paper is not None else "–")
-                csv_row.append(paper)
-        lines.append("| " + " | ".join(cells) + " |")
-        grey_csv.append(csv_row)
-    std_cells = ["**std over depths**"]
-    for m in cfg.models:
-        std_cells.append(f"**{summary[m]['mean_grey_std']:.2f}**")
-        if m in PAPER:
-            std_cells.append(f"**{PAPER[m][1]:.2f}**")
-    lines.append("| " + " | ".join(std_cells) + " |")
-    grey_md = "\n".join(lines)
-    (folder / "grey_vs_depth.md").write_text(grey_md + "\n")
-    with open(folder / "grey_vs_depth.csv", "w", newline="") as fh:
-        csv.writer(fh).writerows(grey_csv)
-    files += ["grey_vs_depth.md", "grey_vs_depth.csv"]
-    # grey vs depth plot
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    for m, col in zip(cfg.models, ("tab:grey", "tab:brown", "tab:blue", "tab:green", "tab:red", "tab:purple")):
-        rs = [r for r in rows if r["model"] == m]
-        ax.plot([r["depth_um"] for r in rs], [r["mean_grey"] for r in rs], "o-", color=col, label=f"{m} (ours)")
-        if m in PAPER and default_grid:
-            ax.plot([d * 1000 for d in cfg.depths_mm], PAPER[m][0], "s--", color=col, alpha=0.6,
-                    label=f"{m} (paper {PAPER[m][2]})")
-        mc = [r for r in mc_rows if r["model"] == m]
-        if mc:
-            ax.plot([r["depth_um"] for r in mc], [r["mean_grey"] for r in mc], "x", ms=10, mew=2, color=col,
-                    label=f"{m} (Monte Carlo)")
-    ax.set_xlabel("lesion top depth [µm]")
-    ax.set_ylabel("mean grey of the lesion crop [0–255]")
-    ax.set_title("Mean grey vs lesion depth")
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(folder / "grey_vs_depth.png", dpi=120)
-    plt.close(fig)
-    files.append("grey_vs_depth.png")
-    # lightness and hue plot
-    fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(13, 4))
-    for m in cfg.models:
-        rs = [r for r in rows if r["model"] == m]
-        dep = [r["depth_um"] for r in rs]
-        a1.plot(dep, [r["lesion_L"] for r in rs], "o-", label=m)
-        a2.plot(dep, [r["lesion_b"] for r in rs], "o-", label=f"{m}: b*")
-        a2.plot(dep, [r["lesion_a"] for r in rs], "^:", label=f"{m}: a*")
-        a3.plot(dep, [r["lesion_hue_deg"] for r in rs], "o-", label=m)
-    a1.set_ylabel("lesion L*")
-    a2.axhline(0, color="k", lw=0.8)
-    a2.set_ylabel("lesion a*, b*  (b* < 0: bluish)")
-    a3.set_ylabel("lesion hue angle h_ab [°]")
-    for a in (a1, a2, a3):
-        a.set_xlabel("lesion top depth [µm]")
-        a.grid(alpha=0.3)
-        a.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(folder / "hue_lightness_vs_depth.png", dpi=120)
-    plt.close(fig)
-    files.append("hue_lightness_vs_depth.png")
-    # summary
-    cfg_d = asdict(cfg)
-    md = ["# VCT-Derma depth sweep\n",
-          f"Simulation and measurement: {analytic_seconds:.1f} s analytic" +
-          (f", {seconds - analytic_seconds:.1f} s Monte Carlo" if mc_rows else "") + ".\n",
-          f"Configuration: `{json.dumps(cfg_d)}`\n", "## Mean grey of the lesion crop vs depth\n", grey_md, "",
-          "## Lesion colour vs depth\n",
-          "| model | depth [µm] | sRGB | L* | a* | b* | hue [°] | contrast | ΔE00 vs skin | ABCD colours |",
-          "|---|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        md.append(f"| {r['model']} | {r['depth_um']:.1f} | {' '.join(f'{v:.0f}' for v in r['lesion_srgb'])} | "
-                  f"{r['lesion_L']:.1f} | {r['lesion_a']:.1f} | {r['lesion_b']:.1f} | {r['lesion_hue_deg']:.0f} | "
-                  f"{r['contrast']:.3f} | {r['delta_e00_lesion_skin']:.1f} | {', '.join(r['abcd_colours'] or []) or '–'} |")
-    md += ["", "## Tyndall shift (lesion b* and hue from the shallowest to the deepest lesion)\n", "```json",
-           json.dumps(tyndall, indent=1), "```"]
-    if mc_rows:
-        md += ["", "## Monte Carlo overlay\n", "| model | depth [µm] | photons | mean grey (MC) | mean grey (analytic) |",
-               "|---|---|---|---|---|"]
-        for r in mc_rows:
-            ours = next((x["mean_grey"] for x in rows if x["model"] == r["model"] and x["depth_um"] == r["depth_um"]),
-                        float("nan"))
-            md.append(f"| {r['model']} | {r['depth_um']:.1f} | {r['photons']} | {r['mean_grey']:.2f} | {ours:.2f} |")
-    (folder / "summary.md").write_text("\n".join(md) + "\n")
-    (folder / "sweep.json").write_text(json.dumps(dict(config=cfg_d, rows=rows, summary=summary, tyndall=tyndall,
-                                                       mc=mc_rows, seconds=seconds), indent=1))
-    files += ["summary.md", "sweep.json"]
-    return files
 
 
 def _floats(text: str) -> tuple[float, ...]:

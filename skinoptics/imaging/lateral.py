@@ -61,6 +61,8 @@ __all__ = ["homogenised_optics", "lesion_kernel", "kernel_rms_radius_mm", "apply
 SAMPLED_DEPTH_MARGIN_MM = 0.25
 #: Kernel pixels within this many pixels of the axis are averaged over 3×3 sub-samples.
 SUBSAMPLED_PX = 8
+#: Radial profile samples per pixel of :func:`lesion_kernel` (0: evaluate every pixel directly).
+RADIAL_SAMPLES_PER_PX = 4
 #: Wavelengths convolved at once in the FFT path (bounds memory).
 FFT_WAVELENGTH_CHUNK = 4
 
@@ -85,7 +87,8 @@ def homogenised_optics(background: OpticalProperties, depth_mm: float, margin_mm
 
 def lesion_kernel(background: OpticalProperties, depth_mm: float, pixel_pitch_mm: float, *,
                   max_radius_px: int | None = None, truncate: float = 6.0,
-                  lesion: OpticalProperties | None = None, images: int = 8) -> Tensor:
+                  lesion: OpticalProperties | None = None, images: int = 8,
+                  radial_samples_per_px: int = RADIAL_SAMPLES_PER_PX) -> Tensor:
     """Sensitivity kernel K_z ``(L, k, k)`` (each slice sums to 1) of a lesion whose top is ``depth_mm`` deep.
 
     Parameters
@@ -109,6 +112,10 @@ def lesion_kernel(background: OpticalProperties, depth_mm: float, pixel_pitch_mm
         semi-infinite dipole fluence.
     images : int
         Image pairs on each side in the slab series.
+    radial_samples_per_px : int
+        Beyond :data:`SUBSAMPLED_PX` the kernel is a 1-D radial profile sampled this many times per pixel and
+        interpolated linearly (the kernel is radially symmetric; ``tests/test_lateral_speed.py`` bounds the
+        difference from direct evaluation); 0 evaluates the dipole/slab sum at every pixel centre.
     """
     if not (depth_mm >= 0 and math.isfinite(depth_mm)):
         raise ValidationError("depth_mm", depth_mm, "[0, inf) mm", source="lesion_kernel")
@@ -182,7 +189,19 @@ def lesion_kernel(background: OpticalProperties, depth_mm: float, pixel_pitch_mm
     # values, except within SUBSAMPLED_PX of the axis, where the mean of 3×3 sub-samples per pixel tames the
     # 1/r peak of the dipole (further out the midpoint rule is accurate to (pitch/r)²/24 < 1e-3)
     ax = torch.arange(0, radius + 1, dtype=dtype, device=device) * pixel_pitch_mm
-    quad = dipole(ax[:, None] ** 2 + ax[None, :] ** 2)  # (L, r+1, r+1)
+    rho2 = ax[:, None] ** 2 + ax[None, :] ** 2
+    if radial_samples_per_px > 0 and radius > SUBSAMPLED_PX:
+        # radially symmetric: evaluate a 1-D profile on a fine radial grid (step pitch / radial_samples_per_px)
+        # and interpolate it linearly to the quadrant, instead of the image-source sum at every pixel
+        h = pixel_pitch_mm / radial_samples_per_px
+        n_r = int(math.ceil(math.sqrt(2.0) * radius * radial_samples_per_px)) + 2
+        prof = dipole((torch.arange(n_r, dtype=dtype, device=device) * h)[None, :] ** 2)[:, 0]  # (L, n_r)
+        pos = torch.sqrt(rho2) / h
+        i0 = pos.floor().long().clamp(max=n_r - 2)
+        f = pos - i0.to(dtype)
+        quad = prof[:, i0] * (1.0 - f) + prof[:, i0 + 1] * f  # (L, r+1, r+1)
+    else:
+        quad = dipole(rho2)  # (L, r+1, r+1)
     inner = min(radius, SUBSAMPLED_PX)
     sub = torch.tensor([-1 / 3, 0.0, 1 / 3], dtype=dtype, device=device) * pixel_pitch_mm
     xs = (ax[: inner + 1, None] + sub[None, :]).reshape(-1)

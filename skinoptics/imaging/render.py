@@ -99,6 +99,10 @@ class Dermatoscope:
         as :func:`skinoptics.imaging.scene.render_reflectance`.
     compile : bool
         Run the 1-D solver through :func:`torch.compile` (see :func:`skinoptics.imaging.scene.render_reflectance`).
+    table_levels : int, optional
+        Opt-in tabulated mode of :func:`skinoptics.imaging.scene.render_reflectance` (exact solves on the needed
+        nodes of a grid over the varying maps, multilinear interpolation per pixel; its error is measured by
+        ``skinoptics bench --suite speed``). None (default): every column is solved exactly.
     """
 
     camera: Camera
@@ -111,6 +115,7 @@ class Dermatoscope:
     extinction_ratio: float = 1e-3
     chunk_columns: int | None = None
     compile: bool = False
+    table_levels: int | None = None
 
     def _background(self, model, wl, md, diffuse, stats):
         """1-D reflectance without the lesion ``(B, L, H, W)``.
@@ -133,7 +138,8 @@ class Dermatoscope:
             if not bg_maps:
                 bg_maps = {"lesion_mask": torch.zeros(B, H, W, dtype=wl.dtype, device=wl.device)}
             bg = render_reflectance(model, wl, bg_maps, method=self.method, skip=self.skip,
-                                    chunk_columns=self.chunk_columns, compile=self.compile)
+                                    chunk_columns=self.chunk_columns, compile=self.compile,
+                                    table_levels=self.table_levels)
             stats["background"] = dict(bg.stats, pixels_solved=B * H * W)
             return bg.diffuse
         flat = diffuse.permute(1, 0, 2, 3).reshape(L, B * H * W)
@@ -145,7 +151,8 @@ class Dermatoscope:
         if not sub:
             sub = {"lesion_mask": torch.zeros(1, 1, P, dtype=wl.dtype, device=wl.device)}
         bg = render_reflectance(model, wl, sub, method=self.method, skip=self.skip,
-                                    chunk_columns=self.chunk_columns, compile=self.compile)
+                                    chunk_columns=self.chunk_columns, compile=self.compile,
+                                    table_levels=self.table_levels)
         stats["background"] = dict(bg.stats, pixels_solved=P)
         flat = flat.index_copy(1, idx, bg.diffuse.reshape(L, P))
         return flat.reshape(L, B, H, W).permute(1, 0, 2, 3)
@@ -179,7 +186,8 @@ class Dermatoscope:
         wl = wl_all[keep]
         has_lesion = any(k in md for k in _LESION_GEOMETRY) or lesion_depth_mm is not None
         spec = render_reflectance(model, wl, md, method=self.method, skip=self.skip, lesion_depth_mm=lesion_depth_mm,
-                                  chunk_columns=self.chunk_columns, compile=self.compile)
+                                  chunk_columns=self.chunk_columns, compile=self.compile,
+                                    table_levels=self.table_levels)
         stats["with_lesion"] = spec.stats
         diffuse = spec.diffuse
         if self.lateral and has_lesion and model.lesion is not None:

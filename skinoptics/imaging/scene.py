@@ -163,7 +163,7 @@ def _fold_constant_maps(model: SkinModel, md: dict[str, Tensor]) -> tuple[SkinMo
 def render_reflectance(model: SkinModel, wavelengths: Tensor, maps=None, *, map_names=None, method: str = "km",
                        illumination: str = "collimated", skip: SkipRules = SkipRules(), chunk_columns: int | None = None,
                        lesion_depth_mm=None, checkpoint: bool | None = None, compile: bool = False,
-                       **solver_options) -> SpectralImage:
+                       table_levels: int | None = None, **solver_options) -> SpectralImage:
     """Spectral reflectance images of a phantom with per-pixel maps.
 
     Parameters
@@ -194,6 +194,13 @@ def render_reflectance(model: SkinModel, wavelengths: Tensor, maps=None, *, map_
         illumination, cached for the process). The first call of each new layer count compiles (tens of seconds
         on a CPU, needs a C++ compiler); later calls are faster for large images (``skinoptics bench`` measures the
         ratio). Results equal the eager ones to rounding.
+    table_levels : int, optional
+        Opt-in tabulated mode (not exact; its error is measured by ``skinoptics bench --suite speed``): each map
+        that varies gets nodes — its distinct values if it has at most ``table_levels`` of them (that axis is then
+        exact), else ``table_levels`` uniform nodes over its range; the columns are solved exactly only at the
+        corner nodes of the cells some pixel falls in, and every pixel is the multilinear interpolation of its
+        cell (:func:`skinoptics.solvers.table.interpolate_sparse`). Gradients flow to the maps through the
+        interpolation weights (piecewise-linear in each map), not to the tabulated values.
 
     Returns
     -------
@@ -204,6 +211,10 @@ def render_reflectance(model: SkinModel, wavelengths: Tensor, maps=None, *, map_
         raise ValidationError("compile", compile, "True or False", source="render_reflectance")
     wl = torch.as_tensor(wavelengths)
     md = maps_to_dict(maps, map_names)
+    if md and table_levels is not None:
+        return _render_table(model, wl, md, int(table_levels), dict(
+            method=method, illumination=illumination, skip=skip, chunk_columns=chunk_columns,
+            lesion_depth_mm=lesion_depth_mm, checkpoint=checkpoint, compile=compile, **solver_options))
     if not md:
         raise ShapeError("render_reflectance: give at least one (B, H, W) map (e.g. {'lesion_mask': mask}) to set the "
                          "image size")
@@ -304,6 +315,30 @@ def render_reflectance(model: SkinModel, wavelengths: Tensor, maps=None, *, map_
         diffuse, specular = diffuse[inverse], specular[inverse]  # scatter the unique columns back: (P, L)
     to_img = lambda x: x.reshape(B, H, W, L).permute(0, 3, 1, 2)  # noqa: E731
     return SpectralImage(to_img(diffuse), to_img(specular), wl, stats)
+
+
+def _render_table(model: SkinModel, wl: Tensor, md: dict, levels: int, options: dict) -> SpectralImage:
+    """The ``table_levels`` mode of :func:`render_reflectance` (exact solves at the needed nodes, interpolated)."""
+    from ..solvers.table import axis_nodes, interpolate_sparse
+
+    B, H, W = next(iter(md.values())).shape
+    L = wl.shape[0]
+    names = list(md)
+    x = torch.stack([md[k].to(dtype=wl.dtype, device=wl.device).reshape(-1) for k in names], -1)  # (P, K)
+    nodes = [axis_nodes(x[:, j], levels) for j in range(len(names))]
+    inner: dict = {}
+
+    def exact(pts):  # (M, K) node coordinates → (M, 2L): Rd then specular
+        res = render_reflectance(model, wl, {k: pts[:, j].reshape(1, 1, -1) for j, k in enumerate(names)},
+                                 **options)
+        inner.update(res.stats)
+        return torch.cat([res.diffuse.reshape(L, -1).T, res.specular.reshape(L, -1).T], -1)
+
+    vals, n_nodes = interpolate_sparse(exact, x, nodes)
+    to_img = lambda v: v.reshape(B, H, W, L).permute(0, 3, 1, 2)  # noqa: E731
+    stats = dict(inner, pixels=B * H * W, table_levels=levels, table_nodes_solved=n_nodes,
+                 table_axes={k: int(nd.numel()) for k, nd in zip(names, nodes)})
+    return SpectralImage(to_img(vals[:, :L]), to_img(vals[:, L:]), wl, stats)
 
 
 _COMPILED: dict = {}

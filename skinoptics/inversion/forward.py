@@ -28,6 +28,7 @@ from torch import Tensor
 
 from ..errors import ShapeError, ValidationError
 from ..solvers import reflectance
+from ..solvers.table import interpolate_dense
 from ..tissue import OpticalProperties, SkinModel
 from .parameters import EXTRA_PARAMETERS, Bound, resolve_bounds
 
@@ -271,18 +272,9 @@ class TableForward:
         self._obs = obs.reshape(*shape, -1)
 
     def _interp(self, table: Tensor, x) -> Tensor:
-        P = len(self.names)
-        k = self.levels
-        pos = torch.stack([b.to_unit(x[name]) for name, b in self.bounds.items()], -1) * (k - 1)
-        pos = pos.clamp(0.0, k - 1 - 1e-9)
-        i0 = pos.detach().floor().long().clamp(0, k - 2)
-        f = pos - i0.to(pos.dtype)  # (n, P) position inside the cell
-        bits = torch.cartesian_prod(*([torch.tensor([0, 1], device=i0.device)] * P)).reshape(-1, P)  # (2^P, P)
-        strides = torch.tensor([k ** (P - 1 - j) for j in range(P)], device=i0.device)
-        idx = ((i0[:, None, :] + bits[None]) * strides).sum(-1)  # (n, 2^P) corner indices
-        wgt = torch.where(bits[None].bool(), f[:, None, :], 1 - f[:, None, :]).prod(-1)  # multilinear weights
-        flat = table.reshape(-1, table.shape[-1])
-        return torch.einsum("nk,nkc->nc", wgt, flat[idx])
+        s = torch.stack([b.to_unit(x[name]) for name, b in self.bounds.items()], -1)
+        nodes = [torch.linspace(0.0, 1.0, self.levels, dtype=s.dtype, device=s.device)] * len(self.names)
+        return interpolate_dense(table, s, nodes)
 
     def spectra(self, x) -> Tensor:
         """Interpolated apparent reflectance ``(N, L)``."""

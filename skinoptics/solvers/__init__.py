@@ -31,10 +31,10 @@ __all__ = ["reflectance", "radial_profile", "ReflectanceResult", "METHODS", "CHU
 METHODS = ("km", "km-calibrated", "diffusion", "adding-doubling")
 
 
-#: Default chunk of :func:`reflectance`: stacks × wavelengths × layers solved at once (≈ 2 MB per float32
+#: Default chunk of :func:`reflectance`: stacks × wavelengths × layers solved at once (≈ 0.5 MB per float32
 #: temporary, so the ~100 temporaries of a chunk stay in cache-friendly, re-used allocator blocks instead of
 #: page-faulting fresh memory). ``skinoptics bench --suite speed`` measures the choice.
-CHUNK_ELEMENTS = 2 ** 19
+CHUNK_ELEMENTS = 2 ** 17
 
 _CHUNKED = ("km", "km-calibrated", "diffusion")
 

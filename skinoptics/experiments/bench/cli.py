@@ -11,6 +11,10 @@ __all__ = ["add_parser", "run"]
 
 
 def run(args) -> int:
+    if args.suite == "speed":
+        from .speed import run_speed
+        run_speed(args.out, baseline=args.baseline, quick=args.quick)
+        return 0
     run_bench(quick=args.quick, out_dir=args.out, mc_ref=args.mc_ref, regenerate_mc=args.regenerate_mc,
               device=args.device, full=args.full, dev_accuracy=args.dev_accuracy or None)
     return 0
@@ -36,5 +40,9 @@ def add_parser(subparsers):
     p.add_argument("--dev-accuracy", default=str(DEFAULT_DEV_ACCURACY), metavar="PATH",
                    help=f"JSON record of the solvers' MCML dev-set error (default: ./{DEFAULT_DEV_ACCURACY}; "
                         "'' to leave those columns out)")
+    p.add_argument("--suite", choices=("default", "speed"), default="default",
+                   help="'speed': the megapixel speed levers of issue 13 in T_ref units (skinoptics.experiments.bench.speed)")
+    p.add_argument("--baseline", default=None, metavar="PATH",
+                   help="with --suite speed: a checkout of older code to time and compare against in the same run")
     p.set_defaults(func=run)
     return p

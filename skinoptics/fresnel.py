@@ -13,11 +13,11 @@ References
 
 from __future__ import annotations
 
-import functools
 
-import numpy as np
 import torch
 from torch import Tensor
+
+from .numerics import gauss_legendre
 
 __all__ = ["normal_incidence", "unpolarised", "diffuse_reflectivity", "critical_cosine"]
 
@@ -93,12 +93,6 @@ def unpolarised(cos_i, n1, n2) -> Tensor:
     return torch.where(tir, torch.ones_like(r), r).clamp(0.0, 1.0)
 
 
-@functools.lru_cache(maxsize=16)
-def _gauss_legendre(order: int):
-    x, w = np.polynomial.legendre.leggauss(order)
-    return x, w
-
-
 def diffuse_reflectivity(n1, n2, order: int = 64) -> Tensor:
     """Hemispherical (Lambertian-weighted) reflectance of the n1→n2 interface for diffuse light.
 
@@ -140,7 +134,7 @@ def diffuse_reflectivity(n1, n2, order: int = 64) -> Tensor:
 def _diffuse_reflectivity_direct(n1: Tensor, n2: Tensor, order: int) -> Tensor:
     """Element-wise quadrature of :func:`diffuse_reflectivity` (broadcast tensors of one shape)."""
     lo, hi = torch.minimum(n1, n2), torch.maximum(n1, n2)
-    x, w = _gauss_legendre(order)
+    x, w = gauss_legendre(order)
     x = torch.as_tensor(x, dtype=n1.dtype, device=n1.device)
     w = torch.as_tensor(w, dtype=n1.dtype, device=n1.device)
     mu = 0.5 * (x + 1.0)  # nodes on [0, 1]

@@ -32,7 +32,6 @@ import re
 import sys
 from pathlib import Path
 
-import colour
 import numpy as np
 import torch
 
@@ -41,7 +40,6 @@ from ..imaging.io import read_png
 
 __all__ = ["compare_images", "parse_roi", "format_report", "add_parser", "run"]
 
-_D65 = colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D65"]
 _ROI_RE = re.compile(r"^\s*(-?\d+)\s*:\s*(-?\d+)\s*,\s*(-?\d+)\s*:\s*(-?\d+)\s*$")
 _ROI_ALLOWED = "'x0:x1,y0:y1' with integers 0 <= x0 < x1 <= width, 0 <= y0 < y1 <= height [pixels]"
 METHOD = ("CIEDE2000 (colour-science colour.delta_E, method 'CIE 2000'); sRGB -> XYZ -> CIELAB, D65, 2 deg "
@@ -136,16 +134,6 @@ def _crop(img: np.ndarray, roi, field: str) -> tuple[np.ndarray, tuple[int, int,
     return img[y0:y1, x0:x1], bounds
 
 
-def _srgb_to_xyz(rgb: np.ndarray) -> np.ndarray:
-    # IEC 61966-2-1 decoding and the sRGB primaries → CIE XYZ (D65), colour-science.
-    return colour.sRGB_to_XYZ(rgb, illuminant=_D65)
-
-
-def _xyz_to_lab(xyz: np.ndarray) -> np.ndarray:
-    # CIE 1976 L*a*b* relative to the D65 white (CIE 15:2004), colour-science.
-    return colour.XYZ_to_Lab(xyz, _D65)
-
-
 def _roi_text(b) -> str:
     return f"{b[0]}:{b[1]},{b[2]}:{b[3]}"
 
@@ -185,6 +173,8 @@ def compare_images(a, b, roi_a=None, roi_b=None) -> dict:
     ----------
     .. [Sharma2005] Sharma, Wu & Dalal, Color Res. Appl. 30(1), 21-30 (2005).
     """
+    from ..imaging.colour import delta_e2000_array, srgb_to_xyz_array, xyz_to_lab_array, xyz_to_srgb_array
+
     img_a, src_a = _load(a, "A")
     img_b, src_b = _load(b, "B")
     if roi_b is None:
@@ -192,12 +182,12 @@ def compare_images(a, b, roi_a=None, roi_b=None) -> dict:
     crop_a, bounds_a = _crop(img_a, roi_a, "roi_a")
     crop_b, bounds_b = _crop(img_b, roi_b, "roi_b")
 
-    xyz_a = _srgb_to_xyz(crop_a)
-    xyz_b = _srgb_to_xyz(crop_b)
+    xyz_a = srgb_to_xyz_array(crop_a)
+    xyz_b = srgb_to_xyz_array(crop_b)
     mean_xyz_a = xyz_a.reshape(-1, 3).mean(axis=0)
     mean_xyz_b = xyz_b.reshape(-1, 3).mean(axis=0)
-    lab_a, lab_b = _xyz_to_lab(mean_xyz_a), _xyz_to_lab(mean_xyz_b)
-    de_mean = float(colour.delta_E(lab_a, lab_b, method="CIE 2000"))
+    lab_a, lab_b = xyz_to_lab_array(mean_xyz_a), xyz_to_lab_array(mean_xyz_b)
+    de_mean = float(delta_e2000_array(lab_a, lab_b))
 
     out = {
         "delta_e2000": de_mean,
@@ -205,8 +195,8 @@ def compare_images(a, b, roi_a=None, roi_b=None) -> dict:
         "mean_lab_b": [float(v) for v in lab_b],
         "mean_xyz_a": [float(v) for v in mean_xyz_a],
         "mean_xyz_b": [float(v) for v in mean_xyz_b],
-        "mean_srgb_a": [float(v) for v in np.clip(colour.XYZ_to_sRGB(mean_xyz_a, illuminant=_D65), 0.0, 1.0)],
-        "mean_srgb_b": [float(v) for v in np.clip(colour.XYZ_to_sRGB(mean_xyz_b, illuminant=_D65), 0.0, 1.0)],
+        "mean_srgb_a": [float(v) for v in np.clip(xyz_to_srgb_array(mean_xyz_a), 0.0, 1.0)],
+        "mean_srgb_b": [float(v) for v in np.clip(xyz_to_srgb_array(mean_xyz_b), 0.0, 1.0)],
         "roi_a": list(bounds_a),
         "roi_b": list(bounds_b),
         "pixels_a": int(crop_a.shape[0] * crop_a.shape[1]),
@@ -217,7 +207,7 @@ def compare_images(a, b, roi_a=None, roi_b=None) -> dict:
         "per_pixel": None,
     }
     if crop_a.shape == crop_b.shape:
-        de = colour.delta_E(_xyz_to_lab(xyz_a), _xyz_to_lab(xyz_b), method="CIE 2000").reshape(-1)
+        de = delta_e2000_array(xyz_to_lab_array(xyz_a), xyz_to_lab_array(xyz_b)).reshape(-1)
         out["per_pixel"] = {"n": int(de.size), "mean": float(de.mean()), "median": float(np.median(de)),
                             "p95": float(np.percentile(de, 95)), "max": float(de.max())}
     else:

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from ..errors import SkinOpticsError, ValidationError
+from .options import name_list
 
 __all__ = ["add_parser", "run", "read_spectra_csv"]
 
@@ -89,7 +90,7 @@ def add_parser(subparsers):
 def _free(args, default):
     if args.free is None:
         return default
-    return tuple(s.strip() for s in args.free.split(",") if s.strip())
+    return name_list(args.free)
 
 
 def _specular(args, default):

@@ -34,6 +34,7 @@ import torch
 
 from ..errors import SkinOpticsError, ValidationError
 from ..tissue import load_phantom
+from .options import float_list, name_list
 from .sweep_report import write_report
 
 __all__ = ["SweepConfig", "run_sweep", "PAPER_TABLE3", "PAPER_TABLE4", "DEFAULT_DEPTHS_MM", "add_parser"]
@@ -88,18 +89,11 @@ class SweepConfig:
         return self
 
 
-def lab_of_linear_srgb(rgb_lin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(…, 3)`` linear sRGB in [0, 1] → (encoded sRGB in [0, 1], CIELAB under D65), via colour-science."""
-    import colour
-
-    enc = colour.cctf_encoding(np.clip(rgb_lin, 0, 1), function="sRGB")
-    return enc, colour.XYZ_to_Lab(colour.sRGB_to_XYZ(enc))
-
-
 def measure_lesion(linear: torch.Tensor, pitch_mm: float, radius_mm: float, crop_factor: float = 1.25) -> dict:
     """Metrics of one ``(1, 3, H, W)`` linear-sRGB image with a centred lesion of ``radius_mm`` (see module doc)."""
-    import colour
     from skimage.color import rgb2gray
+
+    from ..imaging.colour import delta_e2000_array, encode_srgb_array, relative_luminance, srgb_to_lab_array
 
     img = linear[0].detach().clamp(0, 1).permute(1, 2, 0).cpu().numpy()  # (H, W, 3)
     H, W, _ = img.shape
@@ -113,16 +107,16 @@ def measure_lesion(linear: torch.Tensor, pitch_mm: float, radius_mm: float, crop
     core = r_mm < 0.8 * radius_mm
     skin = r_mm > 1.3 * radius_mm
     les_lin, skin_lin = img[core].mean(0), img[skin].mean(0)
-    (les_srgb, les_lab), (skin_srgb, skin_lab) = lab_of_linear_srgb(les_lin), lab_of_linear_srgb(skin_lin)
-    lum = np.array([0.2126, 0.7152, 0.0722])  # linear sRGB → relative luminance Y
+    les_srgb, skin_srgb = encode_srgb_array(les_lin), encode_srgb_array(skin_lin)
+    les_lab, skin_lab = srgb_to_lab_array(les_srgb), srgb_to_lab_array(skin_srgb)
     hue = math.degrees(math.atan2(les_lab[2], les_lab[1])) % 360.0
     return dict(mean_grey=float(crop.mean()), crop_grey_std=float(crop.std()),
                 lesion_srgb=[float(v * 255) for v in les_srgb], skin_srgb=[float(v * 255) for v in skin_srgb],
                 lesion_L=float(les_lab[0]), lesion_a=float(les_lab[1]), lesion_b=float(les_lab[2]),
                 lesion_chroma=float(math.hypot(les_lab[1], les_lab[2])), lesion_hue_deg=hue,
                 skin_L=float(skin_lab[0]), skin_a=float(skin_lab[1]), skin_b=float(skin_lab[2]),
-                contrast=float(1.0 - (les_lin @ lum) / (skin_lin @ lum)),
-                delta_e00_lesion_skin=float(colour.delta_E(les_lab, skin_lab, method="CIE 2000")))
+                contrast=float(1.0 - relative_luminance(les_lin) / relative_luminance(skin_lin)),
+                delta_e00_lesion_skin=float(delta_e2000_array(les_lab, skin_lab)))
 
 
 def _reader_colours(image_srgb: torch.Tensor, mask: torch.Tensor):
@@ -251,13 +245,6 @@ def _mc_overlay(cfg, models, cam, pitch, progress) -> list[dict]:
     return rows
 
 
-def _floats(text: str) -> tuple[float, ...]:
-    try:
-        return tuple(float(v) for v in text.split(",") if v.strip())
-    except ValueError as exc:
-        raise SkinOpticsError(f"expected comma-separated numbers, got {text!r}") from exc
-
-
 def add_parser(subparsers) -> None:
     """Register ``skinoptics sweep``."""
     p = subparsers.add_parser(
@@ -268,7 +255,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--out", default="vct-derma-sweep", help="output folder (default: ./vct-derma-sweep)")
     p.add_argument("--force", action="store_true", help="replace the output folder if it exists")
     p.add_argument("--models", default=",".join(SweepConfig.models), help="comma-separated phantom names or .toml paths")
-    p.add_argument("--depths-um", default=None, help="comma-separated lesion top depths [µm] (default 25.8, 45.8 … 285.8)")
+    p.add_argument("--depths-um", type=float_list, default=None, help="comma-separated lesion top depths [µm] (default 25.8, 45.8 … 285.8)")
     p.add_argument("--method", default="km-calibrated", choices=("km-calibrated", "km", "diffusion"),
                    help="analytic solver (default km-calibrated: Kubelka-Munk with the K, S mapping fitted to "
                         "adding-doubling; 2.6 %% median Rd error on the external MCML dev stacks)")
@@ -279,19 +266,19 @@ def add_parser(subparsers) -> None:
     p.add_argument("--camera", default="Nikon 5100 (NPL)", help="camera sensitivities (colour-science name or cie1931)")
     p.add_argument("--polarised", action="store_true", help="cross-polarised dermoscopy (default non-polarised)")
     p.add_argument("--no-lateral", action="store_true", help="turn the lateral light spread off (1-D columns only)")
-    p.add_argument("--mc-depths-um", default="", help="also run the Monte Carlo reference at these depths [µm]")
+    p.add_argument("--mc-depths-um", type=float_list, default="", help="also run the Monte Carlo reference at these depths [µm]")
     p.add_argument("--mc-photons", type=int, default=100_000, help="photons per wavelength for --mc-depths-um")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_cli)
 
 
 def _run_cli(args) -> int:
-    cfg = SweepConfig(models=tuple(m.strip() for m in args.models.split(",") if m.strip()),
-                      depths_mm=tuple(d / 1000 for d in _floats(args.depths_um)) if args.depths_um else DEFAULT_DEPTHS_MM,
+    cfg = SweepConfig(models=name_list(args.models),
+                      depths_mm=tuple(d / 1000 for d in args.depths_um) if args.depths_um else DEFAULT_DEPTHS_MM,
                       method=args.method, pixels=args.pixels, field_of_view_mm=args.fov_mm,
                       lesion_radius_mm=args.radius_mm, illuminant=args.illuminant, sensitivities=args.camera,
                       polarised=args.polarised, lateral=not args.no_lateral,
-                      mc_depths_mm=tuple(d / 1000 for d in _floats(args.mc_depths_um)), mc_photons=args.mc_photons)
+                      mc_depths_mm=tuple(d / 1000 for d in args.mc_depths_um), mc_photons=args.mc_photons)
     res = run_sweep(args.out, cfg, force=args.force, progress=not args.quiet)
     print((Path(args.out) / "grey_vs_depth.md").read_text())
     for m, s in res["summary"].items():

@@ -21,6 +21,7 @@ from pathlib import Path
 import torch
 
 from ..errors import SkinOpticsError, ValidationError
+from .options import float_list, name_list
 
 __all__ = ["run_validation", "ValidationReport", "add_parser", "DEFAULT_DEPTHS_MM"]
 
@@ -254,10 +255,6 @@ def format_summary(report: ValidationReport) -> str:
 
 
 # ---------------------------------------------------------------------------------------------------- CLI
-def _floats(text: str) -> list[float]:
-    return [float(v) for v in text.replace(",", " ").split()]
-
-
 def add_parser(subparsers):
     """Register ``skinoptics validate`` (CLI contract: ``run(args) -> int``)."""
     p = subparsers.add_parser(
@@ -267,10 +264,10 @@ def add_parser(subparsers):
                     "write a CSV and a plot of the relative Rd error, and print a summary with the MC/analytic "
                     "run-time ratio.")
     p.add_argument("--photons", type=int, default=10_000, help="photons per stack (default 10000)")
-    p.add_argument("--wavelengths", type=_floats, default=None, metavar="NM,...",
+    p.add_argument("--wavelengths", type=float_list, default=None, metavar="NM,...",
                    help="wavelength list [nm] (default: --n-wavelengths points over 400-700 nm)")
     p.add_argument("--n-wavelengths", type=int, default=8, help="number of wavelengths over 400-700 nm (default 8)")
-    p.add_argument("--depths", type=_floats, default=list(DEFAULT_DEPTHS_MM), metavar="MM,...",
+    p.add_argument("--depths", type=float_list, default=list(DEFAULT_DEPTHS_MM), metavar="MM,...",
                    help="lesion top depths [mm] (default 0.0258,0.0858,0.1458,0.2858); the lesion-free stack is "
                         "always included")
     p.add_argument("--models", default="vct-derma-model2", help="comma-separated phantoms (default vct-derma-model2)")
@@ -290,18 +287,17 @@ def add_parser(subparsers):
 
 def run(args) -> int:
     """Entry point of ``skinoptics validate``."""
-    run_validation(models=tuple(m.strip() for m in args.models.split(",") if m.strip()),
+    run_validation(models=name_list(args.models),
                    wavelengths=args.wavelengths, n_wavelengths=args.n_wavelengths, depths_mm=args.depths,
                    grey_model=None if str(args.grey_model).lower() == "none" else args.grey_model,
                    n_photons=args.photons,
-                   methods=None if args.methods is None else [m.strip() for m in args.methods.split(",")],
+                   methods=None if args.methods is None else list(name_list(args.methods)),
                    seed=args.seed, out_dir=args.out, plot=not args.no_plot, compile=args.compile)
     if args.images:
         from .validate_images import ImageValidationConfig, run_image_validation
 
         depths = tuple(d for d in args.depths if d > 0) or ImageValidationConfig.depths_mm
-        methods = (tuple(m.strip() for m in args.methods.split(",")) if args.methods
-                   else ImageValidationConfig.methods)
+        methods = name_list(args.methods) if args.methods else ImageValidationConfig.methods
         run_image_validation(ImageValidationConfig(depths_mm=depths, photons=args.image_photons, methods=methods,
                                                    seed=args.seed), out_dir=args.out)
     return 0

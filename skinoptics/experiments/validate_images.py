@@ -62,20 +62,6 @@ class ImageValidationConfig:
         return self
 
 
-def _lab(linear: np.ndarray) -> np.ndarray:
-    """(…, 3) linear sRGB → CIELAB (D65)."""
-    import colour
-
-    enc = colour.cctf_encoding(np.clip(linear, 0, None), function="sRGB")
-    return colour.XYZ_to_Lab(colour.sRGB_to_XYZ(enc))
-
-
-def _de(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    import colour
-
-    return np.asarray(colour.delta_E(a, b, method="CIE 2000"))
-
-
 def run_image_validation(config: ImageValidationConfig | None = None, *, out_dir=None, progress: bool = True,
                          verbose: bool = True, mc_cache=None) -> dict:
     """Render the validation lesion analytically and by Monte Carlo and compare the images.
@@ -89,6 +75,9 @@ def run_image_validation(config: ImageValidationConfig | None = None, *, out_dir
         ``rows`` (one per depth and method), ``mc_seconds``, ``analytic_seconds`` per method, and the files written.
     """
     from ..imaging import Camera, CameraGeometry, Dermatoscope, disk_mask
+    from ..imaging.colour import delta_e2000_array as _de
+    from ..imaging.colour import linear_srgb_to_lab_array as _lab
+    from ..imaging.colour import relative_luminance
     from ..montecarlo import Cylinder, ImageGrid, simulate
     from ..tissue import load_phantom
 
@@ -105,7 +94,6 @@ def run_image_validation(config: ImageValidationConfig | None = None, *, out_dir
     mask = disk_mask((n, n), pitch, cfg.lesion_radius_mm)[:, 0]
     bg = model.optical_properties(wl)
     les = model.lesion_properties(wl)
-    lum = np.array([0.2126, 0.7152, 0.0722])
     rows, analytic_seconds, mc_seconds = [], {m: 0.0 for m in cfg.methods}, 0.0
     key = dict(model=cfg.model, wl=list(cfg.wavelengths_nm), fov=cfg.field_of_view_mm, px=n, r=cfg.lesion_radius_mm,
                photons=cfg.photons, seed=cfg.seed)
@@ -149,8 +137,10 @@ def run_image_validation(config: ImageValidationConfig | None = None, *, out_dir
                            de_skin=float(_de(_lab(lin[skin].mean(0)), _lab(mc_lin[skin].mean(0)))),
                            de_pixel_mean=float(per_pixel.mean()), de_pixel_p95=float(np.percentile(per_pixel, 95)),
                            de_pixel_mc_noise=float(noise.mean()),
-                           contrast_analytic=float(1 - (lin[core].mean(0) @ lum) / (lin[skin].mean(0) @ lum)),
-                           contrast_mc=float(1 - (mc_lin[core].mean(0) @ lum) / (mc_lin[skin].mean(0) @ lum)))
+                           contrast_analytic=float(1 - relative_luminance(lin[core].mean(0))
+                                                   / relative_luminance(lin[skin].mean(0))),
+                           contrast_mc=float(1 - relative_luminance(mc_lin[core].mean(0))
+                                             / relative_luminance(mc_lin[skin].mean(0))))
                 rows.append(row)
     result = dict(rows=rows, mc_seconds=mc_seconds, analytic_seconds=analytic_seconds, config=cfg, files=[])
     if out_dir is not None:

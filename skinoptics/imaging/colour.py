@@ -1,8 +1,14 @@
-"""Colour-difference helpers in torch: CIELAB from sRGB (kornia) and a differentiable CIEDE2000.
+"""Colour conversions and colour difference: the one home of sRGB → CIELAB, luminance and CIEDE2000.
 
-Where no gradient is needed, :func:`colour.delta_E` (``method="CIE 2000"``) on numpy arrays is the reference
-implementation; :func:`delta_e2000` here is the torch twin used inside losses (it is tested against Sharma's
-published table and against colour-science).
+Two backends, one implementation each:
+
+* torch (differentiable, used inside losses and the reader): :func:`srgb_to_lab` (kornia) and :func:`delta_e2000`
+  (tested against Sharma's published table and against colour-science);
+* numpy (no gradient; records and reports): :func:`srgb_to_xyz_array`, :func:`xyz_to_lab_array`,
+  :func:`srgb_to_lab_array`, :func:`linear_srgb_to_lab_array` and :func:`delta_e2000_array`, thin wrappers over
+  colour-science (imported when first called, so that ``import skinoptics`` stays fast).
+
+Both use the D65 white of the CIE 1931 2° observer. :func:`relative_luminance` gives Y of linear sRGB (Rec. 709).
 
 References
 ----------
@@ -14,11 +20,17 @@ References
 from __future__ import annotations
 
 import kornia
+import numpy as np
 import torch
 
 from ..errors import ShapeError, ValidationError
 
-__all__ = ["delta_e2000", "srgb_to_lab", "safe_sqrt"]
+__all__ = ["delta_e2000", "srgb_to_lab", "safe_sqrt", "REC709_LUMINANCE", "relative_luminance", "encode_srgb_array",
+           "srgb_to_xyz_array", "xyz_to_srgb_array", "xyz_to_lab_array", "srgb_to_lab_array", "linear_srgb_to_lab_array",
+           "delta_e2000_array"]
+
+#: Rec. 709 / sRGB weights of linear R, G, B in the relative luminance Y (ITU-R BT.709-6, IEC 61966-2-1).
+REC709_LUMINANCE = (0.2126, 0.7152, 0.0722)
 
 _25_POW_7 = 25.0 ** 7
 
@@ -159,3 +171,63 @@ def srgb_to_lab(image: torch.Tensor) -> torch.Tensor:
         lo, hi = float(image.min()), float(image.max())
         raise ValidationError("image", f"range [{lo:.4g}, {hi:.4g}]", "[0, 1]", source="srgb_to_lab")
     return kornia.color.rgb_to_lab(image)
+
+
+# ------------------------------------------------------------------------------------ numpy (colour-science)
+def relative_luminance(linear) -> np.ndarray:
+    """Relative luminance ``Y = 0.2126 R + 0.7152 G + 0.0722 B`` of linear sRGB ``(…, 3)`` → ``(…)``
+    (:data:`REC709_LUMINANCE`)."""
+    return np.asarray(linear, dtype=np.float64) @ np.asarray(REC709_LUMINANCE)
+
+
+def encode_srgb_array(linear) -> np.ndarray:
+    """Linear sRGB ``(…, 3)`` → sRGB-encoded values (IEC 61966-2-1 transfer, colour-science), negatives clipped to 0."""
+    import colour
+
+    return colour.cctf_encoding(np.clip(linear, 0, None), function="sRGB")
+
+
+def srgb_to_xyz_array(srgb) -> np.ndarray:
+    """sRGB-encoded ``(…, 3)`` in [0, 1] → CIE XYZ (D65, Y of white = 1): IEC 61966-2-1 decoding and the sRGB
+    primaries (:func:`colour.sRGB_to_XYZ`)."""
+    import colour
+
+    return colour.sRGB_to_XYZ(srgb, illuminant=_d65())
+
+
+def xyz_to_lab_array(xyz) -> np.ndarray:
+    """CIE XYZ ``(…, 3)`` → CIE 1976 L*a*b* relative to the D65 white (CIE 15:2004; :func:`colour.XYZ_to_Lab`)."""
+    import colour
+
+    return colour.XYZ_to_Lab(xyz, _d65())
+
+
+def xyz_to_srgb_array(xyz) -> np.ndarray:
+    """CIE XYZ (D65) ``(…, 3)`` → sRGB-encoded values (:func:`colour.XYZ_to_sRGB`; not clipped)."""
+    import colour
+
+    return colour.XYZ_to_sRGB(xyz, illuminant=_d65())
+
+
+def srgb_to_lab_array(srgb) -> np.ndarray:
+    """sRGB-encoded ``(…, 3)`` in [0, 1] → CIELAB (D65): the numpy twin of :func:`srgb_to_lab`."""
+    return xyz_to_lab_array(srgb_to_xyz_array(srgb))
+
+
+def linear_srgb_to_lab_array(linear) -> np.ndarray:
+    """Linear sRGB ``(…, 3)`` (negatives clipped to 0) → CIELAB (D65), via :func:`encode_srgb_array`."""
+    return srgb_to_lab_array(encode_srgb_array(linear))
+
+
+def delta_e2000_array(lab1, lab2) -> np.ndarray:
+    """CIEDE2000 between CIELAB arrays ``(…, 3)`` (broadcast) → ``(…)``: :func:`colour.delta_E`, ``"CIE 2000"``."""
+    import colour
+
+    return np.asarray(colour.delta_E(lab1, lab2, method="CIE 2000"))
+
+
+def _d65() -> np.ndarray:
+    """xy chromaticity of D65, CIE 1931 2° observer (colour-science's table)."""
+    import colour
+
+    return colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D65"]

@@ -53,17 +53,17 @@ References
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
-import colour
 import numpy as np
 import torch
 
 from ..errors import ShapeError, ValidationError
-from .colour import delta_e2000, srgb_to_lab
+from .colour import delta_e2000, srgb_to_lab, srgb_to_lab_array
 
 __all__ = [
-    "COLOUR_NAMES", "REFERENCE_SRGB", "REFERENCE_LAB", "DEFAULT_MAX_DELTA_E", "UNCLASSIFIED", "OUTSIDE",
+    "COLOUR_NAMES", "REFERENCE_SRGB", "REFERENCE_LAB", "DEFAULT_MAX_DELTA_E", "UNCLASSIFIED", "OUTSIDE",  # noqa: F822
     "ReaderResult", "classify_colours", "reference_lab",
 ]
 
@@ -88,9 +88,6 @@ UNCLASSIFIED = -1
 #: Label of a pixel outside the lesion mask (mask weight 0).
 OUTSIDE = -2
 
-_D65 = colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D65"]
-
-
 def reference_lab(srgb=REFERENCE_SRGB) -> np.ndarray:
     """CIELAB (D65, 2° observer) of sRGB reference colours, via colour-science (sRGB → XYZ → L*a*b*).
 
@@ -104,12 +101,20 @@ def reference_lab(srgb=REFERENCE_SRGB) -> np.ndarray:
     numpy.ndarray
         ``(K, 3)`` L* in [0, 100], a*, b*.
     """
-    rgb = np.asarray(srgb, dtype=np.float64)
-    return colour.XYZ_to_Lab(colour.sRGB_to_XYZ(rgb, illuminant=_D65), _D65)
+    return srgb_to_lab_array(np.asarray(srgb, dtype=np.float64))
 
 
-#: CIELAB (D65) of :data:`REFERENCE_SRGB`, shape ``(6, 3)``.
-REFERENCE_LAB = reference_lab(REFERENCE_SRGB)
+@functools.cache
+def _default_reference_lab() -> np.ndarray:
+    return reference_lab(REFERENCE_SRGB)
+
+
+def __getattr__(name: str):
+    """:data:`REFERENCE_LAB`, the CIELAB (D65) of :data:`REFERENCE_SRGB` ``(6, 3)``, computed on first use (so that
+    importing the reader does not import colour-science)."""
+    if name == "REFERENCE_LAB":
+        return _default_reference_lab()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)
@@ -298,7 +303,7 @@ def classify_colours(image_srgb: torch.Tensor, mask: torch.Tensor | None = None,
     if not np.isfinite(ref_srgb).all() or ref_srgb.min() < 0.0 or ref_srgb.max() > 1.0:
         raise ValidationError("references", "values outside [0, 1] or non-finite", "sRGB values in [0, 1]",
                               source="classify_colours")
-    ref_lab = REFERENCE_LAB if references is None else reference_lab(ref_srgb)
+    ref_lab = _default_reference_lab() if references is None else reference_lab(ref_srgb)
 
     _check_image(image_srgb, space)
     weights = _mask_weights(mask, image_srgb)

@@ -25,7 +25,7 @@ import torch
 from torch import Tensor
 
 from ..tissue import SkinModel
-from .camera import Camera, ContactPlate, dermoscopy_reflectance
+from .camera import DEFAULT_EXTINCTION_RATIO, Camera, ContactPlate, dermoscopy_reflectance
 from .lateral import apply_lateral_spread
 from .scene import SkipRules, maps_to_dict, render_reflectance
 
@@ -108,7 +108,7 @@ class Dermatoscope:
     lateral: bool = True
     skip: SkipRules = field(default_factory=SkipRules)
     band_tolerance: float = 1e-4
-    extinction_ratio: float = 1e-3
+    extinction_ratio: float = DEFAULT_EXTINCTION_RATIO
     chunk_columns: int | None = None
     compile: bool = False
 

@@ -39,10 +39,14 @@ _SRC = "inversion"
 def specular_weight(specular) -> float:
     """Weight of the solver's specular reflectance in the apparent reflectance.
 
-    ``"excluded"`` → 0, ``"included"`` → 1, ``"polarised"`` → 2ε/(1+ε) with ε = 1e-3 (a film polariser, as
-    :class:`~skinoptics.imaging.Dermatoscope`), or a float in [0, 1].
+    ``"excluded"`` → 0, ``"included"`` → 1, ``"polarised"`` → 2ε/(1+ε) with ε the film polariser's
+    :data:`~skinoptics.imaging.camera.optics.DEFAULT_EXTINCTION_RATIO` (1e-3, as
+    :class:`~skinoptics.imaging.Dermatoscope`; :func:`~skinoptics.imaging.camera.optics.specular_fraction`), or a
+    float in [0, 1].
     """
-    table = {"excluded": 0.0, "none": 0.0, "included": 1.0, "polarised": 2e-3 / (1 + 1e-3)}
+    from ..imaging.camera.optics import specular_fraction
+
+    table = {"excluded": 0.0, "none": 0.0, "included": 1.0, "polarised": specular_fraction(polarised=True)}
     if isinstance(specular, str):
         if specular not in table:
             raise ValidationError("specular", specular, "'excluded', 'included', 'polarised' or a float in [0, 1]",

@@ -39,6 +39,7 @@ from torch import Tensor
 
 from .. import fresnel
 from ..errors import ValidationError
+from ..numerics import gauss_legendre
 from ._common import BIG_THICKNESS_MM, ReflectanceResult, check_props, stack_indices
 
 __all__ = ["adding_doubling_reflectance"]
@@ -46,7 +47,7 @@ __all__ = ["adding_doubling_reflectance"]
 
 def _grid(breaks: list[float], per_segment: int):
     """Bins in s = n sin θ: nodes s, t, Gauss weights in t, and the segment's upper breakpoint."""
-    x, w = np.polynomial.legendre.leggauss(per_segment)
+    x, w = gauss_legendre(per_segment)
     s_all, t_all, tw_all, top = [], [], [], []
     lo = 0.0
     for b in breaks:

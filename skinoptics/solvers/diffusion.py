@@ -52,7 +52,6 @@ References
 
 from __future__ import annotations
 
-import functools
 import math
 
 import numpy as np
@@ -61,6 +60,7 @@ from torch import Tensor
 
 from .. import fresnel
 from ..errors import ShapeError, ValidationError
+from ..numerics import gauss_legendre
 from ..tissue.properties import OpticalProperties
 from ._common import (BIG_THICKNESS_MM, ReflectanceResult, _diffuse_reflectivity, check_props, interface_terms,
                       pair_values, stack_indices)
@@ -71,11 +71,6 @@ __all__ = ["reflection_moment_j", "boundary_factor", "dipole_total_reflectance",
            "hankel_grid"]
 
 
-@functools.lru_cache(maxsize=8)
-def _gl(order: int):
-    return np.polynomial.legendre.leggauss(order)
-
-
 def reflection_moment_j(n1, n2, order: int = 64) -> Tensor:
     """R_j = ∫₀¹ 3μ² R(μ) dμ, the flux-weighted Fresnel moment for light going from n1 into n2.
 
@@ -84,7 +79,7 @@ def reflection_moment_j(n1, n2, order: int = 64) -> Tensor:
     """
     n1, n2 = torch.broadcast_tensors(torch.as_tensor(n1), torch.as_tensor(n2))
     mu_c = fresnel.critical_cosine(n1, n2)
-    x, w = _gl(order)
+    x, w = gauss_legendre(order)
     x = torch.as_tensor(x, dtype=n1.dtype, device=n1.device)
     w = torch.as_tensor(w, dtype=n1.dtype, device=n1.device)
     lo = mu_c.unsqueeze(-1)
@@ -277,7 +272,7 @@ def diffusion_reflectance(props, illumination: str = "collimated", interface: st
 def hankel_grid(k_max: float, panel: float, order: int = 8, *, dtype=torch.float64, device=None):
     """Composite Gauss-Legendre nodes and weights on [0, k_max] [1/mm] with panels of width ≤ ``panel``."""
     n_panels = max(1, int(math.ceil(k_max / panel)))
-    x, w = _gl(order)
+    x, w = gauss_legendre(order)
     edges = np.linspace(0.0, k_max, n_panels + 1)
     half = np.diff(edges)[:, None] / 2
     mid = (edges[:-1, None] + edges[1:, None]) / 2

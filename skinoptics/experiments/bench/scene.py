@@ -58,7 +58,7 @@ class ErrorScene:
 
         from ...imaging import Camera, CameraGeometry, disk_mask
         from ...tissue import load_phantom
-        from ..validate_images import _de, _lab
+        from ...imaging.colour import delta_e2000_array, linear_srgb_to_lab_array
 
         stored = torch.load(ref_path)
         key, images = stored["key"], stored["images"]
@@ -84,9 +84,9 @@ class ErrorScene:
             lin_t = self.mc_cam.linear((0.5 * (halves[0] + halves[1])).clamp_min(0))
             lin = lin_t[0].permute(1, 2, 0).numpy()
             hl = [self.mc_cam.linear(h.clamp_min(0))[0].permute(1, 2, 0).numpy() for h in halves]
-            noise = _de(_lab(hl[0]), _lab(hl[1]))[self.inside] / math.sqrt(2.0)  # per-pixel MC noise, ΔE00
-            noise_core = _de(_lab(hl[0][self.core].mean(0)), _lab(hl[1][self.core].mean(0))) / math.sqrt(2.0)
-            self.mc[d] = dict(lin=lin, lin_t=lin_t, lab=_lab(lin), noise=float(np.percentile(noise, 95)),
+            noise = delta_e2000_array(linear_srgb_to_lab_array(hl[0]), linear_srgb_to_lab_array(hl[1]))[self.inside] / math.sqrt(2.0)  # per-pixel MC noise, ΔE00
+            noise_core = delta_e2000_array(linear_srgb_to_lab_array(hl[0][self.core].mean(0)), linear_srgb_to_lab_array(hl[1][self.core].mean(0))) / math.sqrt(2.0)
+            self.mc[d] = dict(lin=lin, lin_t=lin_t, lab=linear_srgb_to_lab_array(lin), noise=float(np.percentile(noise, 95)),
                               noise_core=float(noise_core))
         self.converged: dict = {}
         self.labs: dict = {}  # config name -> {depth: CIELAB image}
@@ -115,25 +115,25 @@ class ErrorScene:
     def converged_lab(self, solver, depth):
         k = (solver, depth)
         if k not in self.converged:
-            from ..validate_images import _lab
+            from ...imaging.colour import linear_srgb_to_lab_array
 
             lin = self.render(BenchConfig(solver, CONVERGED_GRID, "float64", "none"), depth)
-            self.converged[k] = _lab(lin[0].permute(1, 2, 0).numpy())
+            self.converged[k] = linear_srgb_to_lab_array(lin[0].permute(1, 2, 0).numpy())
         return self.converged[k]
 
     def errors(self, lin_t, depth, solver):
         from ..sweep import measure_lesion
-        from ..validate_images import _de, _lab
+        from ...imaging.colour import delta_e2000_array, linear_srgb_to_lab_array
 
         mc = self.mc[depth]
         lin = lin_t[0].permute(1, 2, 0).numpy()
-        lab = _lab(lin)
-        per_pixel = _de(lab, mc["lab"])[self.inside]
+        lab = linear_srgb_to_lab_array(lin)
+        per_pixel = delta_e2000_array(lab, mc["lab"])[self.inside]
         self_px = np.full(lab.shape[:-1], np.nan) if solver in REFERENCE_SOLVERS else \
-            _de(lab, self.converged_lab(solver, depth))
+            delta_e2000_array(lab, self.converged_lab(solver, depth))
         g_a = measure_lesion(lin_t, self.pitch, self.radius)["mean_grey"]
         g_m = measure_lesion(mc["lin_t"], self.pitch, self.radius)["mean_grey"]
-        return dict(de_lesion=float(_de(_lab(lin[self.core].mean(0)), _lab(mc["lin"][self.core].mean(0)))),
+        return dict(de_lesion=float(delta_e2000_array(linear_srgb_to_lab_array(lin[self.core].mean(0)), linear_srgb_to_lab_array(mc["lin"][self.core].mean(0)))),
                     de_pixel_mean=float(per_pixel.mean()), de_pixel_p95=float(np.percentile(per_pixel, 95)),
                     mc_noise=mc["noise"], mc_noise_core=mc["noise_core"], grey_analytic=g_a, grey_mc=g_m,
                     grey_err=g_a - g_m, de_self_p95=float(np.percentile(self_px, 95)),
@@ -141,7 +141,7 @@ class ErrorScene:
 
 
 def error_rows(scene, configs, repeats, dev, machine, progress):
-    from ..validate_images import _de, _lab
+    from ...imaging.colour import delta_e2000_array, linear_srgb_to_lab_array
 
     per_depth, rows = [], []
     scene.render(configs[0], scene.depths[0])  # warm-up (first-call costs)
@@ -151,7 +151,7 @@ def error_rows(scene, configs, repeats, dev, machine, progress):
             t0 = time.perf_counter()
             lins = {d: scene.render(cfg, d) for d in scene.depths}
             times.append(time.perf_counter() - t0)
-        scene.labs[cfg.name] = {d: _lab(lins[d][0].permute(1, 2, 0).numpy()) for d in scene.depths}
+        scene.labs[cfg.name] = {d: linear_srgb_to_lab_array(lins[d][0].permute(1, 2, 0).numpy()) for d in scene.depths}
         for d in scene.depths:
             e = scene.errors(lins[d], d, cfg.solver)
             errs.append(e)
@@ -174,7 +174,7 @@ def error_rows(scene, configs, repeats, dev, machine, progress):
                    **dev.get(cfg.solver, dict(dev_median=float("nan"), dev_p95=float("nan"))), **machine)
         if cfg.skip != "all":  # what the rule(s) change: largest ΔE00 against the same configuration, rules all on
             ref = scene.labs.get(replace(cfg, skip="all").name)
-            row["de_vs_skip_all_max"] = float(max(_de(scene.labs[cfg.name][d], ref[d]).max() for d in scene.depths)) \
+            row["de_vs_skip_all_max"] = float(max(delta_e2000_array(scene.labs[cfg.name][d], ref[d]).max() for d in scene.depths)) \
                 if ref is not None else float("nan")
         rows.append(row)
         if progress:
@@ -211,7 +211,7 @@ def skip_rule_rows(scene, solver, grid, dtype, n, machine, progress):
     import torch
 
     from ...imaging import Dermatoscope, disk_mask
-    from ..validate_images import _de, _lab
+    from ...imaging.colour import delta_e2000_array, linear_srgb_to_lab_array
 
     dt = getattr(torch, dtype)
     cam = bench_camera(grid, dt, scene.fov, n, scene.device)
@@ -228,12 +228,12 @@ def skip_rule_rows(scene, solver, grid, dtype, n, machine, progress):
             sync_device(scene.device)
             ts.append(time.perf_counter() - t0)
         sec = min(ts)
-        lab = _lab(res.linear[0].permute(1, 2, 0).to("cpu", torch.float64).numpy())
+        lab = linear_srgb_to_lab_array(res.linear[0].permute(1, 2, 0).to("cpu", torch.float64).numpy())
         if ref is None:
             ref = lab
         st = res.stats["with_lesion"]
         row = dict(solver=solver, grid=grid, dtype=dtype, size=f"{n}x{n}", skip=skip, seconds=sec,
-                   de_vs_all_off_max=float(_de(lab, ref).max()), columns_solved=st.get("columns_solved"),
+                   de_vs_all_off_max=float(delta_e2000_array(lab, ref).max()), columns_solved=st.get("columns_solved"),
                    slabs_solved=st.get("slabs_solved"), slabs=st.get("slabs"),
                    wavelengths_solved=res.stats.get("wavelengths_solved"), **machine)
         out.append(row)

@@ -45,7 +45,13 @@ from .data import (
     load_illuminant,
     load_sensitivities,
 )
-from .optics import ContactPlate, dermoscopy_reflectance
+from .optics import (
+    DEFAULT_EXTINCTION_RATIO,
+    ContactPlate,
+    analyser_factors,
+    dermoscopy_reflectance,
+    specular_fraction,
+)
 from .quadrature import DEFAULT_PROJECTED_RANGE_NM, PROJECTED_STEP_NM, projected_kernel, quadrature_weights
 from .sensor import add_sensor_noise, apply_response, gamma_encode, srgb_encode
 
@@ -77,4 +83,7 @@ __all__ = [
     "srgb_encode",
     "gamma_encode",
     "dermoscopy_reflectance",
+    "analyser_factors",
+    "specular_fraction",
+    "DEFAULT_EXTINCTION_RATIO",
 ]

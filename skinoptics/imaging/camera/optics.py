@@ -16,7 +16,31 @@ from ...errors import ShapeError, ValidationError
 from ...fresnel import normal_incidence
 from .checks import check_image, finite_range
 
-__all__ = ["ContactPlate", "dermoscopy_reflectance"]
+__all__ = ["ContactPlate", "dermoscopy_reflectance", "analyser_factors", "specular_fraction",
+           "DEFAULT_EXTINCTION_RATIO"]
+
+#: Extinction ratio ε of a common film polariser (crossed-analyser transmittance of polarised light).
+DEFAULT_EXTINCTION_RATIO = 1e-3
+
+
+def analyser_factors(polarised: bool = True, extinction_ratio: float = DEFAULT_EXTINCTION_RATIO):
+    """Analyser transmittances ``(a_d, a_s)`` of depolarised (diffuse) and polarised (specular) light.
+
+    Cross-polarised: ``a_d = (1 + ε)/2`` (half of the depolarised light, plus the leak ε of the other half) and
+    ``a_s = ε`` (Malus's law for crossed polarisers, [Hecht]_); non-polarised: ``(1, 1)``.
+    ``extinction_ratio`` ε must lie in [0, 1].
+    """
+    if not (0.0 <= float(extinction_ratio) <= 1.0):
+        raise ValidationError("extinction_ratio", extinction_ratio, "[0, 1]", source="dermoscopy_reflectance")
+    eps = float(extinction_ratio)
+    return ((1.0 + eps) / 2.0, eps) if polarised else (1.0, 1.0)
+
+
+def specular_fraction(polarised: bool = True, extinction_ratio: float = DEFAULT_EXTINCTION_RATIO) -> float:
+    """Weight ``a_s / a_d`` of the skin's specular reflectance relative to the diffuse one without a contact plate:
+    ``2ε/(1+ε)`` cross-polarised, 1 non-polarised (see :func:`dermoscopy_reflectance`)."""
+    a_d, a_s = analyser_factors(polarised, extinction_ratio)
+    return a_s / a_d
 
 
 @dataclass(frozen=True)
@@ -55,7 +79,7 @@ class ContactPlate:
 
 
 def dermoscopy_reflectance(diffuse: torch.Tensor, specular, *, polarised: bool = True,
-                           extinction_ratio: float = 1e-3, contact_plate: ContactPlate | None = None) -> torch.Tensor:
+                           extinction_ratio: float = DEFAULT_EXTINCTION_RATIO, contact_plate: ContactPlate | None = None) -> torch.Tensor:
     """Apparent reflectance seen by the camera in polarised or non-polarised dermoscopy.
 
     Combines the diffuse reflectance ``Rd`` (the solver's, specular excluded) and the specular reflectance ``Rs``
@@ -111,10 +135,7 @@ def dermoscopy_reflectance(diffuse: torch.Tensor, specular, *, polarised: bool =
         if not (0.0 <= lo and hi <= 1.0):  # also false for NaN
             raise ValidationError(name, f"range [{lo:.4g}, {hi:.4g}]", "finite values in [0, 1]",
                                   source="dermoscopy_reflectance")
-    if not (0.0 <= float(extinction_ratio) <= 1.0):
-        raise ValidationError("extinction_ratio", extinction_ratio, "[0, 1]", source="dermoscopy_reflectance")
-    eps = float(extinction_ratio)
-    a_d, a_s = ((1.0 + eps) / 2.0, eps) if polarised else (1.0, 1.0)
+    a_d, a_s = analyser_factors(polarised, extinction_ratio)
     rd, rs = torch.broadcast_tensors(diffuse, specular.to(diffuse))
     if contact_plate is None:
         return rd + (a_s / a_d) * rs

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from ..errors import SkinOpticsError, ValidationError
-from .options import name_list
+from .options import name_list, wavelength_grid
 
 __all__ = ["add_parser", "run", "read_spectra_csv"]
 
@@ -124,10 +124,9 @@ def run(args) -> int:
             from ..imaging import Camera
             from ..imaging.camera import DEFAULT_ILLUMINANT, DEFAULT_SENSITIVITIES
             from ..imaging.io import read_png
-            from .render import _wavelength_grid
 
             img = read_png(src)
-            wl = _wavelength_grid(args.wavelengths)
+            wl = wavelength_grid(args.wavelengths, source=_SRC)
             sens = args.camera or DEFAULT_SENSITIVITIES
             cam = Camera(wl, illuminant=args.illuminant or DEFAULT_ILLUMINANT, sensitivities=sens,
                          exposure=args.exposure, response=args.response,

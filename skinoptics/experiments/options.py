@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-__all__ = ["float_list", "name_list"]
+from ..errors import ValidationError
+
+__all__ = ["float_list", "name_list", "wavelength_grid"]
 
 
 def float_list(text: str) -> tuple[float, ...]:
@@ -22,3 +24,21 @@ def float_list(text: str) -> tuple[float, ...]:
 def name_list(text: str) -> tuple[str, ...]:
     """``"a, b,,c"`` → ``("a", "b", "c")``: comma-separated names, blanks dropped."""
     return tuple(s.strip() for s in str(text).split(",") if s.strip())
+
+
+def wavelength_grid(text: str, *, source: str, dtype=None):
+    """``"START:STOP:COUNT"`` [nm] → ``(COUNT,)`` float tensor from START to STOP inclusive (``dtype`` default
+    float64). Bad text raises :class:`ValidationError` naming ``wavelengths``, the text and the allowed form."""
+    import torch
+
+    parts = text.split(":")
+    try:
+        start, stop, count = float(parts[0]), float(parts[1]), int(parts[2])
+        if len(parts) != 3:
+            raise ValueError
+    except (ValueError, IndexError):
+        raise ValidationError("wavelengths", text, "'START:STOP:COUNT' [nm], e.g. 400:700:31, or 'camera:N'",
+                              source=source) from None
+    if not (0 < start < stop and count >= 2):
+        raise ValidationError("wavelengths", text, "0 < START < STOP [nm] and COUNT >= 2", source=source)
+    return torch.linspace(start, stop, count, dtype=dtype or torch.float64)

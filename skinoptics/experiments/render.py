@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from ..errors import SkinOpticsError, ValidationError
+from .options import wavelength_grid
 
 __all__ = ["render_lesion_image", "add_parser", "run", "SHAPES"]
 
@@ -43,21 +44,6 @@ def _camera_grid(text: str, illuminant, sensitivities, dtype=torch.float64):
         raise ValidationError("wavelengths", text, "'camera:N' with N >= 2 nodes, e.g. camera:12", source=_SRC)
     return camera_matched_wavelengths(int(n), illuminant=illuminant, sensitivities=sensitivities,
                                       spectral_range_nm=CAMERA_GRID_RANGE_NM, dtype=dtype)
-
-
-def _wavelength_grid(text: str, dtype=torch.float64) -> torch.Tensor:
-    """``"start:stop:count"`` [nm] → ``(count,)`` tensor (inclusive ends)."""
-    parts = text.split(":")
-    try:
-        start, stop, count = float(parts[0]), float(parts[1]), int(parts[2])
-        if len(parts) != 3:
-            raise ValueError
-    except (ValueError, IndexError):
-        raise ValidationError("wavelengths", text, "'START:STOP:COUNT' [nm], e.g. 400:700:31, or 'camera:N'",
-                              source=_SRC) from None
-    if not (0 < start < stop and count >= 2):
-        raise ValidationError("wavelengths", text, "0 < START < STOP [nm] and COUNT >= 2", source=_SRC)
-    return torch.linspace(start, stop, count, dtype=dtype)
 
 
 def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk", radius_mm: float = 1.0,
@@ -152,7 +138,7 @@ def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk
         wl = _camera_grid(wavelengths, light, sens)
         quadrature, spectral_range = "projected", CAMERA_GRID_RANGE_NM
     else:
-        wl = _wavelength_grid(wavelengths) if isinstance(wavelengths, str) else torch.as_tensor(wavelengths)
+        wl = wavelength_grid(wavelengths, source=_SRC) if isinstance(wavelengths, str) else torch.as_tensor(wavelengths)
     quadrature = quadrature or "trapezoid"
     if quadrature not in ("trapezoid", "projected"):
         raise ValidationError("quadrature", quadrature, "'trapezoid' or 'projected'", source=_SRC)

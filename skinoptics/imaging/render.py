@@ -27,7 +27,7 @@ from torch import Tensor
 from ..tissue import SkinModel
 from .camera import DEFAULT_EXTINCTION_RATIO, Camera, ContactPlate, dermoscopy_reflectance
 from .lateral import apply_lateral_spread
-from .scene import SkipRules, maps_to_dict, render_reflectance
+from .scene import SkipRules, render_reflectance
 
 __all__ = ["camera_band", "Dermatoscope", "DermoscopyResult"]
 
@@ -167,7 +167,7 @@ class Dermatoscope:
         """
         cam = self.camera
         wl_all = cam.wavelengths
-        md = maps_to_dict(maps, map_names)
+        md = SkinModel.maps_to_dict(maps, map_names)
         if self.contact_plate is not None:
             model = model.with_media(n_above=self.contact_plate.fluid_index)
         stats: dict = {}

@@ -54,7 +54,7 @@ from .. import solvers
 from ..errors import ShapeError, ValidationError
 from ..tissue import LESION_MAPS, SkinModel
 
-__all__ = ["SkipRules", "SpectralImage", "render_reflectance", "maps_to_dict", "substrate_cut", "unique_rows"]
+__all__ = ["SkipRules", "SpectralImage", "render_reflectance", "substrate_cut", "unique_rows"]
 
 #: Margin of the semi-infinite-substrate criterion (allowed multiple-reflection gain = 1 / SUBSTRATE_SAFETY).
 SUBSTRATE_SAFETY = 1e-2
@@ -119,12 +119,6 @@ class SpectralImage:
     stats: dict = field(default_factory=dict)
 
 
-def maps_to_dict(maps, map_names=None) -> dict[str, Tensor]:
-    """Normalise maps to a dict of ``(B, H, W)`` tensors (accepts that dict, ``(B, 1, H, W)`` values, or a
-    ``(B, K, H, W)`` tensor with ``map_names``)."""
-    return SkinModel._maps_to_dict(maps, map_names)
-
-
 def _fold_constant_maps(model: SkinModel, md: dict[str, Tensor]) -> tuple[SkinModel, dict, dict, list[str]]:
     """Turn maps with a single value (and no gradient) into scalar model parameters."""
     folded, kwargs, varying = [], {}, {}
@@ -146,7 +140,7 @@ def _fold_constant_maps(model: SkinModel, md: dict[str, Tensor]) -> tuple[SkinMo
                 kwargs["lesion_mask"] = v
             folded.append(key)
             continue
-        for lname, fld in model._resolve_map(key):
+        for lname, fld in model.resolve_map(key):
             if lname == "lesion":
                 if model.lesion is None:
                     varying[key] = value  # let optical_properties raise its clear error
@@ -203,7 +197,7 @@ def render_reflectance(model: SkinModel, wavelengths: Tensor, maps=None, *, map_
     if not isinstance(compile, bool):
         raise ValidationError("compile", compile, "True or False", source="render_reflectance")
     wl = torch.as_tensor(wavelengths)
-    md = maps_to_dict(maps, map_names)
+    md = SkinModel.maps_to_dict(maps, map_names)
     if not md:
         raise ShapeError("render_reflectance: give at least one (B, H, W) map (e.g. {'lesion_mask': mask}) to set the "
                          "image size")

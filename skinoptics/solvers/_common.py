@@ -18,7 +18,7 @@ from ..errors import ShapeError, ValidationError
 from ..tissue.properties import OpticalProperties
 
 __all__ = ["ReflectanceResult", "check_props", "phi1", "divided_exp", "effective_indices",
-           "interface_reflectivities", "compact", "BIG_THICKNESS_MM"]
+           "interface_reflectivities", "compact", "BIG_THICKNESS_MM", "diffuse_reflectivity_blocked"]
 
 #: A semi-infinite (``inf``) layer is evaluated as a slab this thick [mm]. At this thickness a slab with any
 #: absorption is opaque to all digits and a non-absorbing scatterer reflects 1 − O(1e-12 / (S·mm)).
@@ -179,7 +179,7 @@ def interface_terms(props: OpticalProperties):
     """
     n_ext, src = stack_indices(props)
     a, b = src[..., :-1], src[..., 1:]
-    return (pair_values(_diffuse_reflectivity, n_ext, a, b), pair_values(_diffuse_reflectivity, n_ext, b, a),
+    return (pair_values(diffuse_reflectivity_blocked, n_ext, a, b), pair_values(diffuse_reflectivity_blocked, n_ext, b, a),
             pair_values(fresnel.normal_incidence, n_ext, a, b))
 
 
@@ -187,10 +187,10 @@ def interface_reflectivities(n_seq: Tensor) -> tuple[Tensor, Tensor]:
     """Hemispherical Fresnel reflectivities of consecutive indices ``n_seq`` ``(..., M + 1)`` → two ``(..., M)``:
     light arriving from above (n_j → n_{j+1}) and from below (n_{j+1} → n_j)."""
     n1, n2 = n_seq[..., :-1], n_seq[..., 1:]
-    return _diffuse_reflectivity(n1, n2), _diffuse_reflectivity(n2, n1)
+    return diffuse_reflectivity_blocked(n1, n2), diffuse_reflectivity_blocked(n2, n1)
 
 
-def _diffuse_reflectivity(n1: Tensor, n2: Tensor) -> Tensor:
+def diffuse_reflectivity_blocked(n1: Tensor, n2: Tensor) -> Tensor:
     """:func:`skinoptics.fresnel.diffuse_reflectivity` evaluated in blocks of ≤ 64 values.
 
     fresnel's own distinct-pair path recurses without end for more than 64 distinct pairs (reported to the

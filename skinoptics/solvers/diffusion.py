@@ -62,7 +62,7 @@ from .. import fresnel
 from ..errors import ShapeError, ValidationError
 from ..numerics import gauss_legendre
 from ..tissue.properties import OpticalProperties
-from ._common import (BIG_THICKNESS_MM, ReflectanceResult, _diffuse_reflectivity, check_props, interface_terms,
+from ._common import (BIG_THICKNESS_MM, ReflectanceResult, check_props, diffuse_reflectivity_blocked, interface_terms,
                       pair_values, stack_indices)
 from .kubelka_munk import km_layer, km_layer_collimated, solve_stack
 
@@ -95,7 +95,7 @@ def boundary_factor(n_inside, n_outside) -> tuple[Tensor, Tensor]:
     R_eff = (R_φ + R_j)/(2 − R_φ + R_j) with R_φ = ∫ 2μ R dμ and R_j = ∫ 3μ² R dμ (Haskell et al. 1994,
     eq. 2.9), both from the Fresnel equations for light inside (n_inside) hitting the boundary.
     """
-    r_phi = _diffuse_reflectivity(*torch.broadcast_tensors(torch.as_tensor(n_inside), torch.as_tensor(n_outside)))
+    r_phi = diffuse_reflectivity_blocked(*torch.broadcast_tensors(torch.as_tensor(n_inside), torch.as_tensor(n_outside)))
     r_j = reflection_moment_j(n_inside, n_outside)
     r_eff = (r_phi + r_j) / (2.0 - r_phi + r_j)
     return r_eff, (1.0 + r_eff) / (1.0 - r_eff)

@@ -128,7 +128,9 @@ class SkinModel:
             raise ValidationError("map target", target, "a field of " + ", ".join(_MAP_FIELDS), source=where)
         return lname, fld
 
-    def _resolve_map(self, key: str) -> list[tuple[str, str]]:
+    def resolve_map(self, key: str) -> list[tuple[str, str]]:
+        """The ``(layer, field)`` targets of a map name: an alias of :attr:`map_aliases`, ``"lesion_melanin"`` or
+        ``"layer.field"``; an unknown name raises :class:`ValidationError` listing the allowed ones."""
         if key in self.map_aliases:
             return [self._resolve_target(t, _SRC) for t in self.map_aliases[key]]
         if key == "lesion_melanin":
@@ -140,7 +142,9 @@ class SkinModel:
 
     # ------------------------------------------------------------------ maps
     @staticmethod
-    def _maps_to_dict(maps, map_names) -> dict[str, Tensor]:
+    def maps_to_dict(maps, map_names=None) -> dict[str, Tensor]:
+        """Normalise maps to a dict of ``(B, H, W)`` tensors: accepts that dict, ``(B, 1, H, W)`` values, or a
+        ``(B, K, H, W)`` tensor with ``map_names`` (K names); None → ``{}``."""
         if maps is None:
             return {}
         if isinstance(maps, Mapping):
@@ -182,7 +186,7 @@ class SkinModel:
             if key in LESION_MAPS and key != "lesion_melanin":
                 continue
             value = value.to(dtype=dtype, device=device)
-            for lname, fld in self._resolve_map(key):
+            for lname, fld in self.resolve_map(key):
                 target = params[index[lname]] if lname != "lesion" else lesion
                 if target is None:
                     raise ValidationError("maps", key, "a phantom with a lesion", source=_SRC)
@@ -273,11 +277,11 @@ class SkinModel:
         if bool(torch.isnan(wl).any()) or bool((wl <= 0).any()):
             raise ValidationError("wavelengths", float(wl.min()), "(0, inf) nm, no NaN", source=_SRC)
         dtype, device = wl.dtype, wl.device
-        md = self._maps_to_dict(maps, map_names)
+        md = self.maps_to_dict(maps, map_names)
         batch_shape = next(iter(md.values())).shape if md else torch.Size()
         for k in md:
             if k not in LESION_MAPS:
-                self._resolve_map(k)
+                self.resolve_map(k)
         params, lesion_p = self._layer_params(md, dtype, device)
 
         cache: dict[str, Tensor] = {}

@@ -19,7 +19,7 @@ Scenes (float32, 31 wavelengths 400–700 nm, VCT-Derma model 2, 10 mm field of 
   one off, then all off.
 - ``ratio``: the same phantom at 64² and 1024² (all rules on), with and without the lateral spread.
 - ``het``: a fully heterogeneous 1 Mpx map set: epidermal melanin, blood, SO2, carotene, lesion mask and lesion
-  depth all uniform random per pixel (every pixel different): the spectral solve (``render_reflectance``)
+  depth all uniform random per pixel (every pixel different): the spectral solve (``reflectance_image``)
   forward and forward + backward (chunked, gradient checkpointing per chunk), and the whole dermatoscope
   (heterogeneous chromophores + the disk lesion at one depth) forward and forward + backward.
 """
@@ -73,8 +73,8 @@ def child(cfg: dict) -> dict:
     torch.set_num_threads(cfg["threads"])
     import skinoptics as so
     from skinoptics.imaging import Camera, CameraGeometry
-    from skinoptics.imaging.render import Dermatoscope
-    from skinoptics.imaging.scene import SkipRules, render_reflectance
+    from skinoptics.imaging.dermatoscope import Dermatoscope
+    from skinoptics.imaging.scene import SkipRules, reflectance_image
 
     n = cfg["n"]
     model = so.load_phantom("vct-derma-model2")
@@ -103,7 +103,7 @@ def child(cfg: dict) -> dict:
                 out = scope.render(model, m, lesion_depth_mm=0.1)
                 y, st = out.linear, out.stats
             else:
-                out = render_reflectance(model, wl, m, skip=skip)
+                out = reflectance_image(model, wl, m, skip=skip)
                 y, st = out.diffuse, out.stats
             if backward:
                 y.mean().backward()

@@ -26,7 +26,7 @@ import matplotlib.pyplot as plt
 import torch
 
 from skinoptics.imaging import Camera
-from skinoptics.imaging.render import Dermatoscope
+from skinoptics.imaging.dermatoscope import Dermatoscope
 from skinoptics.inversion import fit_image
 from skinoptics.tissue import load_phantom
 
@@ -65,9 +65,9 @@ print("flagged identifiable:", {k: float(v.double().mean()) for k, v in res.iden
 bands = torch.tensor([420.0, 460.0, 500.0, 540.0, 560.0, 580.0, 620.0, 680.0], dtype=torch.float64)
 depth = (0.02 + 0.2 * xx)[None]
 maps = {"lesion_mask": torch.ones_like(depth), "lesion_depth_mm": depth, "epidermal_melanin": truth["epidermal_melanin"]}
-from skinoptics.imaging import render_reflectance  # noqa: E402
+from skinoptics.imaging import reflectance_image  # noqa: E402
 
-spec = render_reflectance(model, bands, maps).diffuse  # (1, 8, H, W), specular excluded
+spec = reflectance_image(model, bands, maps).diffuse  # (1, 8, H, W), specular excluded
 res2 = fit_image(spec, model, wavelengths=bands, free=("lesion_depth_mm", "epidermal_melanin"), specular="excluded",
                  noise_sigma=0.01 * spec.permute(0, 2, 3, 1).reshape(-1, 8))
 fig, ax = plt.subplots(1, 3, figsize=(9, 3))

@@ -28,7 +28,7 @@ import skinoptics as so
 from skinoptics import solvers
 from skinoptics.cli import format_table
 from skinoptics.imaging import Camera, CameraGeometry, disk_mask, srgb_encode
-from skinoptics.imaging.render import Dermatoscope
+from skinoptics.imaging.dermatoscope import Dermatoscope
 
 model = so.load_phantom("vct-derma-model2")
 print(format_table(model.table(600.0)))

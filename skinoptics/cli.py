@@ -14,8 +14,9 @@ import sys
 from .errors import SkinOpticsError
 
 #: Modules that add sub-commands (each exposes ``add_parser(subparsers)``).
-COMMAND_MODULES = ("skinoptics.experiments.sweep", "skinoptics.experiments.render", "skinoptics.experiments.validate",
-                   "skinoptics.experiments.compare", "skinoptics.experiments.fit", "skinoptics.experiments.bench")
+COMMAND_MODULES = ("skinoptics.experiments.sweep", "skinoptics.experiments.lesion_image",
+                   "skinoptics.experiments.validate", "skinoptics.experiments.compare", "skinoptics.experiments.fit",
+                   "skinoptics.experiments.bench")
 
 
 def _cmd_phantoms(args) -> int:
@@ -83,14 +84,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
 
     for mod in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(mod)
-        except ModuleNotFoundError as exc:
-            if exc.name and mod.startswith(exc.name):
-                continue  # that command is not part of this build
-            raise
-        module.add_parser(sub)
+        load_command_module(mod).add_parser(sub)
     return parser
+
+
+class CommandImportError(SkinOpticsError, ImportError):
+    """A module listed in :data:`COMMAND_MODULES` could not be imported: the error names it and the cause."""
+
+
+def load_command_module(name: str):
+    """Import one command module of :data:`COMMAND_MODULES`; any failure is a :class:`CommandImportError` naming the
+    module and the original error (a command is never silently left out)."""
+    try:
+        module = importlib.import_module(name)
+    except Exception as exc:
+        raise CommandImportError(f"command module {name} failed to import: {type(exc).__name__}: {exc}") from exc
+    if not callable(getattr(module, "add_parser", None)):
+        raise CommandImportError(f"command module {name} has no add_parser(subparsers) function")
+    return module
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -50,3 +50,20 @@ def test_help(argv, capsys):
 def test_console_script_runs():
     out = subprocess.run([sys.executable, "-m", "skinoptics.cli", "phantoms"], capture_output=True, text=True, check=True)
     assert "vct-derma-model1" in out.stdout
+
+
+def test_a_command_module_that_fails_to_import_is_a_loud_error(monkeypatch):
+    import skinoptics.cli as cli
+
+    monkeypatch.setattr(cli, "COMMAND_MODULES", cli.COMMAND_MODULES + ("skinoptics.experiments.no_such_command",))
+    with pytest.raises(cli.CommandImportError, match=r"skinoptics\.experiments\.no_such_command.*ModuleNotFoundError"):
+        cli.build_parser()
+
+
+def test_every_listed_command_is_registered():
+    import skinoptics.cli as cli
+
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    expected = {"sweep", "render", "validate", "compare", "fit", "bench"}
+    assert expected <= set(sub.choices), sorted(expected - set(sub.choices))

@@ -15,7 +15,7 @@ import torch
 
 import skinoptics as so
 from skinoptics.imaging import Camera, CameraGeometry
-from skinoptics.imaging.render import Dermatoscope
+from skinoptics.imaging.dermatoscope import Dermatoscope
 from skinoptics.imaging.scene import SkipRules
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -101,13 +101,13 @@ def test_gradients_with_the_substrate_rule_match_the_full_solve(model2, camera):
 
 def test_chunked_checkpointed_gradients_equal_unchunked(model2):
     """Chunking with gradient checkpointing gives the same values and gradients as one chunk."""
-    from skinoptics.imaging.scene import render_reflectance
+    from skinoptics.imaging.scene import reflectance_image
 
     wl = torch.tensor([450.0, 550.0, 650.0], dtype=torch.float64)
     results = []
     for chunk in (4, 10 ** 6):
         maps = {k: v.clone().requires_grad_() for k, v in interior_maps(3).items()}
-        out = render_reflectance(model2, wl, maps, chunk_columns=chunk)
+        out = reflectance_image(model2, wl, maps, chunk_columns=chunk)
         assert out.stats["checkpointed"] == (chunk == 4)
         (out.diffuse ** 2).sum().backward()
         results.append((out.diffuse.detach(), {k: v.grad for k, v in maps.items()}))

@@ -151,7 +151,7 @@ def run_sweep(out_dir, config: SweepConfig | None = None, *, force: bool = False
     from tqdm.auto import tqdm
 
     from ..imaging import Camera, CameraGeometry, disk_mask, srgb_encode
-    from ..imaging.render import Dermatoscope
+    from ..imaging.dermatoscope import Dermatoscope
 
     cfg = (config or SweepConfig()).validate()
     out = Path(out_dir)

@@ -2,7 +2,7 @@
 
 This namespace re-exports the camera, colour, lesion and file helpers. Scene/spectral rendering and the lateral
 point-spread model live in :mod:`skinoptics.imaging.scene`, :mod:`skinoptics.imaging.lateral` and
-:mod:`skinoptics.imaging.render`; import them from those modules.
+:mod:`skinoptics.imaging.dermatoscope`; import them from those modules.
 """
 
 from .camera import (
@@ -34,8 +34,8 @@ from .camera import (
 from .colour import delta_e2000, safe_sqrt, srgb_to_lab
 from .io import read_png, to_uint8, write_linear_image, write_png
 from .reader import ReaderResult, classify_colours
-from .render import Dermatoscope, DermoscopyResult, camera_band
-from .scene import SkipRules, SpectralImage, render_reflectance
+from .dermatoscope import Dermatoscope, DermoscopyResult, camera_band
+from .scene import SkipRules, SpectralImage, reflectance_image
 from .lateral import apply_lateral_spread, lesion_kernel
 from .lesions import (
     border_radius,
@@ -47,7 +47,7 @@ from .lesions import (
 )
 
 __all__ = [
-    "Dermatoscope", "DermoscopyResult", "camera_band", "SkipRules", "SpectralImage", "render_reflectance",
+    "Dermatoscope", "DermoscopyResult", "camera_band", "SkipRules", "SpectralImage", "reflectance_image",
     "apply_lateral_spread", "lesion_kernel", "ReaderResult", "classify_colours",
     "Camera", "CameraGeometry", "CameraOutput", "ContactPlate", "DEFAULT_ILLUMINANT", "DEFAULT_SENSITIVITIES",
     "FFT_MIN_KERNEL_GAUSSIAN", "FFT_MIN_KERNEL_PSF", "add_sensor_noise", "apply_response", "colour_correction_matrix", "dermoscopy_reflectance",

@@ -1,6 +1,6 @@
 """Spectral rendering of a scene: per-pixel maps → optical properties → reflectance per wavelength.
 
-:func:`render_reflectance` solves the 1-D transport of every pixel column with an analytic solver and returns
+:func:`reflectance_image` solves the 1-D transport of every pixel column with an analytic solver and returns
 spectral images ``(B, L, H, W)``. It skips what a scene does not need (each rule is tested to leave the output
 unchanged and benchmarked in ``benchmarks/imaging_skip.py``):
 
@@ -15,7 +15,8 @@ unchanged and benchmarked in ``benchmarks/imaging_skip.py``):
 - **semi-infinite substrate** (``substrate``, within ``substrate_tolerance``): in each column, the stack below the
   depth from which light no longer returns is replaced by a semi-infinite copy of the slab at that depth, and the
   slabs below it are not solved (see :func:`substrate_cut`);
-- **negligible wavelengths**: handled by the camera (:func:`skinoptics.imaging.render.camera_band`), with its bound.
+- **negligible wavelengths**: handled by the camera (:func:`skinoptics.imaging.dermatoscope.camera_band`), with its
+  bound.
 
 Optical properties are built chunk by chunk (``chunk_columns`` columns at a time), so memory stays bounded for
 fully heterogeneous maps.
@@ -54,7 +55,7 @@ from .. import solvers
 from ..errors import ShapeError, ValidationError
 from ..tissue import LESION_MAPS, SkinModel
 
-__all__ = ["SkipRules", "SpectralImage", "render_reflectance", "substrate_cut", "unique_rows"]
+__all__ = ["SkipRules", "SpectralImage", "reflectance_image", "substrate_cut", "unique_rows"]
 
 #: Margin of the semi-infinite-substrate criterion (allowed multiple-reflection gain = 1 / SUBSTRATE_SAFETY).
 SUBSTRATE_SAFETY = 1e-2
@@ -62,7 +63,7 @@ SUBSTRATE_SAFETY = 1e-2
 
 @dataclass(frozen=True)
 class SkipRules:
-    """Which shortcuts :func:`render_reflectance` may take (see the module docstring).
+    """Which shortcuts :func:`reflectance_image` may take (see the module docstring).
 
     Attributes
     ----------
@@ -154,10 +155,10 @@ def _fold_constant_maps(model: SkinModel, md: dict[str, Tensor]) -> tuple[SkinMo
     return model, varying, kwargs, folded
 
 
-def render_reflectance(model: SkinModel, wavelengths: Tensor, maps=None, *, map_names=None, method: str = "km",
-                       illumination: str = "collimated", skip: SkipRules = SkipRules(), chunk_columns: int | None = None,
-                       lesion_depth_mm=None, checkpoint: bool | None = None, compile: bool = False,
-                       **solver_options) -> SpectralImage:
+def reflectance_image(model: SkinModel, wavelengths: Tensor, maps=None, *, map_names=None, method: str = "km",
+                      illumination: str = "collimated", skip: SkipRules = SkipRules(), chunk_columns: int | None = None,
+                      lesion_depth_mm=None, checkpoint: bool | None = None, compile: bool = False,
+                      **solver_options) -> SpectralImage:
     """Spectral reflectance images of a phantom with per-pixel maps.
 
     Parameters
@@ -195,11 +196,11 @@ def render_reflectance(model: SkinModel, wavelengths: Tensor, maps=None, *, map_
         ``diffuse`` and ``specular`` ``(B, L, H, W)``.
     """
     if not isinstance(compile, bool):
-        raise ValidationError("compile", compile, "True or False", source="render_reflectance")
+        raise ValidationError("compile", compile, "True or False", source="reflectance_image")
     wl = torch.as_tensor(wavelengths)
     md = SkinModel.maps_to_dict(maps, map_names)
     if not md:
-        raise ShapeError("render_reflectance: give at least one (B, H, W) map (e.g. {'lesion_mask': mask}) to set the "
+        raise ShapeError("reflectance_image: give at least one (B, H, W) map (e.g. {'lesion_mask': mask}) to set the "
                          "image size")
     B, H, W = next(iter(md.values())).shape
     md = {k: v.to(dtype=wl.dtype, device=wl.device) for k, v in md.items()}

@@ -3,7 +3,7 @@ float image and the maps used).
 
 The command is a thin layer over :func:`render_lesion_image`, which builds a lesion mask (disk, ellipse or an
 irregular seeded border) on a pixel grid set by the pixel pitch or the field of view, renders it with
-:class:`skinoptics.imaging.render.Dermatoscope` and returns the result with the maps.
+:class:`skinoptics.imaging.dermatoscope.Dermatoscope` and returns the result with the maps.
 
 Files: every output path is checked before anything is computed (existing files are refused without
 ``--force``, directories must exist, suffixes must be known, paths must differ). The files are first written
@@ -108,7 +108,7 @@ def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk
     """
     from ..imaging import Camera, CameraGeometry, ContactPlate, disk_mask, ellipse_mask, irregular_mask
     from ..imaging.camera import DEFAULT_ILLUMINANT, DEFAULT_SENSITIVITIES
-    from ..imaging.render import Dermatoscope
+    from ..imaging.dermatoscope import Dermatoscope
     from ..tissue import load_phantom
 
     if shape not in SHAPES:
@@ -318,7 +318,7 @@ def run(args) -> int:
     return 0
 
 
-def main(argv=None) -> int:  # pragma: no cover - convenience for `python -m skinoptics.experiments.render`
+def main(argv=None) -> int:  # pragma: no cover - convenience for `python -m skinoptics.experiments.lesion_image`
     parser = argparse.ArgumentParser(prog="skinoptics")
     add_parser(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["render", *(sys.argv[1:] if argv is None else argv)])

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from skinoptics.errors import ValidationError
-from skinoptics.experiments import render as render_cmd
+from skinoptics.experiments import lesion_image as render_cmd
 from skinoptics.imaging.io import read_png
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -132,8 +132,8 @@ def test_pitch_and_fov_are_exclusive(tmp_path):
 def test_registered_in_main_cli_when_listed():
     from skinoptics import cli as main_cli
 
-    if "skinoptics.experiments.render" not in main_cli.COMMAND_MODULES:
-        pytest.skip("skinoptics.experiments.render is not yet listed in skinoptics.cli.COMMAND_MODULES")
+    if "skinoptics.experiments.lesion_image" not in main_cli.COMMAND_MODULES:
+        pytest.skip("skinoptics.experiments.lesion_image is not yet listed in skinoptics.cli.COMMAND_MODULES")
     parser = main_cli.build_parser()
     args = parser.parse_args(["render", "-o", "x.png"])
     assert args.func is render_cmd.run

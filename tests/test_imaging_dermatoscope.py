@@ -7,8 +7,8 @@ import torch
 import skinoptics as so
 from skinoptics.imaging import Camera, CameraGeometry, disk_mask
 from skinoptics.imaging.lateral import apply_lateral_spread, kernel_rms_radius_mm, lesion_kernel
-from skinoptics.imaging.render import Dermatoscope, camera_band
-from skinoptics.imaging.scene import SkipRules, render_reflectance
+from skinoptics.imaging.dermatoscope import Dermatoscope, camera_band
+from skinoptics.imaging.scene import SkipRules, reflectance_image
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -24,8 +24,8 @@ def lesion_maps(n=24, pitch=0.1, radius=0.8):
 
 def test_skip_rules_exact(model2):
     maps = lesion_maps()
-    fast = render_reflectance(model2, WL, maps, lesion_depth_mm=0.0658, skip=SkipRules.exact())
-    slow = render_reflectance(model2, WL, maps, lesion_depth_mm=0.0658, skip=SkipRules.none())
+    fast = reflectance_image(model2, WL, maps, lesion_depth_mm=0.0658, skip=SkipRules.exact())
+    slow = reflectance_image(model2, WL, maps, lesion_depth_mm=0.0658, skip=SkipRules.none())
     assert fast.stats["columns_solved"] < slow.stats["columns_solved"] == 24 * 24
     assert fast.stats["slabs_solved"] < slow.stats["slabs_solved"]
     assert "carotene" in fast.stats["constant_maps_folded"]
@@ -47,8 +47,8 @@ def test_substrate_rule_within_tolerance(phantom, method):
         maps["blood"] = 0.005 + 0.05 * torch.rand(1, n, n, generator=gen, dtype=torch.float64)
         maps["epidermal_melanin"] = 0.002 * torch.rand(1, n, n, generator=gen, dtype=torch.float64)
     tol = 1e-6
-    cut = render_reflectance(model, WL, maps, method=method, skip=SkipRules(substrate_tolerance=tol))
-    full = render_reflectance(model, WL, maps, method=method, skip=SkipRules.none())
+    cut = reflectance_image(model, WL, maps, method=method, skip=SkipRules(substrate_tolerance=tol))
+    full = reflectance_image(model, WL, maps, method=method, skip=SkipRules.none())
     assert cut.stats["substrate_cut_columns"] > 0 and cut.stats["substrate_slabs_dropped"] > 0
     assert float((cut.diffuse - full.diffuse).abs().max()) <= tol
     assert torch.equal(cut.specular, full.specular)
@@ -68,7 +68,7 @@ def test_substrate_cut_keeps_background_and_cuts_under_lesion(model2):
 
 def test_pixels_equal_1d_solve(model2):
     maps = lesion_maps()
-    out = render_reflectance(model2, WL, maps, lesion_depth_mm=0.0658)
+    out = reflectance_image(model2, WL, maps, lesion_depth_mm=0.0658)
     inside = model2.with_layer("upper_blood_net_dermis", blood=0.04).with_layer("deep_blood_net_dermis", blood=0.04)
     ref = so.solvers.reflectance(inside.optical_properties(WL, lesion_depth_mm=0.0658)).diffuse
     assert torch.allclose(out.diffuse[0, :, 12, 11], ref, atol=1e-12)  # inside the lesion, left half (blood 0.04)
@@ -90,8 +90,8 @@ def test_wide_lesion_keeps_1d_value_and_small_one_fades(model2):
     pitch, n = 0.05, 201
     for radius, expect_close in ((4.5, True), (0.3, False)):
         mask = disk_mask((n, n), pitch, radius, edge_width_px=0.0)[:, 0]
-        les = render_reflectance(model2, WL, {"lesion_mask": mask}, lesion_depth_mm=0.2258).diffuse
-        bg = render_reflectance(model2, WL, {"lesion_mask": torch.zeros_like(mask)}).diffuse
+        les = reflectance_image(model2, WL, {"lesion_mask": mask}, lesion_depth_mm=0.2258).diffuse
+        bg = reflectance_image(model2, WL, {"lesion_mask": torch.zeros_like(mask)}).diffuse
         out = apply_lateral_spread(les, bg, bg_props, 0.2258, pitch)
         c = n // 2
         err = ((out[0, :, c, c] - les[0, :, c, c]) / les[0, :, c, c]).abs().max()
@@ -177,10 +177,10 @@ def test_fft_spread_equals_kornia_psf_blur():
 def test_background_solved_only_under_the_lesion(model2, camera):
     maps = lesion_maps()
     scope = Dermatoscope(camera)
-    spec = render_reflectance(model2, camera.wavelengths, maps, lesion_depth_mm=0.0458)
+    spec = reflectance_image(model2, camera.wavelengths, maps, lesion_depth_mm=0.0458)
     stats = {}
     bg = scope._background(model2, camera.wavelengths, maps, spec.diffuse, stats)
-    ref = render_reflectance(model2, camera.wavelengths, {k: v for k, v in maps.items() if k != "lesion_mask"}).diffuse
+    ref = reflectance_image(model2, camera.wavelengths, {k: v for k, v in maps.items() if k != "lesion_mask"}).diffuse
     assert 0 < stats["background"]["pixels_solved"] < 24 * 24
     assert torch.allclose(bg, ref, rtol=0, atol=1e-12)
 
@@ -189,8 +189,8 @@ def test_depth_map_interpolation_continuous_and_exact_at_nodes(model2):
     bg_props = model2.optical_properties(WL)
     n, pitch = 31, 0.05
     mask = disk_mask((n, n), pitch, 0.4, edge_width_px=0.0)[:, 0]
-    les = render_reflectance(model2, WL, {"lesion_mask": mask}, lesion_depth_mm=0.1).diffuse
-    bg = render_reflectance(model2, WL, {"lesion_mask": torch.zeros_like(mask)}).diffuse
+    les = reflectance_image(model2, WL, {"lesion_mask": mask}, lesion_depth_mm=0.1).diffuse
+    bg = reflectance_image(model2, WL, {"lesion_mask": torch.zeros_like(mask)}).diffuse
     node = 0.1  # a node of the 5 µm grid
     out = {dz: apply_lateral_spread(les, bg, bg_props, torch.full_like(mask, node + dz), pitch, lesion_mask=mask)
            for dz in (-1e-8, 0.0, 1e-8, -0.002, 0.002)}

@@ -3,7 +3,7 @@
 :class:`Dermatoscope` ties the pieces together and is end-to-end differentiable (maps, exposure and concentrations
 may require grad). Its skip rules are exact or carry a stated bound:
 
-- the rules of :func:`skinoptics.imaging.scene.render_reflectance` (unique columns, constant maps, empty slabs);
+- the rules of :func:`skinoptics.imaging.scene.reflectance_image` (unique columns, constant maps, empty slabs);
 - **negligible wavelengths** (:func:`camera_band`): wavelengths whose share of every channel's white signal is
   below ``band_tolerance`` are not solved. Since 0 ≤ R ≤ 1 the error of each white-balanced linear channel is at
   most the summed share of the dropped wavelengths (reported as ``stats["band_error_bound"]``);
@@ -27,7 +27,7 @@ from torch import Tensor
 from ..tissue import SkinModel
 from .camera import DEFAULT_EXTINCTION_RATIO, Camera, ContactPlate, dermoscopy_reflectance
 from .lateral import apply_lateral_spread
-from .scene import SkipRules, render_reflectance
+from .scene import SkipRules, reflectance_image
 
 __all__ = ["camera_band", "Dermatoscope", "DermoscopyResult"]
 
@@ -96,9 +96,9 @@ class Dermatoscope:
         Crossed-polariser extinction.
     chunk_columns : int, optional
         Columns solved at once (memory bound; gradient checkpointing per chunk when maps require grad); default
-        as :func:`skinoptics.imaging.scene.render_reflectance`.
+        as :func:`skinoptics.imaging.scene.reflectance_image`.
     compile : bool
-        Run the 1-D solver through :func:`torch.compile` (see :func:`skinoptics.imaging.scene.render_reflectance`).
+        Run the 1-D solver through :func:`torch.compile` (see :func:`skinoptics.imaging.scene.reflectance_image`).
     """
 
     camera: Camera
@@ -132,7 +132,7 @@ class Dermatoscope:
         if idx is None:  # the lesion is everywhere: solve the whole background
             if not bg_maps:
                 bg_maps = {"lesion_mask": torch.zeros(B, H, W, dtype=wl.dtype, device=wl.device)}
-            bg = render_reflectance(model, wl, bg_maps, method=self.method, skip=self.skip,
+            bg = reflectance_image(model, wl, bg_maps, method=self.method, skip=self.skip,
                                     chunk_columns=self.chunk_columns, compile=self.compile)
             stats["background"] = dict(bg.stats, pixels_solved=B * H * W)
             return bg.diffuse
@@ -144,7 +144,7 @@ class Dermatoscope:
         sub = {k: v.to(dtype=wl.dtype, device=wl.device).reshape(1, 1, -1)[..., idx] for k, v in bg_maps.items()}
         if not sub:
             sub = {"lesion_mask": torch.zeros(1, 1, P, dtype=wl.dtype, device=wl.device)}
-        bg = render_reflectance(model, wl, sub, method=self.method, skip=self.skip,
+        bg = reflectance_image(model, wl, sub, method=self.method, skip=self.skip,
                                     chunk_columns=self.chunk_columns, compile=self.compile)
         stats["background"] = dict(bg.stats, pixels_solved=P)
         flat = flat.index_copy(1, idx, bg.diffuse.reshape(L, P))
@@ -178,7 +178,7 @@ class Dermatoscope:
         stats.update(wavelengths=int(wl_all.numel()), wavelengths_solved=int(keep.sum()), band_error_bound=bound)
         wl = wl_all[keep]
         has_lesion = any(k in md for k in _LESION_GEOMETRY) or lesion_depth_mm is not None
-        spec = render_reflectance(model, wl, md, method=self.method, skip=self.skip, lesion_depth_mm=lesion_depth_mm,
+        spec = reflectance_image(model, wl, md, method=self.method, skip=self.skip, lesion_depth_mm=lesion_depth_mm,
                                   chunk_columns=self.chunk_columns, compile=self.compile)
         stats["with_lesion"] = spec.stats
         diffuse = spec.diffuse

@@ -54,7 +54,7 @@ def test_cli_fit_csv(tmp_path, model, capsys):
 
 
 def test_cli_fit_png_from_render(tmp_path):
-    from skinoptics.experiments import render
+    from skinoptics.experiments import lesion_image as render
 
     parser = argparse.ArgumentParser(prog="skinoptics")
     render.add_parser(parser.add_subparsers(dest="command"))

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .. import solvers
 from ..errors import SkinOpticsError, ValidationError
 from .options import name_list, wavelength_grid
 
@@ -66,7 +67,8 @@ def add_parser(subparsers):
     p.add_argument("--free", default=None, metavar="A,B,...",
                    help="free parameters (default: epidermal_melanin,blood for images; "
                         "epidermal_melanin,blood,so2 for spectra)")
-    p.add_argument("--solver", choices=("km", "diffusion"), default="km")
+    p.add_argument("--solver", choices=solvers.image_solvers(), default="km",
+                   help="analytic solver (default km): " + solvers.describe_solvers(solvers.image_solvers()))
     p.add_argument("--illumination", choices=("collimated", "diffuse"), default="collimated")
     p.add_argument("--specular", default=None,
                    help="excluded | included | polarised | weight in [0,1] (default: polarised for images, "

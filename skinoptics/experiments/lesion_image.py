@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .. import solvers
 from ..errors import SkinOpticsError, ValidationError
 from .options import wavelength_grid
 
@@ -50,7 +51,7 @@ def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk
                         semi_axes_mm=None, angle_deg: float = 0.0, irregularity: float = 0.25, seed: int = 0,
                         depth_mm: float | None = None, thickness_mm: float | None = None, pixels=(256, 256),
                         pixel_pitch_mm: float | None = None, field_of_view_mm: float | None = None,
-                        working_distance_mm: float = 6.0, method: str = "km-calibrated",
+                        working_distance_mm: float = 6.0, method: str = solvers.DEFAULT_IMAGE_SOLVER,
                         sensitivities: str | None = None,
                         illuminant: str | None = None, colour_correction: bool = True, polarised: bool = True,
                         contact_plate: bool = False, exposure: float = 1.0, blur_sigma_mm: float | None = None,
@@ -75,8 +76,10 @@ def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk
         Pixel pitch [mm/pixel] or imaged width [mm]; at most one (default: a 10 mm field).
     working_distance_mm : float
         Lens-to-skin distance [mm].
-    method : {"km-calibrated", "km", "diffusion"}
-        Analytic solver (default ``km-calibrated``, the most accurate against Monte Carlo in ``skinoptics bench``).
+    method : str
+        Analytic solver, one of :func:`skinoptics.solvers.image_solvers` (default
+        :data:`~skinoptics.solvers.DEFAULT_IMAGE_SOLVER`, ``km-calibrated``, the most accurate against Monte Carlo
+        in ``skinoptics bench``).
     sensitivities, illuminant : str, optional
         Camera curves and light (names from colour-science; default ``Nikon 5100 (NPL)`` and ``LED-B3``).
     colour_correction : bool
@@ -255,9 +258,9 @@ def add_parser(subparsers):
     x.add_argument("--fov-mm", type=float, metavar="MM", help="imaged width [mm] (default 10)")
     g.add_argument("--working-distance-mm", type=float, default=6.0, metavar="MM", help="default 6")
     g = p.add_argument_group("optics and camera")
-    g.add_argument("--solver", choices=("km", "km-calibrated", "diffusion"), default="km-calibrated",
-                   help="analytic solver (default km-calibrated, the most accurate against Monte Carlo; km is the "
-                        "classic Star mapping)")
+    g.add_argument("--solver", choices=solvers.image_solvers(), default=solvers.DEFAULT_IMAGE_SOLVER,
+                   help=f"analytic solver (default {solvers.DEFAULT_IMAGE_SOLVER}): "
+                        + solvers.describe_solvers(solvers.image_solvers()))
     g.add_argument("--camera", metavar="NAME", help="camera sensitivities (colour-science name, e.g. "
                    "'Nikon 5100 (NPL)', the default) or 'cie1931' (XYZ -> sRGB)")
     g.add_argument("--illuminant", metavar="NAME", help="illuminant (colour-science name; default LED-B3, or D65 …)")

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .. import solvers
 from ..errors import SkinOpticsError, ValidationError
 from ..tissue import load_phantom
 from .options import float_list, name_list
@@ -63,7 +64,7 @@ class SweepConfig:
     illuminant: str = "LED-B3"
     sensitivities: str = "Nikon 5100 (NPL)"
     response: str = "linear"
-    method: str = "km-calibrated"
+    method: str = solvers.DEFAULT_IMAGE_SOLVER
     polarised: bool = False
     lateral: bool = True
     crop_factor: float = 1.25
@@ -256,9 +257,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--force", action="store_true", help="replace the output folder if it exists")
     p.add_argument("--models", default=",".join(SweepConfig.models), help="comma-separated phantom names or .toml paths")
     p.add_argument("--depths-um", type=float_list, default=None, help="comma-separated lesion top depths [µm] (default 25.8, 45.8 … 285.8)")
-    p.add_argument("--method", default="km-calibrated", choices=("km-calibrated", "km", "diffusion"),
-                   help="analytic solver (default km-calibrated: Kubelka-Munk with the K, S mapping fitted to "
-                        "adding-doubling; 2.6 %% median Rd error on the external MCML dev stacks)")
+    p.add_argument("--method", default=solvers.DEFAULT_IMAGE_SOLVER, choices=solvers.image_solvers(),
+                   help=f"analytic solver (default {solvers.DEFAULT_IMAGE_SOLVER}; 2.6 %% median Rd error on the "
+                        "external MCML dev stacks): " + solvers.describe_solvers(solvers.image_solvers()).replace("%", "%%"))
     p.add_argument("--pixels", type=int, default=128, help="image side [pixels] (default 128)")
     p.add_argument("--fov-mm", type=float, default=10.0, help="field of view [mm] (default 10)")
     p.add_argument("--radius-mm", type=float, default=2.0, help="lesion radius [mm] (default 2)")

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import torch
 
+from .. import solvers
 from ..errors import SkinOpticsError, ValidationError
 from .options import float_list, name_list
 
@@ -56,9 +57,7 @@ class ValidationReport:
 
 
 def _methods(requested):
-    from .. import solvers
-
-    available = tuple(getattr(solvers, "METHODS", ("km", "diffusion")))
+    available = tuple(solvers.SOLVERS)
     if requested is None:
         return available
     bad = [m for m in requested if m not in available]
@@ -118,7 +117,6 @@ def run_validation(*, models=("vct-derma-model2",), wavelengths=None, n_waveleng
     -------
     ValidationReport
     """
-    from .. import solvers
     from ..montecarlo import simulate
 
     methods = _methods(methods)
@@ -272,7 +270,8 @@ def add_parser(subparsers):
                         "always included")
     p.add_argument("--models", default="vct-derma-model2", help="comma-separated phantoms (default vct-derma-model2)")
     p.add_argument("--grey-model", default="vct-derma-model1", help="grey phantom at 600 nm ('none' to skip)")
-    p.add_argument("--methods", default=None, help="comma-separated analytic methods (default: all)")
+    p.add_argument("--methods", default=None,
+                   help="comma-separated analytic methods (default: all): " + solvers.describe_solvers())
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="validate_out", help="output directory (default ./validate_out)")
     p.add_argument("--no-plot", action="store_true", help="skip the plot")

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .. import solvers
 from ..errors import ValidationError
 
 __all__ = ["run_image_validation", "ImageValidationConfig"]
@@ -47,7 +48,9 @@ class ImageValidationConfig:
     pixels: int = 24
     lesion_radius_mm: float = 1.5
     photons: int = 100_000
-    methods: tuple[str, ...] = ("km-calibrated", "km", "diffusion")
+    #: The image solvers of the registry, the default one first.
+    methods: tuple[str, ...] = (solvers.DEFAULT_IMAGE_SOLVER,) + tuple(
+        s for s in solvers.image_solvers() if s != solvers.DEFAULT_IMAGE_SOLVER)
     seed: int = 0
 
     def validate(self) -> "ImageValidationConfig":

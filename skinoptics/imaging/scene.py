@@ -311,6 +311,7 @@ def _compiled_solver(method: str, illumination: str, options: tuple):
         from ..tissue.properties import OpticalProperties
 
         opts = dict(options)
+        solvers.get_solver(method).load()  # import the solver before tracing (the registry imports on first use)
 
         def solve(mua, mus, g, n, thickness, n_above, n_below):
             props = OpticalProperties.from_tensors(mua, mus, g, n, thickness, n_above, n_below, validate=False)

@@ -9,22 +9,161 @@ Public API
     Radially resolved diffuse reflectance Rd(ρ) [1/mm²] of a layered stack under a normally incident pencil beam.
 :class:`ReflectanceResult`
     The output container of :func:`reflectance`.
+:data:`SOLVERS`
+    The registry: every method name → :class:`Solver` (function, one-line description, illuminations, radial
+    profile, whether it is a comparison-only reference). The dispatch, the CLI choices and help, ``skinoptics
+    validate`` and ``skinoptics bench`` all iterate over it. **A new solver is one entry here** (and its module).
 
 Accuracy against Monte Carlo is tabulated in ``docs/accuracy.md`` (``python benchmarks/solvers_accuracy.py``).
 """
 
 from __future__ import annotations
 
+import importlib
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Callable
+
 from ..errors import ValidationError
-from ._common import ReflectanceResult
-from .kubelka_munk import km_reflectance
 
-__all__ = ["reflectance", "radial_profile", "ReflectanceResult", "METHODS"]
+if TYPE_CHECKING:
+    from ._common import ReflectanceResult
 
-METHODS = ("km", "km-calibrated", "diffusion", "adding-doubling")
+__all__ = ["reflectance", "radial_profile", "ReflectanceResult", "METHODS", "SOLVERS", "Solver", "get_solver",
+           "image_solvers", "reference_solvers", "describe_solvers", "DEFAULT_IMAGE_SOLVER"]
 
 
-def reflectance(props, method: str = "km", illumination: str = "collimated", **options) -> ReflectanceResult:
+@dataclass(frozen=True)
+class Solver:
+    """One registered 1-D reflectance method.
+
+    Attributes
+    ----------
+    name : str
+        The ``method`` name (``reflectance(props, method=name)``, CLI ``--solver``/``--method``).
+    function : str
+        ``"module:function"`` of the solver, called as ``function(props, illumination=..., **options)`` →
+        :class:`ReflectanceResult`. Imported on first use (:meth:`load`), so that reading the registry (CLI help)
+        does not import torch.
+    description : str
+        One line for the CLI help and the docs.
+    label : str
+        The name of its rows in the recorded accuracy tables (``benchmarks/solvers_accuracy.json``: the prefix of
+        the ``dev_summary`` keys).
+    options : dict
+        Fixed options passed to ``function`` (e.g. the calibrated K, S mapping); the caller may not give them.
+    illuminations : tuple of str
+        Illuminations it supports; others raise :class:`ValidationError` with ``illumination_note``.
+    illumination_note : str
+        Why the others are refused (shown in the error).
+    radial_profile : str, optional
+        ``"module:function"`` of ``f(props, rho_mm, **options)`` → Rd(ρ) [1/mm²] for :func:`radial_profile`, or
+        None.
+    comparison_only : bool
+        A slow reference: compared with Monte Carlo on small scenes (``skinoptics validate``, ``skinoptics bench``'s
+        reference rows), never offered for images, timed or recommended.
+    """
+
+    name: str
+    function: str
+    description: str
+    label: str
+    options: dict = field(default_factory=dict)
+    illuminations: tuple[str, ...] = ("collimated", "diffuse")
+    illumination_note: str = ""
+    radial_profile: str | None = None
+    comparison_only: bool = False
+
+    def __call__(self, props, illumination: str = "collimated", **options) -> "ReflectanceResult":
+        if illumination not in self.illuminations:
+            allowed = " or ".join(repr(i) for i in self.illuminations)
+            raise ValidationError("illumination", illumination,
+                                  allowed + (f" ({self.illumination_note})" if self.illumination_note else ""),
+                                  source="solvers.reflectance")
+        fixed = sorted(set(self.options) & set(options))
+        if fixed:
+            raise ValidationError(fixed[0], options[fixed[0]], f"not given: {self.name!r} fixes it to "
+                                  f"{self.options[fixed[0]]!r}", source="solvers.reflectance")
+        return self.load()(props, illumination=illumination, **self.options, **options)
+
+    def load(self) -> Callable:
+        """The solver function (imported once, then cached)."""
+        return _resolve(self.function)
+
+    @property
+    def supports_radial_profile(self) -> bool:
+        return self.radial_profile is not None
+
+
+_RESOLVED: dict[str, Callable] = {}
+
+
+def _resolve(path: str) -> Callable:
+    fn = _RESOLVED.get(path)
+    if fn is None:
+        module, name = path.split(":")
+        fn = _RESOLVED[path] = getattr(importlib.import_module(module), name)
+    return fn
+
+
+def __getattr__(name: str):
+    if name == "ReflectanceResult":  # imported lazily: the registry is read without torch (CLI help)
+        from ._common import ReflectanceResult
+
+        return ReflectanceResult
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+#: The registry, in the order the CLI and the records list the methods.
+SOLVERS: dict[str, Solver] = {s.name: s for s in (
+    Solver("km", "skinoptics.solvers.kubelka_munk:km_reflectance",
+           "Kubelka-Munk two-flux, Star et al. K, S mapping, Fresnel interface terms (fast)",
+           label="KM, Star mapping"),
+    Solver("km-calibrated", "skinoptics.solvers.kubelka_munk:km_reflectance",
+           "Kubelka-Munk with the K, S mapping fitted to adding-doubling (fast; the most accurate against MC)",
+           label="KM, calibrated mapping", options={"mapping": "calibrated"}, illuminations=("collimated",),
+           illumination_note="the calibrated K, S mapping was fitted for collimated light only"),
+    Solver("diffusion", "skinoptics.solvers.diffusion:diffusion_reflectance",
+           "layered δ-P1 diffusion with the exact collimated beam; gives the radial profile Rd(ρ)",
+           label="δ-P1 diffusion, Fresnel steps",
+           radial_profile="skinoptics.solvers.diffusion:diffusion_radial_profile"),
+    Solver("adding-doubling", "skinoptics.solvers.adding_doubling:adding_doubling_reflectance",
+           "radiative transport by adding-doubling: the accurate, slow reference (indices fixed over the batch)",
+           label="adding-doubling", illuminations=("collimated",), comparison_only=True,
+           illumination_note="the adding-doubling reference is implemented for collimated light"),
+)}
+#: Every method name (kept for callers of the former tuple).
+METHODS = tuple(SOLVERS)
+#: The solver images use by default (``skinoptics sweep``/``render``, the image validation), the recommendation of
+#: ``skinoptics bench``.
+DEFAULT_IMAGE_SOLVER = "km-calibrated"
+
+
+def get_solver(method: str) -> Solver:
+    """The registered :class:`Solver` of ``method``; an unknown name raises :class:`ValidationError` listing them."""
+    try:
+        return SOLVERS[method]
+    except (KeyError, TypeError):
+        raise ValidationError("method", method, f"one of {METHODS}", source="solvers.reflectance") from None
+
+
+def image_solvers() -> tuple[str, ...]:
+    """Names of the solvers offered for images (not ``comparison_only``), in registry order."""
+    return tuple(n for n, s in SOLVERS.items() if not s.comparison_only)
+
+
+def reference_solvers() -> tuple[str, ...]:
+    """Names of the comparison-only reference solvers, in registry order."""
+    return tuple(n for n, s in SOLVERS.items() if s.comparison_only)
+
+
+def describe_solvers(names=None) -> str:
+    """``"name: description; ..."`` for CLI help (default: every solver; references marked)."""
+    names = METHODS if names is None else names
+    return "; ".join(f"{n}: {SOLVERS[n].description}" + (" [comparison only]" if SOLVERS[n].comparison_only else "")
+                     for n in names)
+
+
+def reflectance(props, method: str = "km", illumination: str = "collimated", **options) -> "ReflectanceResult":
     """Reflectance, transmittance and absorption of a layered slab stack.
 
     Parameters
@@ -32,13 +171,13 @@ def reflectance(props, method: str = "km", illumination: str = "collimated", **o
     props : OpticalProperties
         ``(*batch, L, N)`` optical properties: mua, mus [1/mm], g, n, thickness [mm] (``inf`` allowed for the
         last layer), with n_above, n_below ``(*batch, L)``. A zero-thickness layer is a no-op.
-    method : {"km", "km-calibrated", "diffusion", "adding-doubling"}
-        ``"km"``: Kubelka-Munk two-flux with collimated first pass and Fresnel interface terms
-        (:mod:`skinoptics.solvers.kubelka_munk`). ``"km-calibrated"``: the same with the K, S mapping fitted to
-        adding-doubling on self-generated stacks (collimated light only). ``"diffusion"``: layered δ-P1 diffusion with the exact
-        collimated beam (:mod:`skinoptics.solvers.diffusion`). ``"adding-doubling"``: radiative transport by
-        adding-doubling (:mod:`skinoptics.solvers.adding_doubling`): the accurate, slow reference (collimated
-        light only; the indices must not vary over batch and wavelength).
+    method : str
+        A name of :data:`SOLVERS`: ``"km"``: Kubelka-Munk two-flux with collimated first pass and Fresnel interface
+        terms (:mod:`skinoptics.solvers.kubelka_munk`). ``"km-calibrated"``: the same with the K, S mapping fitted to
+        adding-doubling on self-generated stacks (collimated light only). ``"diffusion"``: layered δ-P1 diffusion
+        with the exact collimated beam (:mod:`skinoptics.solvers.diffusion`). ``"adding-doubling"``: radiative
+        transport by adding-doubling (:mod:`skinoptics.solvers.adding_doubling`): the accurate, slow reference
+        (collimated light only; the indices must not vary over batch and wavelength).
     illumination : {"collimated", "diffuse"}
         Normally incident beam (dermatoscope LEDs) or Lambertian illumination (ambient light).
     **options
@@ -54,24 +193,11 @@ def reflectance(props, method: str = "km", illumination: str = "collimated", **o
     Raises
     ------
     ValidationError
-        Unknown method or illumination.
+        Unknown method, or an illumination the method does not support.
     ShapeError
         Inconsistent tensor shapes.
     """
-    if method == "km":
-        return km_reflectance(props, illumination=illumination, **options)
-    if method == "km-calibrated":  # shorthand for method="km", mapping="calibrated" (collimated light)
-        if illumination != "collimated":
-            raise ValidationError("illumination", illumination, "'collimated' (the calibrated K, S mapping was "
-                                  "fitted for collimated light only)", source="solvers.reflectance")
-        return km_reflectance(props, illumination=illumination, mapping="calibrated", **options)
-    if method == "diffusion":
-        from .diffusion import diffusion_reflectance
-        return diffusion_reflectance(props, illumination=illumination, **options)
-    if method == "adding-doubling":
-        from .adding_doubling import adding_doubling_reflectance
-        return adding_doubling_reflectance(props, illumination=illumination, **options)
-    raise ValidationError("method", method, f"one of {METHODS}", source="solvers.reflectance")
+    return get_solver(method)(props, illumination=illumination, **options)
 
 
 def radial_profile(props, rho_mm, method: str = "diffusion", **options):
@@ -83,17 +209,18 @@ def radial_profile(props, rho_mm, method: str = "diffusion", **options):
         ``(*batch, L, N)`` stack.
     rho_mm : Tensor
         ``(R,)`` radial distances from the beam axis [mm], > 0.
-    method : {"diffusion"}
-        Only the layered δ-P1 diffusion model gives a radial profile.
+    method : str
+        A solver of :data:`SOLVERS` with a radial profile (today only ``"diffusion"``, the layered δ-P1 model).
     **options
-        Passed to :func:`skinoptics.solvers.diffusion.diffusion_radial_profile`.
+        Passed to the solver's profile (:func:`skinoptics.solvers.diffusion.diffusion_radial_profile`).
 
     Returns
     -------
     Tensor
         ``(*batch, L, R)`` [1/mm²]; ∫ Rd(ρ) 2πρ dρ equals ``reflectance(props, "diffusion").diffuse``.
     """
-    if method != "diffusion":
-        raise ValidationError("method", method, "'diffusion'", source="solvers.radial_profile")
-    from .diffusion import diffusion_radial_profile
-    return diffusion_radial_profile(props, rho_mm, **options)
+    solver = SOLVERS.get(method) if isinstance(method, str) else None
+    if solver is None or solver.radial_profile is None:
+        allowed = " or ".join(repr(n) for n, s in SOLVERS.items() if s.radial_profile is not None)
+        raise ValidationError("method", method, allowed, source="solvers.radial_profile")
+    return _resolve(solver.radial_profile)(props, rho_mm, **options)

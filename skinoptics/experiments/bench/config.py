@@ -6,6 +6,7 @@ from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 
+from ... import solvers
 from ...errors import ValidationError
 
 __all__ = ["BenchConfig", "grid_nodes", "skip_setting", "bench_camera", "error_configs", "progress_bar",
@@ -18,13 +19,14 @@ DEFAULT_OUT = Path("bench_results")
 #: Default record of the solvers' 1-D error on the MCML dev set (``dev_median``/``dev_p95`` columns), relative to the
 #: current directory (the repository root when run there); absent → the columns are NaN.
 DEFAULT_DEV_ACCURACY = Path("benchmarks") / "solvers_accuracy.json"
-SOLVERS = ("km", "km-calibrated", "diffusion")
+#: Solvers timed and compared on images: the registry's image solvers (:func:`skinoptics.solvers.image_solvers`).
+SOLVERS = solvers.image_solvers()
 #: Reference solvers: compared with MC on the 24² validation scene only (too slow for images: adding-doubling
 #: needs minutes for a 64² heterogeneous image), so they are neither timed on larger images nor recommended.
-REFERENCE_SOLVERS = ("adding-doubling",)
+REFERENCE_SOLVERS = solvers.reference_solvers()
 REFERENCE_GRIDS = ("u16", "c12")
-DEV_KEYS = {"km": "KM, Star mapping", "km-calibrated": "KM, calibrated mapping",
-            "diffusion": "δ-P1 diffusion, Fresnel steps"}
+#: Solver → the prefix of its rows in ``benchmarks/solvers_accuracy.json``'s ``dev_summary``.
+DEV_KEYS = {name: s.label for name, s in solvers.SOLVERS.items()}
 REF_DEPTHS_MM = (0.0258, 0.0858, 0.1458, 0.2858)
 REF_PHOTONS = 200_000
 SPECTRAL_RANGE_NM = (400.0, 700.0)
@@ -111,7 +113,7 @@ def error_configs(quick: bool, solver: str | None = None):
     and each skip rule off alone (u8, float64) for every solver."""
     if quick:
         if solver is None:
-            return [BenchConfig(s, "u8") for s in SOLVERS] + [BenchConfig("km-calibrated", "p12")]
+            return [BenchConfig(s, "u8") for s in SOLVERS] + [BenchConfig(solvers.DEFAULT_IMAGE_SOLVER, "p12")]
         return [BenchConfig(solver, "p12", "float32"), BenchConfig(solver, "u8", skip="none")]
     if solver is None:
         return [BenchConfig(s, g) for s in SOLVERS for g in GRIDS] + \

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from skinoptics.imaging.camera import Camera, CameraGeometry, dermoscopy_reflectance
@@ -51,6 +51,8 @@ lab = st.tuples(st.floats(0, 100), st.floats(-120, 120), st.floats(-120, 120))
 
 @settings(max_examples=200, deadline=None)
 @given(a=lab, b=lab)
+@example(a=(0.0, 0.0, 0.0), b=(0.0, 0.0, 2.8e-162))  # found by hypothesis: atan2's gradient overflowed (NaN)
+@example(a=(50.0, 0.0, 1e-160), b=(50.0, 30.0, 20.0))  # one hue from a chroma below sqrt(tiny)
 def test_delta_e2000_axioms_and_finite_gradients(a, b):
     ta = torch.tensor([a], dtype=torch.float64, requires_grad=True)
     tb = torch.tensor([b], dtype=torch.float64, requires_grad=True)

@@ -43,8 +43,16 @@ def safe_sqrt(x: torch.Tensor) -> torch.Tensor:
 
 
 def _safe_atan2_deg(y: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    """Hue angle ``atan2(y, x)`` in degrees in [0, 360); 0 where ``x = y = 0`` with a zero gradient there."""
-    zero = (x == 0) & (y == 0)
+    """Hue angle ``atan2(y, x)`` in degrees in [0, 360); 0, with a zero gradient, where the chroma is 0 or so small
+    that the gradient of atan2 overflows.
+
+    The gradient of ``atan2`` is ``(-y, x) / (x² + y²)``: for ``x² + y²`` below the smallest normal number of the
+    dtype (``torch.finfo.tiny``, e.g. ``|y| ≈ 3e-162`` in float64 with ``x = 0``) ``1 / (x² + y²)`` is inf and the
+    gradient inf or NaN. Those points are masked *inside* the branch (double-where): the hue of a colour whose
+    chroma is below ``sqrt(tiny)`` (1.5e-154 in float64) is taken as 0, as for an exactly neutral colour. The
+    CIEDE2000 value changes by terms of the order of that chroma (its hue enters only multiplied by the chroma).
+    """
+    zero = (x * x + y * y) < torch.finfo(x.dtype).tiny
     x_safe = torch.where(zero, torch.ones_like(x), x)
     h = torch.rad2deg(torch.atan2(y, x_safe))
     h = torch.where(h < 0, h + 360.0, h)

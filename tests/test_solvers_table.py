@@ -67,7 +67,7 @@ def test_table_error_within_second_order_bound_on_random_stacks():
 
 def test_render_table_mode_close_to_exact():
     from skinoptics.imaging import disk_mask
-    from skinoptics.imaging.scene import render_reflectance
+    from skinoptics.imaging.scene import reflectance_image
     from skinoptics.tissue import load_phantom
 
     model = load_phantom("vct-derma-model2")
@@ -77,8 +77,8 @@ def test_render_table_mode_close_to_exact():
         torch.rand(1, 1, 4, 4, generator=g, dtype=F64), size=(64, 64), mode="bilinear", align_corners=True)[:, 0]
     maps = {"epidermal_melanin": smooth(0.01, 0.06), "blood": smooth(0.01, 0.05),
             "lesion_mask": disk_mask((64, 64), 0.05, 1.0)[:, 0]}
-    exact = render_reflectance(model, wl, maps, method="km-calibrated", lesion_depth_mm=0.1)
-    table = render_reflectance(model, wl, maps, method="km-calibrated", lesion_depth_mm=0.1, table_levels=33)
+    exact = reflectance_image(model, wl, maps, method="km-calibrated", lesion_depth_mm=0.1)
+    table = reflectance_image(model, wl, maps, method="km-calibrated", lesion_depth_mm=0.1, table_levels=33)
     assert table.stats["table_axes"]["lesion_mask"] == int(torch.unique(maps["lesion_mask"]).numel())  # exact axis
     assert table.stats["table_nodes_solved"] < 64 * 64
     err = (table.diffuse - exact.diffuse).abs()

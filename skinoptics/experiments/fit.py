@@ -17,7 +17,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .. import solvers
 from ..errors import SkinOpticsError, ValidationError
+from .options import name_list, wavelength_grid
 
 __all__ = ["add_parser", "run", "read_spectra_csv"]
 
@@ -65,7 +67,8 @@ def add_parser(subparsers):
     p.add_argument("--free", default=None, metavar="A,B,...",
                    help="free parameters (default: epidermal_melanin,blood for images; "
                         "epidermal_melanin,blood,so2 for spectra)")
-    p.add_argument("--solver", choices=("km", "diffusion"), default="km")
+    p.add_argument("--solver", choices=solvers.image_solvers(), default="km",
+                   help="analytic solver (default km): " + solvers.describe_solvers(solvers.image_solvers()))
     p.add_argument("--illumination", choices=("collimated", "diffuse"), default="collimated")
     p.add_argument("--specular", default=None,
                    help="excluded | included | polarised | weight in [0,1] (default: polarised for images, "
@@ -89,7 +92,7 @@ def add_parser(subparsers):
 def _free(args, default):
     if args.free is None:
         return default
-    return tuple(s.strip() for s in args.free.split(",") if s.strip())
+    return name_list(args.free)
 
 
 def _specular(args, default):
@@ -123,10 +126,9 @@ def run(args) -> int:
             from ..imaging import Camera
             from ..imaging.camera import DEFAULT_ILLUMINANT, DEFAULT_SENSITIVITIES
             from ..imaging.io import read_png
-            from .render import _wavelength_grid
 
             img = read_png(src)
-            wl = _wavelength_grid(args.wavelengths)
+            wl = wavelength_grid(args.wavelengths, source=_SRC)
             sens = args.camera or DEFAULT_SENSITIVITIES
             cam = Camera(wl, illuminant=args.illuminant or DEFAULT_ILLUMINANT, sensitivities=sens,
                          exposure=args.exposure, response=args.response,

@@ -114,7 +114,7 @@ def lesion_kernel(background: OpticalProperties, depth_mm: float, pixel_pitch_mm
         Image pairs on each side in the slab series.
     radial_samples_per_px : int
         Beyond :data:`SUBSAMPLED_PX` the kernel is a 1-D radial profile sampled this many times per pixel and
-        interpolated linearly (the kernel is radially symmetric; ``tests/test_lateral_speed.py`` bounds the
+        interpolated linearly (the kernel is radially symmetric; ``tests/test_imaging_lateral.py`` bounds the
         difference from direct evaluation); 0 evaluates the dipole/slab sum at every pixel centre.
     """
     if not (depth_mm >= 0 and math.isfinite(depth_mm)):

@@ -132,7 +132,10 @@ elif kind == "compile":
     out["eager_err_vs_f64"] = float((core(*args).double() - ref).abs().max())
     out["seconds"] = out["compiled_chunk_s"]
 elif kind == "patient":
-    import skinoptics.imaging.render as render_mod
+    try:
+        import skinoptics.imaging.dermatoscope as render_mod
+    except ImportError:  # code before the rename (a --baseline checkout)
+        import skinoptics.imaging.render as render_mod
     from skinoptics.imaging import Dermatoscope
     model, cam, maps = patient(task["size"])
     lateral = [0.0]

@@ -11,7 +11,29 @@ Units: mm, 1/mm, nm throughout (see :mod:`skinoptics.units`).
 __version__ = "0.1.0"
 
 from .errors import ShapeError, SkinOpticsError, ValidationError, WavelengthRangeError  # noqa: E402
-from .tissue import Layer, Lesion, OpticalProperties, SkinModel, list_phantoms, load_phantom  # noqa: E402
 
-__all__ = ["__version__", "OpticalProperties", "Layer", "Lesion", "SkinModel", "load_phantom", "list_phantoms", "ValidationError", "ShapeError", "SkinOpticsError",
-           "WavelengthRangeError"]
+#: Names re-exported from :mod:`skinoptics.tissue`, imported on first use (PEP 562) so that ``import skinoptics``
+#: and ``skinoptics --help`` do not import torch.
+_TISSUE_NAMES = ("Layer", "Lesion", "OpticalProperties", "SkinModel", "list_phantoms", "load_phantom")
+
+__all__ = ["__version__", "OpticalProperties", "Layer", "Lesion", "SkinModel", "load_phantom", "list_phantoms",
+           "ValidationError", "ShapeError", "SkinOpticsError", "WavelengthRangeError"]
+
+
+#: Sub-packages reachable as attributes (``skinoptics.solvers``) without an explicit import, as before.
+_SUBMODULES = ("spectra", "tissue", "fresnel", "numerics", "solvers", "montecarlo", "imaging", "inversion",
+               "experiments", "units", "cli")
+
+
+def __getattr__(name: str):
+    import importlib
+
+    if name in _TISSUE_NAMES:
+        return getattr(importlib.import_module(".tissue", __name__), name)
+    if name in _SUBMODULES:
+        return importlib.import_module(f".{name}", __name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -67,3 +67,12 @@ def test_every_listed_command_is_registered():
     sub = next(a for a in parser._actions if a.dest == "command")
     expected = {"sweep", "render", "validate", "compare", "fit", "bench"}
     assert expected <= set(sub.choices), sorted(expected - set(sub.choices))
+
+
+def test_import_and_help_load_no_heavy_dependency():
+    # `import skinoptics` and building the CLI parser (what `skinoptics --help` does) must not import torch,
+    # colour-science or matplotlib: they are imported inside the functions that need them (fast CLI start).
+    code = ("import sys, skinoptics, skinoptics.cli; skinoptics.cli.build_parser(); "
+            "print(','.join(m for m in ('torch', 'colour', 'matplotlib', 'kornia') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "", f"imported at CLI start: {out}"

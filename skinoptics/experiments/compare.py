@@ -33,10 +33,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from ..errors import ShapeError, SkinOpticsError, ValidationError
-from ..imaging.io import read_png
 
 __all__ = ["compare_images", "parse_roi", "format_report", "add_parser", "run"]
 
@@ -88,6 +86,10 @@ def parse_roi(roi, *, field: str = "roi") -> tuple[int, int, int, int]:
 
 def _load(image, name: str) -> tuple[np.ndarray, str]:
     """Image (path, tensor or array) → ``(H, W, 3)`` float64 sRGB in [0, 1] and a label for reports."""
+    import torch
+
+    from ..imaging.io import read_png
+
     if isinstance(image, (str, Path)):
         path = Path(image)
         if not path.is_file():

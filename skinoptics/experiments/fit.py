@@ -15,7 +15,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from .. import solvers
 from ..errors import SkinOpticsError, ValidationError
@@ -105,6 +104,8 @@ def _specular(args, default):
 
 def run(args) -> int:
     """Run ``skinoptics fit``; returns the exit status (0 ok, 2 bad input)."""
+    import torch
+
     from ..inversion import fit_image, fit_spectra
     from ..tissue import load_phantom
 

@@ -20,7 +20,6 @@ import uuid
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from .. import solvers
 from ..errors import SkinOpticsError, ValidationError
@@ -36,15 +35,18 @@ _SRC = "skinoptics render"
 CAMERA_GRID_RANGE_NM = (400.0, 700.0)
 
 
-def _camera_grid(text: str, illuminant, sensitivities, dtype=torch.float64):
-    """``"camera:N"`` → N camera-matched nodes [nm] (:func:`skinoptics.imaging.camera_matched_wavelengths`)."""
+def _camera_grid(text: str, illuminant, sensitivities, dtype=None):
+    """``"camera:N"`` → N camera-matched nodes [nm] (:func:`skinoptics.imaging.camera_matched_wavelengths`);
+    ``dtype`` default float64."""
+    import torch
+
     from ..imaging import camera_matched_wavelengths
 
     n = text.split(":", 1)[1]
     if not n.isdigit() or int(n) < 2:
         raise ValidationError("wavelengths", text, "'camera:N' with N >= 2 nodes, e.g. camera:12", source=_SRC)
     return camera_matched_wavelengths(int(n), illuminant=illuminant, sensitivities=sensitivities,
-                                      spectral_range_nm=CAMERA_GRID_RANGE_NM, dtype=dtype)
+                                      spectral_range_nm=CAMERA_GRID_RANGE_NM, dtype=dtype or torch.float64)
 
 
 def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk", radius_mm: float = 1.0,
@@ -109,6 +111,8 @@ def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk
         The maps and settings used (``lesion_mask`` ``(H, W)``, ``lesion_depth_mm``, ``pixel_pitch_mm``,
         ``wavelengths_nm``, …), ready for :func:`numpy.savez`.
     """
+    import torch
+
     from ..imaging import Camera, CameraGeometry, ContactPlate, disk_mask, ellipse_mask, irregular_mask
     from ..imaging.camera import DEFAULT_ILLUMINANT, DEFAULT_SENSITIVITIES
     from ..imaging.dermatoscope import Dermatoscope

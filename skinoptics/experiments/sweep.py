@@ -28,15 +28,17 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
 from .. import solvers
 from ..errors import SkinOpticsError, ValidationError
-from ..tissue import load_phantom
 from .options import float_list, name_list
 from .sweep_report import write_report
+
+if TYPE_CHECKING:
+    import torch
 
 __all__ = ["SweepConfig", "run_sweep", "PAPER_TABLE3", "PAPER_TABLE4", "DEFAULT_DEPTHS_MM", "add_parser"]
 
@@ -149,10 +151,12 @@ def run_sweep(out_dir, config: SweepConfig | None = None, *, force: bool = False
         ``rows`` (one per model and depth), ``summary`` per model, ``tyndall``, ``mc`` rows, ``files`` and
         ``seconds`` (wall time of the simulation and measurement, before writing).
     """
+    import torch
     from tqdm.auto import tqdm
 
     from ..imaging import Camera, CameraGeometry, disk_mask, srgb_encode
     from ..imaging.dermatoscope import Dermatoscope
+    from ..tissue import load_phantom
 
     cfg = (config or SweepConfig()).validate()
     out = Path(out_dir)
@@ -222,6 +226,8 @@ def _mc_overlay(cfg, models, cam, pitch, progress) -> list[dict]:
     """Monte Carlo reference images at a few depths (wide-field, cylindrical lesion), measured like the analytic ones.
 
     The MC image is traced on a coarser grid (at most 64² pixels over the field of view) and upsampled (nearest)."""
+    import torch
+
     from ..montecarlo import Cylinder, ImageGrid, simulate
 
     rows = []

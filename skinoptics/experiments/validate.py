@@ -18,8 +18,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import torch
-
 from .. import solvers
 from ..errors import SkinOpticsError, ValidationError
 from .options import float_list, name_list
@@ -68,6 +66,8 @@ def _methods(requested):
 
 def _grid(models, wavelengths, depths, grey_model, grey_wavelength, dtype):
     """Yield (model name, depth or None, OpticalProperties (L, N))."""
+    import torch
+
     from ..tissue import load_phantom
 
     for name in models:
@@ -117,6 +117,8 @@ def run_validation(*, models=("vct-derma-model2",), wavelengths=None, n_waveleng
     -------
     ValidationReport
     """
+    import torch
+
     from ..montecarlo import simulate
 
     methods = _methods(methods)

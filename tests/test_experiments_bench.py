@@ -81,3 +81,15 @@ def test_bad_device_is_refused(tmp_path):
         bench.run_bench(quick=True, out_dir=tmp_path, device="tpu", progress=False)
     assert e.value.field == "device"
     assert not any(tmp_path.iterdir())  # nothing written
+
+
+def test_paths_are_passed_in_never_the_source_tree():
+    from pathlib import Path
+
+    from skinoptics.cli import build_parser
+
+    args = build_parser().parse_args(["bench"])
+    assert args.out == "bench_results" and not Path(args.out).is_absolute()  # relative to the current directory
+    assert args.mc_ref is None and args.dev_accuracy == str(Path("benchmarks") / "solvers_accuracy.json")
+    assert not hasattr(bench, "REPO")
+    assert bench.MC_REF.name == "mc_images_ref.pt" and bench.MC_REF.parent.name == "data"  # package data

@@ -103,3 +103,26 @@ def test_safe_sqrt_zero_gradient():
     y.sum().backward()
     assert y.tolist() == [0.0, 0.0, 2.0]
     assert x.grad.tolist() == [0.0, 0.0, 0.25]
+
+
+def test_numpy_twins_against_the_torch_path_and_sharma(sharma):
+    # numpy (colour-science) sRGB → CIELAB against the torch path (kornia): two independent implementations
+    from skinoptics.imaging.colour import delta_e2000_array, linear_srgb_to_lab_array, srgb_to_lab_array
+
+    rgb = np.random.default_rng(3).uniform(0, 1, (1, 3, 4, 5))
+    lab_np = srgb_to_lab_array(rgb[0].transpose(1, 2, 0))
+    lab_t = srgb_to_lab(torch.tensor(rgb)).numpy()[0].transpose(1, 2, 0)
+    np.testing.assert_allclose(lab_np, lab_t, atol=0.05)
+    # linear sRGB: white → L* 100, a* = b* = 0; negatives clipped to black
+    np.testing.assert_allclose(linear_srgb_to_lab_array([1.0, 1.0, 1.0]), [100.0, 0.0, 0.0], atol=0.02)
+    np.testing.assert_allclose(linear_srgb_to_lab_array([-0.1, 0.0, 0.0]), [0.0, 0.0, 0.0], atol=1e-9)
+    # ΔE00 on Sharma's published pairs
+    np.testing.assert_allclose(delta_e2000_array(sharma[:, :3], sharma[:, 3:6]), sharma[:, 6], rtol=0, atol=5.0001e-5)
+
+
+def test_relative_luminance_rec709():
+    from skinoptics.imaging.colour import relative_luminance
+
+    # ITU-R BT.709 luminance of the primaries and of white (Y of white = 1)
+    np.testing.assert_allclose(relative_luminance(np.eye(3)), [0.2126, 0.7152, 0.0722])
+    assert relative_luminance([1.0, 1.0, 1.0]) == pytest.approx(1.0, abs=1e-12)

@@ -89,10 +89,8 @@ def _figure_grids(folder: Path, cfg, images, plt) -> list[str]:
             ax.set_title(f"{d * 1000:.1f} µm", fontsize=9)
         fig.suptitle(f"{name}: lesion top depth ({cfg.field_of_view_mm:g} mm field; sRGB display of the linear camera)",
                      fontsize=10)
-        fig.tight_layout()
         f = f"figure_grid_{name}.png"
-        fig.savefig(folder / f, dpi=110)
-        plt.close(fig)
+        _save(fig, folder / f, plt, dpi=110)
         files.append(f)
     return files
 
@@ -159,9 +157,7 @@ def _plot_grey_vs_depth(path: Path, cfg, rows, mc_rows, paper_tables: dict, defa
     ax.set_title("Mean grey vs lesion depth")
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path, plt)
 
 
 def _plot_hue_lightness(path: Path, cfg, rows, plt) -> None:
@@ -182,8 +178,13 @@ def _plot_hue_lightness(path: Path, cfg, rows, plt) -> None:
         a.set_xlabel("lesion top depth [µm]")
         a.grid(alpha=0.3)
         a.legend(fontsize=7)
+    _save(fig, path, plt)
+
+
+def _save(fig, path: Path, plt, dpi: int = 120) -> None:
+    """Lay out, write and close a figure."""
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
 
 

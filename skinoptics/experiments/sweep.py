@@ -263,9 +263,10 @@ def add_parser(subparsers) -> None:
     p.add_argument("--force", action="store_true", help="replace the output folder if it exists")
     p.add_argument("--models", default=",".join(SweepConfig.models), help="comma-separated phantom names or .toml paths")
     p.add_argument("--depths-um", type=float_list, default=None, help="comma-separated lesion top depths [µm] (default 25.8, 45.8 … 285.8)")
-    p.add_argument("--method", default=solvers.DEFAULT_IMAGE_SOLVER, choices=solvers.image_solvers(),
+    names = solvers.image_solvers()
+    p.add_argument("--method", default=solvers.DEFAULT_IMAGE_SOLVER, choices=names,
                    help=f"analytic solver (default {solvers.DEFAULT_IMAGE_SOLVER}; 2.6 %% median Rd error on the "
-                        "external MCML dev stacks): " + solvers.describe_solvers(solvers.image_solvers()).replace("%", "%%"))
+                        "external MCML dev stacks): " + solvers.describe_solvers(names).replace("%", "%%"))
     p.add_argument("--pixels", type=int, default=128, help="image side [pixels] (default 128)")
     p.add_argument("--fov-mm", type=float, default=10.0, help="field of view [mm] (default 10)")
     p.add_argument("--radius-mm", type=float, default=2.0, help="lesion radius [mm] (default 2)")

@@ -78,7 +78,8 @@ def run_image_validation(config: ImageValidationConfig | None = None, *, out_dir
         ``rows`` (one per depth and method), ``mc_seconds``, ``analytic_seconds`` per method, and the files written.
     """
     from ..imaging import Camera, CameraGeometry, Dermatoscope, disk_mask
-    from ..imaging.colour import delta_e2000_array, linear_srgb_to_lab_array, relative_luminance
+    from ..imaging.colour import (delta_e2000_array, delta_e2000_linear_srgb, linear_srgb_to_lab_array,
+                                  relative_luminance)
     from ..montecarlo import Cylinder, ImageGrid, simulate
     from ..tissue import load_phantom
 
@@ -122,7 +123,7 @@ def run_image_validation(config: ImageValidationConfig | None = None, *, out_dir
         mc_lin = cam.linear(mc_refl.clamp_min(0))[0].permute(1, 2, 0).numpy()
         half_lin = [cam.linear(h.clamp_min(0))[0].permute(1, 2, 0).numpy() for h in halves]
         mc_lab = linear_srgb_to_lab_array(mc_lin)
-        noise = delta_e2000_array(linear_srgb_to_lab_array(half_lin[0]), linear_srgb_to_lab_array(half_lin[1]))[inside] / math.sqrt(2.0)
+        noise = delta_e2000_linear_srgb(half_lin[0], half_lin[1])[inside] / math.sqrt(2.0)
         for method in cfg.methods:
             for lateral in (True, False):
                 t0 = time.perf_counter()
@@ -134,8 +135,8 @@ def run_image_validation(config: ImageValidationConfig | None = None, *, out_dir
                 lab = linear_srgb_to_lab_array(lin)
                 per_pixel = delta_e2000_array(lab, mc_lab)[inside]
                 row = dict(depth_um=round(depth * 1000, 3), method=method, lateral=lateral,
-                           de_lesion=float(delta_e2000_array(linear_srgb_to_lab_array(lin[core].mean(0)), linear_srgb_to_lab_array(mc_lin[core].mean(0)))),
-                           de_skin=float(delta_e2000_array(linear_srgb_to_lab_array(lin[skin].mean(0)), linear_srgb_to_lab_array(mc_lin[skin].mean(0)))),
+                           de_lesion=float(delta_e2000_linear_srgb(lin[core].mean(0), mc_lin[core].mean(0))),
+                           de_skin=float(delta_e2000_linear_srgb(lin[skin].mean(0), mc_lin[skin].mean(0))),
                            de_pixel_mean=float(per_pixel.mean()), de_pixel_p95=float(np.percentile(per_pixel, 95)),
                            de_pixel_mc_noise=float(noise.mean()),
                            contrast_analytic=float(1 - relative_luminance(lin[core].mean(0))

@@ -26,8 +26,8 @@ import torch
 from ..errors import ShapeError, ValidationError
 
 __all__ = ["delta_e2000", "srgb_to_lab", "safe_sqrt", "REC709_LUMINANCE", "relative_luminance", "encode_srgb_array",
-           "srgb_to_xyz_array", "xyz_to_srgb_array", "xyz_to_lab_array", "srgb_to_lab_array", "linear_srgb_to_lab_array",
-           "delta_e2000_array"]
+           "srgb_to_xyz_array", "xyz_to_srgb_array", "xyz_to_lab_array", "srgb_to_lab_array",
+           "linear_srgb_to_lab_array", "delta_e2000_array", "delta_e2000_linear_srgb"]
 
 #: Rec. 709 / sRGB weights of linear R, G, B in the relative luminance Y (ITU-R BT.709-6, IEC 61966-2-1).
 REC709_LUMINANCE = (0.2126, 0.7152, 0.0722)
@@ -232,6 +232,11 @@ def delta_e2000_array(lab1, lab2) -> np.ndarray:
     import colour
 
     return np.asarray(colour.delta_E(lab1, lab2, method="CIE 2000"))
+
+
+def delta_e2000_linear_srgb(linear1, linear2) -> np.ndarray:
+    """CIEDE2000 between two linear-sRGB arrays ``(…, 3)`` (each through :func:`linear_srgb_to_lab_array`)."""
+    return delta_e2000_array(linear_srgb_to_lab_array(linear1), linear_srgb_to_lab_array(linear2))
 
 
 def _d65() -> np.ndarray:

@@ -179,8 +179,8 @@ def interface_terms(props: OpticalProperties):
     """
     n_ext, src = stack_indices(props)
     a, b = src[..., :-1], src[..., 1:]
-    return (pair_values(diffuse_reflectivity_blocked, n_ext, a, b), pair_values(diffuse_reflectivity_blocked, n_ext, b, a),
-            pair_values(fresnel.normal_incidence, n_ext, a, b))
+    return (pair_values(diffuse_reflectivity_blocked, n_ext, a, b),
+            pair_values(diffuse_reflectivity_blocked, n_ext, b, a), pair_values(fresnel.normal_incidence, n_ext, a, b))
 
 
 def interface_reflectivities(n_seq: Tensor) -> tuple[Tensor, Tensor]:

@@ -95,7 +95,8 @@ def boundary_factor(n_inside, n_outside) -> tuple[Tensor, Tensor]:
     R_eff = (R_φ + R_j)/(2 − R_φ + R_j) with R_φ = ∫ 2μ R dμ and R_j = ∫ 3μ² R dμ (Haskell et al. 1994,
     eq. 2.9), both from the Fresnel equations for light inside (n_inside) hitting the boundary.
     """
-    r_phi = diffuse_reflectivity_blocked(*torch.broadcast_tensors(torch.as_tensor(n_inside), torch.as_tensor(n_outside)))
+    n_in, n_out = torch.broadcast_tensors(torch.as_tensor(n_inside), torch.as_tensor(n_outside))
+    r_phi = diffuse_reflectivity_blocked(n_in, n_out)
     r_j = reflection_moment_j(n_inside, n_outside)
     r_eff = (r_phi + r_j) / (2.0 - r_phi + r_j)
     return r_eff, (1.0 + r_eff) / (1.0 - r_eff)

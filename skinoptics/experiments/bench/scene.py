@@ -58,7 +58,7 @@ class ErrorScene:
 
         from ...imaging import Camera, CameraGeometry, disk_mask
         from ...tissue import load_phantom
-        from ...imaging.colour import delta_e2000_array, linear_srgb_to_lab_array
+        from ...imaging.colour import delta_e2000_linear_srgb, linear_srgb_to_lab_array
 
         stored = torch.load(ref_path)
         key, images = stored["key"], stored["images"]
@@ -84,10 +84,10 @@ class ErrorScene:
             lin_t = self.mc_cam.linear((0.5 * (halves[0] + halves[1])).clamp_min(0))
             lin = lin_t[0].permute(1, 2, 0).numpy()
             hl = [self.mc_cam.linear(h.clamp_min(0))[0].permute(1, 2, 0).numpy() for h in halves]
-            noise = delta_e2000_array(linear_srgb_to_lab_array(hl[0]), linear_srgb_to_lab_array(hl[1]))[self.inside] / math.sqrt(2.0)  # per-pixel MC noise, ΔE00
-            noise_core = delta_e2000_array(linear_srgb_to_lab_array(hl[0][self.core].mean(0)), linear_srgb_to_lab_array(hl[1][self.core].mean(0))) / math.sqrt(2.0)
-            self.mc[d] = dict(lin=lin, lin_t=lin_t, lab=linear_srgb_to_lab_array(lin), noise=float(np.percentile(noise, 95)),
-                              noise_core=float(noise_core))
+            noise = delta_e2000_linear_srgb(hl[0], hl[1])[self.inside] / math.sqrt(2.0)  # per-pixel MC noise, ΔE00
+            noise_core = delta_e2000_linear_srgb(hl[0][self.core].mean(0), hl[1][self.core].mean(0)) / math.sqrt(2.0)
+            self.mc[d] = dict(lin=lin, lin_t=lin_t, lab=linear_srgb_to_lab_array(lin),
+                              noise=float(np.percentile(noise, 95)), noise_core=float(noise_core))
         self.converged: dict = {}
         self.labs: dict = {}  # config name -> {depth: CIELAB image}
 
@@ -123,7 +123,7 @@ class ErrorScene:
 
     def errors(self, lin_t, depth, solver):
         from ..sweep import measure_lesion
-        from ...imaging.colour import delta_e2000_array, linear_srgb_to_lab_array
+        from ...imaging.colour import delta_e2000_array, delta_e2000_linear_srgb, linear_srgb_to_lab_array
 
         mc = self.mc[depth]
         lin = lin_t[0].permute(1, 2, 0).numpy()
@@ -133,7 +133,7 @@ class ErrorScene:
             delta_e2000_array(lab, self.converged_lab(solver, depth))
         g_a = measure_lesion(lin_t, self.pitch, self.radius)["mean_grey"]
         g_m = measure_lesion(mc["lin_t"], self.pitch, self.radius)["mean_grey"]
-        return dict(de_lesion=float(delta_e2000_array(linear_srgb_to_lab_array(lin[self.core].mean(0)), linear_srgb_to_lab_array(mc["lin"][self.core].mean(0)))),
+        return dict(de_lesion=float(delta_e2000_linear_srgb(lin[self.core].mean(0), mc["lin"][self.core].mean(0))),
                     de_pixel_mean=float(per_pixel.mean()), de_pixel_p95=float(np.percentile(per_pixel, 95)),
                     mc_noise=mc["noise"], mc_noise_core=mc["noise_core"], grey_analytic=g_a, grey_mc=g_m,
                     grey_err=g_a - g_m, de_self_p95=float(np.percentile(self_px, 95)),
@@ -174,8 +174,8 @@ def error_rows(scene, configs, repeats, dev, machine, progress):
                    **dev.get(cfg.solver, dict(dev_median=float("nan"), dev_p95=float("nan"))), **machine)
         if cfg.skip != "all":  # what the rule(s) change: largest ΔE00 against the same configuration, rules all on
             ref = scene.labs.get(replace(cfg, skip="all").name)
-            row["de_vs_skip_all_max"] = float(max(delta_e2000_array(scene.labs[cfg.name][d], ref[d]).max() for d in scene.depths)) \
-                if ref is not None else float("nan")
+            row["de_vs_skip_all_max"] = float("nan") if ref is None else \
+                float(max(delta_e2000_array(scene.labs[cfg.name][d], ref[d]).max() for d in scene.depths))
         rows.append(row)
         if progress:
             progress_write(f"  {cfg.name:<44} {row['seconds_het'] * 1000:8.1f} ms {HET_SIZE}² "

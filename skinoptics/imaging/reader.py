@@ -7,36 +7,37 @@ colour of the nearest *reference colour*, and a colour counts when it covers at 
 
 Design (the CIELAB boundaries)
 ------------------------------
-* Reference colours: the six sRGB reference values tabulated by Kasmi & Mokrani [Kasmi2016]_ (normalised RGB),
-  converted once to CIELAB with colour-science (sRGB, D65 white, CIE 1931 2° observer); see
-  :data:`REFERENCE_SRGB` and :data:`REFERENCE_LAB`. (The values are the table as it is commonly reproduced from
-  that paper; they were not re-checked against the original text when this module was written. Pass
-  ``references=`` to use another published set.)
+* Reference colours: the six 8-bit sRGB values of Kasmi & Mokrani [Kasmi2016]_ as independent public
+  implementations of their automatic ABCD rule reproduce them (e.g. the colour modules of several PH2/ISIC
+  dermoscopy projects on GitHub, found by exact search for the table, which quote "colors from
+  KASMI2015CLASSIFICATION", doi:10.1049/iet-ipr.2015.0385, and agree value for value), converted once to CIELAB with
+  colour-science (sRGB, D65 white, CIE 1931 2° observer); see :data:`REFERENCE_SRGB_8BIT`, :data:`REFERENCE_SRGB`
+  and :data:`REFERENCE_LAB`. (An earlier table here, (1,1,1), (0.8,0.2,0.2), … was never checked against the
+  paper and was replaced; ``tests/test_reader.py`` pins the cited values.)
 
-  ============  ===================  ===============================
-  colour        sRGB [0, 1]          CIELAB (L*, a*, b*), D65
-  ============  ===================  ===============================
-  white         (1.0, 1.0, 1.0)      (100.00,   0.01,   0.00)
-  red           (0.8, 0.2, 0.2)      ( 46.24,  59.13,  37.12)
-  light brown   (0.6, 0.4, 0.0)      ( 47.33,  13.55,  54.74)
-  dark brown    (0.2, 0.0, 0.0)      (  6.36,  25.17,  10.05)
-  blue-grey     (0.2, 0.6, 0.6)      ( 57.83, -28.45,  -8.56)
-  black         (0.0, 0.0, 0.0)      (  0.00,   0.00,   0.00)
-  ============  ===================  ===============================
+  ============  ===============  ===============================  ======
+  colour        sRGB (8-bit)     CIELAB (L*, a*, b*), D65          h_ab
+  ============  ===============  ===============================  ======
+  white         (197, 188, 217)  (77.78,   8.68, -13.36)          303.0°
+  red           (118,  21,  17)  (25.04,  40.76,  29.27)           35.7°
+  light brown   (163,  82,  16)  (44.03,  29.53,  48.99)           58.9°
+  dark brown    (135,  44,   5)  (31.72,  37.37,  41.65)           48.1°
+  blue-grey     (113, 108, 139)  (47.11,   8.78, -16.29)          298.3°
+  black         ( 41,  31,  30)  (12.89,   4.64,   2.52)           28.5°
+  ============  ===============  ===============================  ======
 
 * Metric: CIEDE2000 [Sharma2005]_ (:func:`skinoptics.imaging.colour.delta_e2000`), so the class boundaries are the
-  CIEDE2000 Voronoi cells of the six references in CIELAB. (Kasmi & Mokrani use a Euclidean RGB distance; CIEDE2000
+  CIEDE2000 Voronoi cells of the references in CIELAB. (Kasmi & Mokrani use a Euclidean RGB distance; CIEDE2000
   in CIELAB is closer to perceived colour, which is what a human reader counts.)
 * Cutoff: a pixel farther than ``max_delta_e`` (default :data:`DEFAULT_MAX_DELTA_E` = 25 ΔE00) from every reference
-  is *unclassified* (label :data:`UNCLASSIFIED`). This value is our choice, not a published one: the closest pair of
-  references (dark brown / black) is 20.7 ΔE00 apart and typical shades of the six colours (tan, chocolate, neutral
-  grey, steel blue) fall 12-22 ΔE00 from their reference, whereas hues that are none of the six (saturated green,
-  yellow, purple) lie ≥ 28 ΔE00 from all of them.
-* Limits of this palette (measured with the default table and cutoff): the reference set has no mid grey, so
-  neutral greys of L* ≈ 37-45 are > 25 ΔE00 from every reference and read as unclassified (their nearest
-  reference is light brown, because CIEDE2000 discounts chroma differences at high chroma); light neutral greys
-  from L* ≈ 66.3 up read as white. The palette is absolute: a clinician judges "white" relative to the surrounding
-  skin, this reader does not (mask the lesion; skin itself reads as white or light brown).
+  is *unclassified* (label :data:`UNCLASSIFIED`); our choice, not a published value.
+* **White relative to the skin** (``skin=``): clinicians call an area "white" when it is lighter than the
+  surrounding skin (scar-like depigmentation, regression), not when it matches an absolute white. Given the
+  surrounding skin (a mask over the image, or an image of skin pixels), a pixel is white when its L* exceeds the
+  skin's mean L* by at least ``white_delta_l`` (default :data:`WHITE_DELTA_L` = 3 L* units, our choice: about
+  1.5-2 ΔE00, just above a visible step) and its chroma is not above the skin's; the other pixels take the nearest
+  of the five other references (the absolute white reference is then not used). Without ``skin`` the absolute
+  palette is used (skin itself may read as white or light brown: mask the lesion).
 * The pixels are sRGB-encoded display values in [0, 1] (the camera output with ``response="srgb"``), converted with
   :func:`skinoptics.imaging.colour.srgb_to_lab` (kornia; agrees with colour-science to ~0.01 ΔE), or CIELAB given
   directly (``space="lab"``).
@@ -47,7 +48,7 @@ References
    malignant melanoma", Eur. J. Dermatol. 4, 521-527 (1994).
 .. [Kasmi2016] R. Kasmi, K. Mokrani, "Classification of malignant melanoma and benign skin lesions: implementation
    of automatic ABCD rule", IET Image Processing 10(6), 448-455 (2016), doi:10.1049/iet-ipr.2015.0385 (colour
-   reference values, normalised RGB).
+   reference values, 8-bit RGB, as reproduced by independent implementations).
 .. [Sharma2005] G. Sharma, W. Wu, E. N. Dalal, Color Res. Appl. 30(1), 21-30 (2005).
 """
 
@@ -63,22 +64,27 @@ from ..errors import ShapeError, ValidationError
 from .colour import delta_e2000, srgb_to_lab
 
 __all__ = [
-    "COLOUR_NAMES", "REFERENCE_SRGB", "REFERENCE_LAB", "DEFAULT_MAX_DELTA_E", "UNCLASSIFIED", "OUTSIDE",
+    "COLOUR_NAMES", "REFERENCE_SRGB_8BIT", "REFERENCE_SRGB", "REFERENCE_LAB", "WHITE_DELTA_L", "DEFAULT_MAX_DELTA_E", "UNCLASSIFIED", "OUTSIDE",
     "ReaderResult", "classify_colours", "reference_lab",
 ]
 
 #: The six ABCD dermoscopic colours, in label order (label ``k`` is ``COLOUR_NAMES[k]``).
 COLOUR_NAMES: tuple[str, ...] = ("white", "red", "light brown", "dark brown", "blue-grey", "black")
 
-#: Reference sRGB values (normalised, [0, 1]) of the six colours, Kasmi & Mokrani (2016), shape ``(6, 3)``.
-REFERENCE_SRGB = np.array([
-    [1.0, 1.0, 1.0],  # white
-    [0.8, 0.2, 0.2],  # red
-    [0.6, 0.4, 0.0],  # light brown
-    [0.2, 0.0, 0.0],  # dark brown
-    [0.2, 0.6, 0.6],  # blue-grey
-    [0.0, 0.0, 0.0],  # black
-], dtype=np.float64)
+#: Reference 8-bit sRGB values of the six colours, Kasmi & Mokrani (2016) as reproduced by independent
+#: implementations, shape ``(6, 3)``.
+REFERENCE_SRGB_8BIT = np.array([
+    [197, 188, 217],  # white
+    [118, 21, 17],    # red
+    [163, 82, 16],    # light brown
+    [135, 44, 5],     # dark brown
+    [113, 108, 139],  # blue-grey
+    [41, 31, 30],     # black
+], dtype=np.int64)
+#: :data:`REFERENCE_SRGB_8BIT` / 255, sRGB-encoded in [0, 1].
+REFERENCE_SRGB = REFERENCE_SRGB_8BIT.astype(np.float64) / 255.0
+#: Minimum L* step above the surrounding skin for a pixel to read "white" (relative judgement; our choice).
+WHITE_DELTA_L = 3.0
 
 #: Default CIEDE2000 cutoff beyond which a pixel is unclassified (our choice; see the module notes).
 DEFAULT_MAX_DELTA_E = 25.0
@@ -242,7 +248,8 @@ def _mask_weights(mask, image: torch.Tensor) -> torch.Tensor:
 
 def classify_colours(image_srgb: torch.Tensor, mask: torch.Tensor | None = None, *, min_fraction: float = 0.05,
                      max_delta_e: float = DEFAULT_MAX_DELTA_E, space: str = "srgb",
-                     references=None) -> ReaderResult:
+                     references=None, skin: torch.Tensor | None = None,
+                     white_delta_l: float = WHITE_DELTA_L) -> ReaderResult:
     """Classify lesion pixels into the six ABCD dermoscopic colours and count the colours present.
 
     Parameters
@@ -262,6 +269,13 @@ def classify_colours(image_srgb: torch.Tensor, mask: torch.Tensor | None = None,
     references : array_like, optional
         ``(6, 3)`` alternative sRGB reference values in :data:`COLOUR_NAMES` order (default
         :data:`REFERENCE_SRGB`, Kasmi & Mokrani 2016).
+    skin : torch.Tensor, optional
+        The surrounding skin, for the relative "white": a mask over ``image_srgb`` (``(B, 1, H, W)``, ``(B, H, W)``
+        or ``(H, W)``, bool or [0, 1] weights) or an image of skin pixels ``(B, 3, h, w)`` in the same ``space``.
+        A lesion pixel then reads white when ``L* ≥ L*_skin + white_delta_l`` and ``C* ≤ C*_skin`` (the skin's
+        mean L*, C*); the absolute white reference is not used.
+    white_delta_l : float
+        L* step [CIELAB L* units] above the skin for "white" (default :data:`WHITE_DELTA_L`), > 0.
 
     Returns
     -------
@@ -302,21 +316,48 @@ def classify_colours(image_srgb: torch.Tensor, mask: torch.Tensor | None = None,
 
     _check_image(image_srgb, space)
     weights = _mask_weights(mask, image_srgb)
+    if not (isinstance(white_delta_l, (int, float)) and 0.0 < float(white_delta_l) < 100.0):
+        raise ValidationError("white_delta_l", white_delta_l, "(0, 100) L* units", source="classify_colours")
+    skin_lab = None
     with torch.no_grad():
         image = image_srgb.detach()
         lab = srgb_to_lab(image) if space == "srgb" else image
+        if skin is not None:
+            if isinstance(skin, torch.Tensor) and skin.ndim == 4 and skin.shape[1] == 3:
+                _check_image(skin, space)
+                s_lab = srgb_to_lab(skin.detach()) if space == "srgb" else skin.detach()
+                skin_lab = s_lab.mean((-2, -1))  # (B, 3)
+            else:
+                sw = _mask_weights(skin, image_srgb)
+                skin_lab = (lab * sw[:, None]).sum((-2, -1)) / sw.sum((-2, -1))[:, None]
+            if skin_lab.shape[0] not in (1, lab.shape[0]):
+                raise ShapeError(f"classify_colours: skin batch {skin_lab.shape[0]} does not match image batch "
+                                 f"{lab.shape[0]}")
+            skin_lab = skin_lab.to(lab.dtype).expand(lab.shape[0], 3)
         refs = torch.as_tensor(ref_lab, dtype=lab.dtype, device=lab.device)
         inside = weights > 0
         # Only lesion pixels, and each distinct colour once (exact; a big saving for 8-bit or flat images).
         colours_in, inverse = torch.unique(lab.permute(0, 2, 3, 1)[inside], dim=0, return_inverse=True)
         # One reference at a time keeps the CIEDE2000 intermediates at (U,).
         dist = torch.stack([delta_e2000(colours_in, refs[k], dim=-1) for k in range(refs.shape[0])], dim=1)
+        if skin_lab is not None:  # white is judged against the skin, not the absolute reference
+            dist[:, COLOUR_NAMES.index("white")] = float("inf")
         d_min_u, nearest_u = dist.min(dim=1)
         label_u = torch.where(d_min_u <= max_delta_e, nearest_u, torch.full_like(nearest_u, UNCLASSIFIED))
         labels = torch.full(inside.shape, OUTSIDE, dtype=torch.int64, device=lab.device)
         labels[inside] = label_u[inverse]
-        d_min = torch.full(inside.shape, float("nan"), dtype=lab.dtype, device=lab.device)
-        d_min[inside] = d_min_u[inverse]
+        if skin_lab is not None:
+            d_min = torch.full(inside.shape, float("nan"), dtype=lab.dtype, device=lab.device)
+            d_min[inside] = d_min_u[inverse]
+            sk = skin_lab[:, :, None, None]
+            chroma = torch.sqrt(lab[:, 1] ** 2 + lab[:, 2] ** 2)
+            whiter = (lab[:, 0] >= sk[:, 0] + float(white_delta_l)) & \
+                (chroma <= torch.sqrt(sk[:, 1] ** 2 + sk[:, 2] ** 2)) & inside
+            labels[whiter] = COLOUR_NAMES.index("white")
+            d_min[whiter] = 0.0
+        if skin_lab is None:
+            d_min = torch.full(inside.shape, float("nan"), dtype=lab.dtype, device=lab.device)
+            d_min[inside] = d_min_u[inverse]
         total = weights.sum(dim=(-2, -1))
         onehot = (labels[:, None] == torch.arange(len(COLOUR_NAMES), device=labels.device).view(1, -1, 1, 1))
         fractions = (onehot.to(weights.dtype) * weights[:, None]).sum(dim=(-2, -1)) / total[:, None]

@@ -78,7 +78,8 @@ def _hue(lab) -> float:
     return float(math.degrees(math.atan2(lab[2], lab[1])) % 360.0)
 
 
-def core_colour(phantom, lesion_type, *, camera=None, method: str = "km-calibrated", **parameters) -> dict:
+def core_colour(phantom, lesion_type, *, camera=None, method: str = "km-calibrated", components=None,
+                **parameters) -> dict:
     """Lesion-core and skin colour of a lesion type on a phantom, and the reader's name of the core.
 
     Parameters
@@ -87,6 +88,8 @@ def core_colour(phantom, lesion_type, *, camera=None, method: str = "km-calibrat
     lesion_type : str or LesionType
     camera : Camera, optional
         Default :func:`default_camera` with 2 × 1 pixels.
+    components : sequence of str, optional
+        Components present in the core column (profile 1); the others get profile 0 (absent). Default: all.
     **parameters
         Lesion-type parameters (e.g. ``breslow_mm``).
 
@@ -94,7 +97,8 @@ def core_colour(phantom, lesion_type, *, camera=None, method: str = "km-calibrat
     -------
     dict
         ``lab``, ``skin_lab`` (L*, a*, b*), ``hue_deg`` h_ab [deg], ``chroma`` C*ab, ``delta_e00`` (core vs skin),
-        ``srgb`` and ``skin_srgb`` (8-bit), ``reader`` (the core's colour name, white judged against the skin).
+        ``srgb`` and ``skin_srgb`` (8-bit), ``reader`` (the core's colour name, white judged against the skin),
+        ``grey`` / ``skin_grey`` (Rec. 709 luma of the linear image × 255, the sweep's grey value).
     """
     from ..imaging.reader import classify_colours
     from ..tissue import load_phantom
@@ -104,11 +108,13 @@ def core_colour(phantom, lesion_type, *, camera=None, method: str = "km-calibrat
     lt = load_lesion_type(lesion_type) if isinstance(lesion_type, str) else lesion_type
     cam = camera or default_camera()
     mask = torch.tensor([[[1.0], [0.0]]], dtype=torch.float64)  # (1, 2, 1): core pixel, skin pixel
-    ones = {c.name: torch.ones_like(mask) for c in lt.components}
+    ones = {c.name: torch.ones_like(mask) if components is None or c.name in components else torch.zeros_like(mask)
+            for c in lt.components}
     comp = compose_lesion(model, lt, mask, profiles=ones, **parameters)
     res = _scope(cam, method).render(comp.model, comp.maps)
     img = res.image.detach()
     rgb = img[0, :, :, 0].T.numpy()  # (2, 3)
+    grey = 255.0 * (res.linear.detach()[0, :, :, 0].T.clamp(0, 1).numpy() @ np.array([0.2125, 0.7154, 0.0721]))
     lab = _lab(rgb)
     read = classify_colours(img[:, :, :1], None, skin=img[:, :, 1:2], min_fraction=0.5)
     names = read.colours(0)
@@ -120,4 +126,349 @@ def core_colour(phantom, lesion_type, *, camera=None, method: str = "km-calibrat
                 delta_e00=de, srgb=[int(round(255 * float(v))) for v in rgb[0]],
                 skin_srgb=[int(round(255 * float(v))) for v in rgb[1]],
                 reader=names[0] if names else "unclassified", expected=list(lt.expected_colours),
+                grey=float(grey[0]), skin_grey=float(grey[1]),
                 melanin_lesion=lt.melanin_lesion)
+
+
+def render_lesion_type(phantom, lesion_type, *, pixels: int = 96, field_of_view_mm: float = 6.0, seed: int = 0,
+                       camera=None, method: str = "km-calibrated", min_fraction: float = 0.05, **parameters) -> dict:
+    """Render one lesion type on a phantom and read its colours.
+
+    Parameters
+    ----------
+    phantom, lesion_type : str or model
+    pixels : int
+        Image size (square) [pixels].
+    field_of_view_mm : float
+        Imaged width [mm] (pixel pitch = field / pixels).
+    seed : int
+        Seed of the border and of the structure generators.
+    camera : Camera, optional
+        Default :func:`default_camera` at this size.
+    min_fraction : float
+        Reader coverage threshold for a colour to count.
+    **parameters
+        Lesion-type parameters (e.g. ``breslow_mm``).
+
+    Returns
+    -------
+    dict
+        ``image`` ``(1, 3, H, W)`` sRGB, ``mask`` ``(1, 1, H, W)``, ``reader`` (:class:`ReaderResult`, white judged
+        against the skin ring outside 1.3 × radius), ``core_lab`` (mean CIELAB of the central disk, 0.6 × radius),
+        ``skin_lab``, ``pixel_pitch_mm``.
+    """
+    from ..imaging import disk_mask, irregular_mask
+    from ..imaging.reader import classify_colours
+    from ..tissue import load_phantom
+    from ..tissue.lesion_types import compose_lesion, load_lesion_type
+
+    model = load_phantom(phantom) if isinstance(phantom, str) else phantom
+    lt = load_lesion_type(lesion_type) if isinstance(lesion_type, str) else lesion_type
+    pitch = field_of_view_mm / pixels
+    cam = camera or default_camera((pixels, pixels), field_of_view_mm)
+    r = lt.radius_mm
+    if lt.shape == "irregular":
+        mask = irregular_mask((pixels, pixels), pitch, r, irregularity=0.2, seed=seed)
+    else:
+        mask = disk_mask((pixels, pixels), pitch, r)
+    comp = compose_lesion(model, lt, mask, pixel_pitch_mm=pitch, seed=seed, **parameters)
+    res = _scope(cam, method).render(comp.model, comp.maps)
+    img = res.image.detach().clamp(0, 1)
+    core = disk_mask((pixels, pixels), pitch, 0.6 * r, edge_width_px=0)[0, 0] > 0
+    ring = 1.0 - disk_mask((pixels, pixels), pitch, 1.3 * r, edge_width_px=0)
+    read = classify_colours(img, mask, skin=ring, min_fraction=min_fraction)
+    rgb = img[0].permute(1, 2, 0).numpy()
+    lab = _lab(rgb)
+    return dict(image=img, mask=mask, reader=read, core_lab=[float(v) for v in lab[core.numpy()].mean(0)],
+                skin_lab=[float(v) for v in lab[(ring[0, 0] > 0.5).numpy()].mean(0)], pixel_pitch_mm=pitch,
+                lesion_type=lt, phantom=model.name)
+
+
+def _atomic_write(path: Path, write) -> None:
+    """Write through a temporary file in the same folder, then rename (nothing written half)."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".partial" + path.suffix)
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _short(names) -> str:
+    abbrev = {"white": "W", "red": "R", "light brown": "LB", "dark brown": "DB", "blue-grey": "BG", "black": "K"}
+    return "+".join(abbrev[n] for n in names) or "-"
+
+
+def realistic_sweep(phantom: str = "fitzpatrick-ii", *, depths_mm=None, camera=None, lesion=None,
+                    method: str = "km-calibrated") -> list[dict]:
+    """The VCT-Derma depth sweep with a realistic patient and lesion (1-D core columns, default render path).
+
+    A pigmented nest (:data:`SWEEP_LESION`: 0.1 mm thick, 5 % melanosomes, eu/pheo 0.9, a dermal-nevus-like nest
+    added to the host tissue, not an opaque n = 1.7 slab) has its top at each of the paper's depths
+    (:data:`skinoptics.experiments.sweep.DEFAULT_DEPTHS_MM`, 25.8…285.8 µm) in ``phantom``.
+
+    Returns
+    -------
+    list of dict
+        Per depth: ``depth_um``, ``crop_grey`` (the paper's metric: mean grey of a crop 1.25 × the lesion diameter
+        around a 2 mm-radius lesion in a 10 mm field, :func:`skinoptics.experiments.sweep.measure_lesion`, 64²
+        pixels, no lateral spread), ``grey`` (Rec. 709 luma of the linear image × 255, as the paper's grey value, of the
+        lesion core), ``skin_grey``, ``lab``, ``hue_deg``, ``chroma``, ``reader`` (white judged against the skin).
+    """
+    from ..tissue import load_phantom
+    from ..tissue.lesion_types import lesion_type_from_dict
+    from .sweep import DEFAULT_DEPTHS_MM
+
+    from ..imaging import disk_mask
+    from ..tissue.lesion_types import compose_lesion
+    from .sweep import measure_lesion
+
+    depths = DEFAULT_DEPTHS_MM if depths_mm is None else tuple(depths_mm)
+    spec = dict(SWEEP_LESION if lesion is None else lesion)
+    model = load_phantom(phantom) if isinstance(phantom, str) else phantom
+    cam = camera or default_camera()
+    npx, fov, radius = 64, 10.0, 2.0  # the paper's lesion (2 mm radius) in a 10 mm field, as skinoptics sweep
+    cam_img = default_camera((npx, npx), fov)
+    mask = disk_mask((npx, npx), fov / npx, radius)
+    rows = []
+    for d in depths:
+        lt = lesion_type_from_dict({"lesion": {"name": f"nest@{d * 1000:.1f}um"}, "components": [
+            dict(name="nest", anchor="surface", offset_mm=float(d), **spec)]}, "realistic sweep")
+        c = core_colour(model, lt, camera=cam, method=method)
+        comp = compose_lesion(model, lt, mask, pixel_pitch_mm=fov / npx)
+        img = _scope(cam_img, method).render(comp.model, comp.maps)
+        crop = measure_lesion(img.linear, fov / npx, radius)["mean_grey"]
+        rows.append(dict(depth_um=round(d * 1000, 1), crop_grey=crop, grey=c["grey"], skin_grey=c["skin_grey"],
+                         lab=c["lab"],
+                         hue_deg=c["hue_deg"], chroma=c["chroma"], delta_e00=c["delta_e00"], reader=c["reader"]))
+    return rows
+
+
+def run_gallery(out_dir, *, phantoms=GALLERY_PHANTOMS, lesion_types=None, pixels: int = 96,
+                field_of_view_mm: float = 6.0, seed: int = 0, sweep_phantom: str | None = None,
+                force: bool = False, progress: bool = True) -> dict:
+    """Write the gallery, the core-colour table, the realistic sweep and a summary into ``out_dir``.
+
+    Returns the summary dict (also written as ``summary.json``).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..tissue.lesion_types import list_lesion_types
+    from .sweep import DEFAULT_DEPTHS_MM, PAPER_TABLE3, PAPER_TABLE4
+
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValidationError("--out", str(out), "a folder", source=_SRC)
+    out.mkdir(parents=True, exist_ok=True)
+    names = ["gallery.png", "core_colours.csv", "core_colours.md", "realistic_sweep.png", "realistic_sweep.csv",
+             "summary.json"]
+    existing = [n for n in names if (out / n).exists()]
+    if existing and not force:
+        raise ValidationError("--out", str(out / existing[0]), "a new file (pass --force to replace)", source=_SRC)
+    types = list(lesion_types or list_lesion_types())
+    t0 = time.time()
+    cam_img = default_camera((pixels, pixels), field_of_view_mm)
+    cam_core = default_camera()
+    tiles, rows = {}, []
+    for ph in phantoms:
+        for lt in types:
+            r = render_lesion_type(ph, lt, pixels=pixels, field_of_view_mm=field_of_view_mm, seed=seed,
+                                   camera=cam_img)
+            c = core_colour(ph, lt, camera=cam_core)
+            parts = {}
+            for (tname, comps), _ in READER_TARGETS.items():
+                if tname == lt and comps is not None:
+                    cc = core_colour(ph, lt, camera=cam_core, components=comps)
+                    parts[f"core_reader:{'+'.join(comps)}"] = cc["reader"]
+                    parts[f"core_lab:{'+'.join(comps)}"] = " ".join(f"{v:.1f}" for v in cc["lab"])
+            tiles[(ph, lt)] = r
+            rd = r["reader"]
+            rows.append(dict(lesion_type=lt, phantom=r["phantom"], core_L=c["lab"][0], core_a=c["lab"][1],
+                             core_b=c["lab"][2], core_hue_deg=c["hue_deg"], core_chroma=c["chroma"],
+                             core_reader=c["reader"], skin_L=c["skin_lab"][0], skin_a=c["skin_lab"][1],
+                             skin_b=c["skin_lab"][2], delta_e00=c["delta_e00"],
+                             image_core_L=r["core_lab"][0], image_core_a=r["core_lab"][1],
+                             image_core_b=r["core_lab"][2],
+                             image_core_hue_deg=_hue(r["core_lab"]),
+                             image_colours=" + ".join(rd.colours(0)), colour_count=int(rd.count[0]),
+                             expected=" + ".join(c["expected"]), melanin_lesion=c["melanin_lesion"], **parts))
+            if progress:
+                print(f"  {ph:>16s} {lt:<32s} core L*a*b* ({c['lab'][0]:5.1f}, {c['lab'][1]:5.1f}, "
+                      f"{c['lab'][2]:5.1f}) h {c['hue_deg']:5.1f}°  core: {c['reader']:<11s} image: "
+                      f"{', '.join(rd.colours(0))}", flush=True)
+    # gallery figure
+    nr, nc = len(types), len(phantoms)
+    fig, axes = plt.subplots(nr, nc, figsize=(2.3 * nc, 2.45 * nr), squeeze=False)
+    for i, lt in enumerate(types):
+        for j, ph in enumerate(phantoms):
+            ax = axes[i, j]
+            r = tiles[(ph, lt)]
+            ax.imshow(r["image"][0].permute(1, 2, 0).numpy(), interpolation="nearest")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            rd = r["reader"]
+            ax.set_xlabel(f"{_short(rd.colours(0))} (C={int(rd.count[0])})", fontsize=7)
+            if i == 0:
+                ax.set_title(Path(str(ph)).stem, fontsize=8)
+            if j == 0:
+                ax.set_ylabel(lt.replace("-", "\n", 1), fontsize=7)
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.5 / (2.45 * nr)))
+    fig.suptitle("lesion library, km-calibrated, camera:12, polarised\nreader: W white, R red, LB light brown, "
+                 "DB dark brown, BG blue-grey, K black", fontsize=7)
+    _atomic_write(out / "gallery.png", lambda p: fig.savefig(p, dpi=110, format="png"))
+    plt.close(fig)
+    # tables
+    keys = list(dict.fromkeys(k for row in rows for k in row))
+
+    def write_csv(p):
+        with open(p, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=keys)
+            w.writeheader()
+            for row in rows:
+                w.writerow({k: (f"{v:.2f}" if isinstance(v, float) else v) for k, v in row.items()})
+
+    _atomic_write(out / "core_colours.csv", write_csv)
+    md = ["| lesion type | phantom | core L* | a* | b* | h_ab [°] | C* | reader (core) | reader (image, ≥5 %) | "
+          "count | expected |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        md.append(f"| {r['lesion_type']} | {r['phantom']} | {r['core_L']:.1f} | {r['core_a']:.1f} | {r['core_b']:.1f}"
+                  f" | {r['core_hue_deg']:.1f} | {r['core_chroma']:.1f} | {r['core_reader']} | {r['image_colours']}"
+                  f" | {r['colour_count']} | {r['expected']} |")
+        for k in r:
+            if k.startswith("core_reader:"):
+                part = k.split(":", 1)[1]
+                md.append(f"| ↳ {part} only | {r['phantom']} | {r['core_lab:' + part]} | | | | | {r[k]} | | | |")
+    _atomic_write(out / "core_colours.md", lambda p: p.write_text("\n".join(md) + "\n", encoding="utf-8"))
+    # realistic sweep
+    sph = sweep_phantom or phantoms[0]
+    sweep = realistic_sweep(sph, camera=cam_core)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.6))
+    du = [d * 1000 for d in DEFAULT_DEPTHS_MM]
+    a1.plot(du, PAPER_TABLE3, "s--", label="paper Table 3 (Model 1, crop grey)")
+    a1.plot(du, PAPER_TABLE4, "o--", label="paper Table 4 (Model 2, crop grey)")
+    a1.plot(du, [r["crop_grey"] for r in sweep], "k^-", label=f"realistic nest, crop grey, {Path(str(sph)).stem}")
+    a1.plot(du, [r["grey"] for r in sweep], "kv:", label="realistic nest, core column grey")
+    a1.plot(du, [r["skin_grey"] for r in sweep], "k--", lw=0.8, label="skin grey")
+    a1.set_xlabel("lesion top depth [µm]")
+    a1.set_ylabel("grey value (linear, ×255)")
+    a1.set_title("paper: opaque 1 mm slab, unpolarised; here: 0.1 mm nest, polarised", fontsize=8)
+    a1.legend(fontsize=7)
+    a2.axis("off")
+    for k, r in enumerate(sweep):
+        srgb = np.clip(_srgb_of_lab(r["lab"]), 0, 1)
+        a2.add_patch(matplotlib.patches.Rectangle((k / len(sweep), 0.45), 1 / len(sweep) * 0.9, 0.4, color=srgb))
+        a2.text(k / len(sweep), 0.38, f"{r['depth_um']:.0f}", fontsize=6)
+        a2.text(k / len(sweep), 0.3 - 0.08 * (k % 2), _short([r["reader"]]) if r["reader"] != "unclassified" else "?",
+                fontsize=6)
+    a2.set_title(f"core colour vs depth (reader: LB/DB/BG/K), nest 0.1 mm, 5 % melanosomes", fontsize=8)
+    fig.tight_layout()
+    _atomic_write(out / "realistic_sweep.png", lambda p: fig.savefig(p, dpi=110, format="png"))
+    plt.close(fig)
+
+    def write_sweep(p):
+        with open(p, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["depth_um", "paper_table3", "paper_table4", "crop_grey", "core_grey", "skin_grey", "L", "a", "b",
+                        "hue_deg", "chroma", "delta_e00", "reader"])
+            for k, r in enumerate(sweep):
+                w.writerow([r["depth_um"], PAPER_TABLE3[k], PAPER_TABLE4[k], f"{r['crop_grey']:.2f}", f"{r['grey']:.2f}",
+                            f"{r['skin_grey']:.2f}",
+                            *(f"{v:.2f}" for v in r["lab"]), f"{r['hue_deg']:.1f}", f"{r['chroma']:.2f}",
+                            f"{r['delta_e00']:.2f}", r["reader"]])
+
+    _atomic_write(out / "realistic_sweep.csv", write_sweep)
+    summary = dict(phantoms=list(phantoms), lesion_types=types, pixels=pixels, field_of_view_mm=field_of_view_mm,
+                   seed=seed, seconds=round(time.time() - t0, 1), rows=rows, sweep_phantom=sph, sweep=sweep,
+                   sweep_crop_grey_std=float(np.std([r["crop_grey"] for r in sweep])),
+                   sweep_core_grey_std=float(np.std([r["grey"] for r in sweep])),
+                   paper_std={"table3": float(np.std(PAPER_TABLE3)), "table4": float(np.std(PAPER_TABLE4))},
+                   targets=_targets(rows))
+    _atomic_write(out / "summary.json", lambda p: p.write_text(json.dumps(summary, indent=1), encoding="utf-8"))
+    return summary
+
+
+#: Issue 12 reader targets: lesion type → the colour the reader must name on the core.
+#: ``(lesion type, components in the core column or None for all) → colour``.
+READER_TARGETS = {("junctional-nevus-dense", None): "dark brown", ("junctional-nevus-light", None): "light brown",
+                  ("stratum-corneum-melanin", None): "black", ("blue-nevus", None): "blue-grey",
+                  ("vascular-lesion", None): "red", ("regression", ("fibrosis",)): "white",
+                  ("regression", ("melanophages",)): "blue-grey"}
+
+
+def _targets(rows) -> dict:
+    hue = [dict(lesion_type=r["lesion_type"], phantom=r["phantom"], hue_deg=round(r["core_hue_deg"], 1),
+                chroma=round(r["core_chroma"], 1), ok=20.0 <= r["core_hue_deg"] <= 80.0)
+           for r in rows if r["melanin_lesion"]]
+    names = []
+    for r in rows:
+        for (lt, comps), want in READER_TARGETS.items():
+            if lt != r["lesion_type"]:
+                continue
+            core = r["core_reader"] if comps is None else r[f"core_reader:{'+'.join(comps)}"]
+            got_image = r["image_colours"].split(" + ") if r["image_colours"] else []
+            names.append(dict(lesion_type=lt, components=comps or "all", phantom=r["phantom"], want=want, core=core,
+                              image=got_image, ok_core=core == want, ok_image=want in got_image))
+    produced = sorted({n for r in rows for n in (r["image_colours"].split(" + ") if r["image_colours"] else [])})
+    return dict(hue_in_20_80=hue, hue_pass=sum(h["ok"] for h in hue), hue_total=len(hue), reader=names,
+                reader_core_pass=sum(n["ok_core"] for n in names), reader_image_pass=sum(n["ok_image"] for n in names),
+                reader_total=len(names), abcd_colours_produced=produced)
+
+
+def _srgb_of_lab(lab) -> np.ndarray:
+    import colour
+
+    d65 = colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D65"]
+    return colour.XYZ_to_sRGB(colour.Lab_to_XYZ(np.asarray(lab), d65), illuminant=d65)
+
+
+def add_parser(subparsers) -> None:
+    """Register ``skinoptics gallery`` and ``skinoptics lesions``."""
+    p = subparsers.add_parser(
+        "gallery", help="render the lesion library on skin phantoms, read its colours, and the realistic sweep",
+        description="Render every lesion type (models/lesions/*.toml) on each skin phantom with the default render "
+                    "path (Dermatoscope, km-calibrated, camera:12), name the colours with the ABCD reader (white "
+                    "against the surrounding skin), and run the realistic VCT-Derma depth sweep. Writes gallery.png, "
+                    "core_colours.csv/.md, realistic_sweep.png/.csv and summary.json into --out.")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    p.add_argument("--phantoms", nargs="+", default=list(GALLERY_PHANTOMS), metavar="NAME",
+                   help="skin phantoms, names or .toml paths (default: %(default)s)")
+    p.add_argument("--lesions", nargs="+", metavar="TYPE", help="lesion types (default: all built-in)")
+    p.add_argument("--pixels", type=int, default=96, help="tile size [pixels] (default 96)")
+    p.add_argument("--field-of-view-mm", type=float, default=6.0, metavar="MM", help="tile width [mm] (default 6)")
+    p.add_argument("--seed", type=int, default=0, help="border and structure seed (default 0)")
+    p.add_argument("--sweep-phantom", metavar="NAME", help="patient of the realistic sweep (default: first phantom)")
+    p.add_argument("--force", action="store_true", help="replace existing outputs")
+    p.set_defaults(func=_run_cli)
+    q = subparsers.add_parser("lesions", help="list the built-in lesion types",
+                              description="List the lesion types of models/lesions/*.toml.")
+    q.set_defaults(func=_run_lesions)
+
+
+def _run_lesions(args) -> int:
+    from ..tissue.lesion_types import list_lesion_types
+
+    items = list_lesion_types()
+    width = max(len(k) for k in items)
+    for name, desc in items.items():
+        print(f"{name:<{width}}  {desc}")
+    return 0
+
+
+def _run_cli(args) -> int:
+    try:
+        s = run_gallery(args.out, phantoms=tuple(args.phantoms), lesion_types=args.lesions, pixels=args.pixels,
+                        field_of_view_mm=args.field_of_view_mm, seed=args.seed, sweep_phantom=args.sweep_phantom,
+                        force=args.force)
+    except SkinOpticsError as exc:
+        print(f"error: {exc}")
+        return 2
+    t = s["targets"]
+    print(f"hue 20-80°: {t['hue_pass']}/{t['hue_total']}; reader names (core): {t['reader_core_pass']}/"
+          f"{t['reader_total']}, (image): {t['reader_image_pass']}/{t['reader_total']}; ABCD colours produced: "
+          f"{', '.join(t['abcd_colours_produced'])}; {s['seconds']} s -> {args.out}")
+    return 0

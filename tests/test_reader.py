@@ -11,6 +11,7 @@ from skinoptics.imaging.reader import (
     OUTSIDE,
     REFERENCE_LAB,
     REFERENCE_SRGB,
+    REFERENCE_SRGB_8BIT,
     UNCLASSIFIED,
     ReaderResult,
     classify_colours,
@@ -25,13 +26,37 @@ def patch(rgb, h=8, w=8, dtype=torch.float64):
 
 
 def test_reference_table_is_the_published_one():
-    # Kasmi & Mokrani (2016) normalised RGB reference values, ABCD order.
-    expected = [[1, 1, 1], [0.8, 0.2, 0.2], [0.6, 0.4, 0], [0.2, 0, 0], [0.2, 0.6, 0.6], [0, 0, 0]]
-    np.testing.assert_array_equal(REFERENCE_SRGB, expected)
+    # Kasmi & Mokrani (2016) 8-bit sRGB values as independent implementations reproduce them (issue 12), ABCD order.
+    expected = [[197, 188, 217], [118, 21, 17], [163, 82, 16], [135, 44, 5], [113, 108, 139], [41, 31, 30]]
+    np.testing.assert_array_equal(REFERENCE_SRGB_8BIT, expected)
+    np.testing.assert_array_equal(REFERENCE_SRGB, np.array(expected) / 255.0)
     assert COLOUR_NAMES == ("white", "red", "light brown", "dark brown", "blue-grey", "black")
-    # White and black sit at L* = 100 and 0 with zero chroma (D65 white point).
-    np.testing.assert_allclose(REFERENCE_LAB[0], [100, 0, 0], atol=0.02)
-    np.testing.assert_allclose(REFERENCE_LAB[5], [0, 0, 0], atol=1e-9)
+    # CIELAB from colour-science's own sRGB conversion (independent of the module's table).
+    import colour
+
+    d65 = colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D65"]
+    lab = colour.XYZ_to_Lab(colour.sRGB_to_XYZ(np.array(expected) / 255.0, illuminant=d65), d65)
+    np.testing.assert_allclose(REFERENCE_LAB, lab, atol=1e-9)
+    # Hue of the browns and red in the red-orange range, blue-grey and white bluish (sanity of the table).
+    hue = np.degrees(np.arctan2(lab[:, 2], lab[:, 1])) % 360
+    assert 30 < hue[1] < 40 and 45 < hue[3] < 60 and 55 < hue[2] < 65 and 290 < hue[4] < 310
+
+
+def test_white_is_judged_against_the_skin():
+    skin = [0.45, 0.30, 0.22]           # dark skin (CIELAB ~ (36, 12, 16))
+    paler = [0.55, 0.42, 0.36]          # lighter and less saturated than the skin: a scar-like area
+    img = torch.cat([patch(paler, w=4), patch(skin, w=4)], dim=-1)
+    lesion = torch.zeros(1, 1, 8, 8, dtype=torch.bool)
+    lesion[..., :4] = True
+    absolute = classify_colours(img, lesion)
+    assert "white" not in absolute.colours()   # absolute palette: the pale area is far from (197, 188, 217)
+    relative = classify_colours(img, lesion, skin=~lesion)
+    assert relative.colours() == ["white"]
+    # The same patch as skin: not white (no L* step); a small step below the threshold: not white either.
+    same = classify_colours(patch(skin), skin=patch(skin))
+    assert "white" not in same.colours()
+    with pytest.raises(ValidationError, match="white_delta_l"):
+        classify_colours(img, lesion, skin=~lesion, white_delta_l=0)
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
@@ -64,7 +89,7 @@ def test_pure_brown_patch_counts_one_colour():
 
 
 def test_half_dark_brown_half_blue_grey_counts_two():
-    img = torch.cat([patch([0.30, 0.15, 0.08], w=4), patch([0.40, 0.52, 0.58], w=4)], dim=-1)
+    img = torch.cat([patch([0.50, 0.20, 0.05], w=4), patch([0.42, 0.41, 0.52], w=4)], dim=-1)
     res = classify_colours(img)
     assert res.count.tolist() == [2]
     assert set(res.colours()) == {"dark brown", "blue-grey"}
@@ -76,25 +101,25 @@ def test_half_dark_brown_half_blue_grey_counts_two():
 def test_min_fraction_threshold():
     # 2 of 64 pixels blue-grey (3.1 %): below the default 5 %, counted at 3 %.
     img = patch([0.55, 0.35, 0.20])
-    img[..., 0, :2] = torch.tensor([0.2, 0.6, 0.6], dtype=img.dtype).view(1, 3, 1)
+    img[..., 0, :2] = torch.tensor([0.42, 0.41, 0.52], dtype=img.dtype).view(1, 3, 1)
     assert classify_colours(img).count.tolist() == [1]
     assert classify_colours(img, min_fraction=0.03).count.tolist() == [2]
 
 
 def test_out_of_palette_is_unclassified():
-    res = classify_colours(patch([0.0, 0.8, 0.0]))  # saturated green: ~34 ΔE00 from blue-grey
+    res = classify_colours(patch([0.0, 0.8, 0.0]))  # saturated green: ~43 ΔE00 from every reference
     assert bool((res.labels == UNCLASSIFIED).all())
     assert res.count.tolist() == [0]
     assert float(res.unclassified_fraction[0]) == 1.0
     assert float(res.delta_e.min()) > DEFAULT_MAX_DELTA_E
     # a wider cutoff takes it in
-    assert classify_colours(patch([0.0, 0.8, 0.0]), max_delta_e=40).count.tolist() == [1]
+    assert classify_colours(patch([0.0, 0.8, 0.0]), max_delta_e=45).count.tolist() == [1]
 
 
 def test_mask_excludes_skin_and_broadcasts():
     # lesion (dark brown) in the middle of skin-coloured pixels; batch of 2 with one (H, W) mask
     img = patch([0.90, 0.72, 0.65], w=8).repeat(2, 1, 1, 1)
-    img[0, :, 2:6, 2:6] = torch.tensor([0.30, 0.15, 0.08], dtype=img.dtype).view(3, 1, 1)
+    img[0, :, 2:6, 2:6] = torch.tensor([0.50, 0.20, 0.05], dtype=img.dtype).view(3, 1, 1)
     img[1, :, 2:6, 2:6] = torch.tensor([0.55, 0.35, 0.20], dtype=img.dtype).view(3, 1, 1)
     mask = torch.zeros(8, 8, dtype=torch.bool)
     mask[2:6, 2:6] = True
@@ -111,7 +136,7 @@ def test_mask_excludes_skin_and_broadcasts():
 
 
 def test_soft_mask_weights_fractions():
-    img = torch.cat([patch([0.30, 0.15, 0.08], h=1, w=1), patch([0.40, 0.52, 0.58], h=1, w=1)], dim=-1)
+    img = torch.cat([patch([0.50, 0.20, 0.05], h=1, w=1), patch([0.42, 0.41, 0.52], h=1, w=1)], dim=-1)
     res = classify_colours(img, torch.tensor([[0.75, 0.25]], dtype=torch.float64), min_fraction=0.3)
     torch.testing.assert_close(res.fractions[0, [DARK_BROWN, BLUE_GREY]], torch.tensor([0.75, 0.25],
                                                                                          dtype=torch.float64))

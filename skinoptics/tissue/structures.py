@@ -107,7 +107,7 @@ def _coverage_threshold(field, mask, coverage):
     """Threshold ``field`` so that ``coverage`` of the mask (or image) is 1, with a one-σ/8 soft edge."""
     B = field.shape[0]
     inside = torch.ones_like(field, dtype=torch.bool) if mask is None else \
-        (torch.as_tensor(mask, device=field.device).reshape(field.shape) > 0)
+        (torch.as_tensor(mask, device=field.device).reshape(-1, 1, *field.shape[-2:]) > 0).expand(field.shape)
     out = torch.empty_like(field)
     for b in range(B):
         vals = field[b][inside[b]]

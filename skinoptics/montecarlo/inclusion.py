@@ -14,7 +14,7 @@ from torch import Tensor
 
 from ..errors import ShapeError, ValidationError
 
-__all__ = ["Cylinder"]
+__all__ = ["Cylinder", "lesion_cylinder"]
 
 
 @dataclass(frozen=True)
@@ -101,3 +101,45 @@ class Cylinder:
         if bottom > total_thickness * (1 + 1e-12):
             raise ValidationError("top_mm + thickness_mm", bottom, f"[0, {total_thickness}] mm (inside the stack)",
                                   layer="inclusion", source="Cylinder")
+
+
+def lesion_cylinder(host, lesion_type, wavelengths, radius_mm: float, *, x0_mm: float = 0.0, y0_mm: float = 0.0,
+                    **parameters) -> Cylinder:
+    """The Monte Carlo inclusion of a lesion type (``models/lesions/*.toml``) composed into a host phantom.
+
+    The lesion type is composed at its nominal parameters (every profile at 1,
+    :func:`skinoptics.tissue.lesion_types.compose_lesion`); each component piece is host tissue with the component's
+    additions, so a piece *replaces the tissue it overlaps* exactly as a :class:`Cylinder` does. The MC kernel
+    traces one inclusion, so the lesion type must compose into a single piece (one component inside one host
+    layer, e.g. ``blue-nevus``, ``vascular-lesion``); otherwise a :class:`ValidationError` names the pieces.
+
+    Parameters
+    ----------
+    host : SkinModel or str
+    lesion_type : LesionType or str
+    wavelengths : Tensor (L,)
+        Wavelength grid [nm] (dtype/device of the optics).
+    radius_mm : float
+        Cylinder radius [mm] (``inf``: a laterally infinite slab, which must match the composed 1-D column).
+    **parameters
+        Lesion-type parameters (e.g. ``breslow_mm``).
+    """
+    from ..tissue.lesion_types import compose_lesion, load_lesion_type
+
+    lt = load_lesion_type(lesion_type) if isinstance(lesion_type, str) else lesion_type
+    wl = torch.as_tensor(wavelengths)
+    mask = torch.ones(1, 1, 1, dtype=wl.dtype)
+    comp = compose_lesion(host, lt, mask, profiles={c.name: torch.ones_like(mask) for c in lt.components},
+                          **parameters)
+    props = comp.model.optical_properties(wl, comp.maps)
+    thick = props.thickness[0, 0, 0, 0]  # (N,)
+    pieces = [i for i, name in enumerate(props.layer_names) if "+" in name and float(thick[i]) > 0]
+    if len(pieces) != 1:
+        raise ValidationError("components", [props.layer_names[i] for i in pieces],
+                              "a lesion type that composes into one piece (one component in one host layer) for "
+                              "the single-inclusion Monte Carlo kernel", source=lt.source or lt.name)
+    i = pieces[0]
+    top = float(thick[:i].sum())
+    sel = lambda x: x[0, 0, 0, :, i]  # noqa: E731  (L,)
+    return Cylinder(radius_mm=float(radius_mm), top_mm=top, thickness_mm=float(thick[i]), mua=sel(props.mua),
+                    mus=sel(props.mus), g=sel(props.g), n=sel(props.n), x0_mm=float(x0_mm), y0_mm=float(y0_mm))

@@ -3,6 +3,7 @@ realistic variant of the VCT-Derma depth sweep.
 
 One command writes everything (``skinoptics gallery --out docs/gallery [--phantoms NAME ...]``):
 
+- ``structures.png``: one panel per dermoscopic structure generator (default parameters);
 - ``gallery.png``: every lesion type (rows) on every skin phantom (columns), each tile labelled with the reader's
   colour names (those covering ≥ 5 % of the lesion) and the colour count;
 - ``core_colours.csv`` / ``.md``: per lesion type and phantom the **lesion-core colour** (CIELAB D65, hue h_ab,
@@ -265,7 +266,7 @@ def run_gallery(out_dir, *, phantoms=GALLERY_PHANTOMS, lesion_types=None, pixels
     if out.exists() and not out.is_dir():
         raise ValidationError("--out", str(out), "a folder", source=_SRC)
     out.mkdir(parents=True, exist_ok=True)
-    names = ["gallery.png", "core_colours.csv", "core_colours.md", "realistic_sweep.png", "realistic_sweep.csv",
+    names = ["gallery.png", "structures.png", "core_colours.csv", "core_colours.md", "realistic_sweep.png", "realistic_sweep.csv",
              "summary.json"]
     existing = [n for n in names if (out / n).exists()]
     if existing and not force:
@@ -322,6 +323,7 @@ def run_gallery(out_dir, *, phantoms=GALLERY_PHANTOMS, lesion_types=None, pixels
                  "DB dark brown, BG blue-grey, K black", fontsize=7)
     _atomic_write(out / "gallery.png", lambda p: fig.savefig(p, dpi=110, format="png"))
     plt.close(fig)
+    _structures_figure(out / "structures.png", seed)
     # tables
     keys = list(dict.fromkeys(k for row in rows for k in row))
 
@@ -417,6 +419,31 @@ def _targets(rows) -> dict:
     return dict(hue_in_20_80=hue, hue_pass=sum(h["ok"] for h in hue), hue_total=len(hue), reader=names,
                 reader_core_pass=sum(n["ok_core"] for n in names), reader_image_pass=sum(n["ok_image"] for n in names),
                 reader_total=len(names), abcd_colours_produced=produced)
+
+
+def _structures_figure(path: Path, seed: int) -> None:
+    """One panel per structure generator (default parameters, 6 mm field, lesion radius 2 mm)."""
+    import matplotlib.pyplot as plt
+
+    from ..imaging import disk_mask
+    from ..tissue.structures import STRUCTURES
+
+    n, fov = 128, 6.0
+    mask = disk_mask((n, n), fov / n, 2.0)
+    panels = [(name, {}) for name in STRUCTURES if name != "vessels"]
+    panels += [("vessels", {"kind": k}) for k in ("dotted", "linear", "arborising")]
+    fig, axes = plt.subplots(2, (len(panels) + 1) // 2, figsize=(2.0 * ((len(panels) + 1) // 2), 4.3), squeeze=False)
+    for ax in axes.flat:
+        ax.axis("off")
+    for ax, (name, kw) in zip(axes.flat, panels):
+        m = STRUCTURES[name]((n, n), fov / n, generator=torch.Generator().manual_seed(seed), mask=mask, **kw)
+        ax.imshow(m[0, 0].numpy(), cmap="gray_r", vmin=0, vmax=1)
+        ax.contour(mask[0, 0].numpy(), levels=[0.5], colors="tab:red", linewidths=0.5)
+        ax.set_title(name.replace("_", " ") + (f" ({kw['kind']})" if kw else ""), fontsize=7)
+    fig.suptitle("skinoptics.tissue.structures, default parameters, 6 mm field (red: lesion mask)", fontsize=8)
+    fig.tight_layout()
+    _atomic_write(path, lambda p: fig.savefig(p, dpi=110, format="png"))
+    plt.close(fig)
 
 
 def _srgb_of_lab(lab) -> np.ndarray:

@@ -175,3 +175,21 @@ def test_fibrosis_is_lighter_and_blood_redder_than_skin(cam, cores):
     assert fib["lab"][0] > fib["skin_lab"][0] + 1.0
     lake = cores["vascular-lesion"]
     assert lake["lab"][1] > lake["skin_lab"][1] + 5.0 and math.hypot(*lake["lab"][1:]) > 15
+
+
+def test_gallery_command_writes_everything_atomically(tmp_path):
+    from skinoptics.cli import main
+
+    out = tmp_path / "g"
+    argv = ["--threads", "1", "gallery", "--out", str(out), "--phantoms", HOST, "--lesions", "stratum-corneum-melanin",
+            "--pixels", "32"]
+    assert main(argv) == 0
+    names = {"gallery.png", "structures.png", "core_colours.csv", "core_colours.md", "realistic_sweep.png",
+             "realistic_sweep.csv", "summary.json"}
+    assert names == {p.name for p in out.iterdir()}
+    import json
+
+    s = json.loads((out / "summary.json").read_text())
+    assert s["rows"][0]["core_reader"] == "black" and len(s["sweep"]) == 14
+    assert main(argv) == 2  # refuses to overwrite without --force
+    assert names == {p.name for p in out.iterdir()}, "nothing half-written left behind"

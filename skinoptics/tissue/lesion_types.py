@@ -10,8 +10,10 @@ depths [mm]:
   ``"LAYER.bottom"`` of a named host layer, an ``offset_mm``
   from it (negative = above) and a ``thickness_mm``; ``grow = "down"`` keeps the top at anchor + offset,
   ``grow = "up"`` keeps the bottom there (a basal-layer pigment band grows up from the dermo-epidermal junction).
-  ``thickness_mm`` (and ``offset_mm``) may name a ``[parameters]`` entry instead of a number (e.g.
-  ``thickness_mm = "breslow_mm"``). A component may span several host layers; it then changes each of them.
+  Instead of ``thickness_mm`` a component may give its other end as ``bottom_anchor`` + ``bottom_offset_mm`` (the
+  invasive melanoma runs from the DEJ to ``granular`` + ``breslow_mm``: Breslow's depth is measured from the granular
+  layer). ``thickness_mm``, ``offset_mm`` and ``bottom_offset_mm`` may name a ``[parameters]`` entry instead of a
+  number. A component may span several host layers; it then changes each of them. Components must not overlap.
 - **what**: ``melanin`` (melanosome volume fraction added, [0, 1]), ``eumelanin_ratio`` (eumelanin share of the
   added melanin), ``blood`` (whole-blood volume fraction added) with ``so2``, and ``scattering_scale`` (factor on the
   host's reduced scattering, e.g. fibrosis > 1). The added volume displaces host tissue: a host fraction ``x``
@@ -79,7 +81,11 @@ def _lesions_dir():
 
 @dataclass(frozen=True)
 class Component:
-    """One slab of changed tissue (see the module notes). Lengths [mm]; fractions are volume fractions."""
+    """One slab of changed tissue (see the module notes). Lengths [mm]; fractions are volume fractions.
+
+    ``thickness_mm`` or (``bottom_anchor``, ``bottom_offset_mm``) sets its extent; str values of the length fields
+    name a lesion-type parameter. ``ranges``/``sources`` hold the cited ``X_range``/``X_source`` of each field.
+    """
 
     name: str
     anchor: str

@@ -13,7 +13,7 @@ One command writes everything (``skinoptics gallery --out docs/gallery [--phanto
   colour and reader name at each depth;
 - ``summary.json``: the targets of issue 12 and what was measured.
 
-Render path: the default of ``skinoptics render`` (README): :class:`~skinoptics.imaging.render.Dermatoscope`, solver
+Render path: the default of ``skinoptics render`` (README): :class:`~skinoptics.imaging.dermatoscope.Dermatoscope`, solver
 ``km-calibrated``, 12 camera-matched wavelengths with the projected quadrature, Nikon D5100 + LED-B3, colour
 correction to sRGB, cross-polarised. Lesion types are composed into the phantom by
 :func:`skinoptics.tissue.lesion_types.compose_lesion`; nothing is painted: every colour is rendered physics.
@@ -51,7 +51,7 @@ def default_camera(pixels=(2, 1), field_of_view_mm: float = 1.0, wavelengths: in
     """The default render camera (as ``skinoptics render``): 12 camera-matched nodes, projected quadrature, sRGB."""
     from ..imaging import Camera, CameraGeometry, camera_matched_wavelengths
     from ..imaging.camera import DEFAULT_ILLUMINANT, DEFAULT_SENSITIVITIES
-    from .render import CAMERA_GRID_RANGE_NM
+    from .lesion_image import CAMERA_GRID_RANGE_NM
 
     h, w = pixels
     wl = camera_matched_wavelengths(wavelengths, illuminant=DEFAULT_ILLUMINANT, sensitivities=DEFAULT_SENSITIVITIES,
@@ -62,7 +62,7 @@ def default_camera(pixels=(2, 1), field_of_view_mm: float = 1.0, wavelengths: in
 
 
 def _scope(camera, method="km-calibrated"):
-    from ..imaging.render import Dermatoscope
+    from ..imaging.dermatoscope import Dermatoscope
 
     return Dermatoscope(camera, method=method, polarised=True, lateral=False)
 

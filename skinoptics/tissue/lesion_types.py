@@ -29,7 +29,7 @@ depths [mm]:
 :func:`compose_lesion` turns (host phantom, lesion type, per-pixel mask and profiles) into an ordinary
 :class:`~skinoptics.tissue.model.SkinModel` whose host layers are split where components sit, plus the per-pixel
 maps (``"SUBLAYER.thickness_mm"``, ``"SUBLAYER.melanin"``, ...). Any solver and the
-:class:`~skinoptics.imaging.render.Dermatoscope` render it unchanged; the Table 2 single-slab
+:class:`~skinoptics.imaging.dermatoscope.Dermatoscope` render it unchanged; the Table 2 single-slab
 :class:`~skinoptics.tissue.layers.Lesion` path of :meth:`SkinModel.optical_properties` is left as it is
 (``vct-derma-model2`` renders exactly as before). Sub-layer names: ``HOST`` (the host tissue above the first
 component), ``HOST+COMPONENT`` (a component piece), ``HOST~k`` (host tissue below the k-th piece).

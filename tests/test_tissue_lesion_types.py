@@ -8,7 +8,7 @@ import torch
 
 from skinoptics.errors import ValidationError
 from skinoptics.experiments.gallery import core_colour, default_camera
-from skinoptics.imaging.scene import render_reflectance
+from skinoptics.imaging.scene import reflectance_image
 from skinoptics.tissue import load_phantom
 from skinoptics.tissue.lesion_types import (
     compose_lesion,
@@ -106,8 +106,8 @@ def test_composition_keeps_depths_and_is_exact_outside_the_lesion():
     t2 = sum(p2.thickness[0, 0, 0, 0, i] for i, n in enumerate(p2.layer_names) if n.endswith("+invasive_tumour"))
     assert float(t2 - tumour) == pytest.approx(0.5, abs=1e-12)
     # Outside the lesion (mask 0) the composed stack reflects exactly as the host.
-    r = render_reflectance(comp.model, wl, comp.maps, method="km-calibrated").diffuse[0, :, 0, 2]
-    ref = render_reflectance(host, wl, {"living_epidermis.melanin": torch.full((1, 1, 1), host.layer(
+    r = reflectance_image(comp.model, wl, comp.maps, method="km-calibrated").diffuse[0, :, 0, 2]
+    ref = reflectance_image(host, wl, {"living_epidermis.melanin": torch.full((1, 1, 1), host.layer(
         "living_epidermis").melanin, dtype=torch.float64)}, method="km-calibrated").diffuse[0, :, 0, 0]
     torch.testing.assert_close(r, ref, rtol=1e-12, atol=1e-12)
 

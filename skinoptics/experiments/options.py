@@ -1,0 +1,44 @@
+"""Parsers of command-line option values shared by the experiment commands."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..errors import ValidationError
+
+__all__ = ["float_list", "name_list", "wavelength_grid"]
+
+
+def float_list(text: str) -> tuple[float, ...]:
+    """``"1, 2.5 3"`` → ``(1.0, 2.5, 3.0)``: numbers separated by commas and/or spaces; ``""`` → ``()``.
+
+    Raises :class:`argparse.ArgumentTypeError` (so argparse reports it as a usage error naming the option) with the
+    text that failed.
+    """
+    try:
+        return tuple(float(v) for v in str(text).replace(",", " ").split())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def name_list(text: str) -> tuple[str, ...]:
+    """``"a, b,,c"`` → ``("a", "b", "c")``: comma-separated names, blanks dropped."""
+    return tuple(s.strip() for s in str(text).split(",") if s.strip())
+
+
+def wavelength_grid(text: str, *, source: str, dtype=None):
+    """``"START:STOP:COUNT"`` [nm] → ``(COUNT,)`` float tensor from START to STOP inclusive (``dtype`` default
+    float64). Bad text raises :class:`ValidationError` naming ``wavelengths``, the text and the allowed form."""
+    import torch
+
+    parts = text.split(":")
+    try:
+        start, stop, count = float(parts[0]), float(parts[1]), int(parts[2])
+        if len(parts) != 3:
+            raise ValueError
+    except (ValueError, IndexError):
+        raise ValidationError("wavelengths", text, "'START:STOP:COUNT' [nm], e.g. 400:700:31, or 'camera:N'",
+                              source=source) from None
+    if not (0 < start < stop and count >= 2):
+        raise ValidationError("wavelengths", text, "0 < START < STOP [nm] and COUNT >= 2", source=source)
+    return torch.linspace(start, stop, count, dtype=dtype or torch.float64)

@@ -73,8 +73,45 @@ def run_bench(quick: bool = False, out_dir=DEFAULT_OUT, *, mc_ref=None, regenera
         raise ValidationError("device", device, "'cpu', or 'cuda[:i]' on a machine with a CUDA GPU",
                               source="skinoptics bench")
     out = Path(out_dir)
-    mc_ref = Path(mc_ref) if mc_ref is not None else (out / "mc_images_ref.pt" if regenerate_mc else MC_REF)
-    if regenerate_mc:
+    mc_ref = _mc_reference(mc_ref, out, regenerate_mc, progress)
+    machine = machine_info(1, device)
+    out.mkdir(parents=True, exist_ok=True)
+    dev = dev_errors(Path(dev_accuracy)) if dev_accuracy is not None else {}
+    t_start = time.perf_counter()
+    scene = ErrorScene(mc_ref, REF_DEPTHS_MM[::3] if quick else REF_DEPTHS_MM, device)
+    rows, per_depth = _error_side(scene, quick, dev, machine, progress)
+    phases = dict(error_side=time.perf_counter() - t_start)
+    front = pareto_front(rows, x="seconds_het")
+    front_self = pareto_front(rows, x="seconds_het", y="de_self")
+    for i, r in enumerate(rows):
+        r["pareto"], r["pareto_numerical"] = i in front, i in front_self
+    rec, solver = recommend(rows)
+    if progress:
+        print(f"recommended: {rec['config']}\nskip rules one at a time:", flush=True)
+    skip_rows = skip_rule_rows(scene, solver, rec["grid"], rec["dtype"], 64 if quick else 256, machine, progress)
+    timing = _scaling_rows(solver, quick, full, machine, device, progress)
+    compiled, compile_error = ([], None) if quick else _compiled_rows(solver, machine, device, progress)
+    phases["skip_scaling_compiled"] = time.perf_counter() - t_start - phases["error_side"]
+    mc = mc_timing(scene, 2000 if quick else 10_000)
+    text, speedup, mc_ref_s = summary_markdown(rows, front, front_self, skip_rows, timing, compiled, mc, machine,
+                                               quick, rec, solver, scene.key, device, compile_error,
+                                               mc_ref_name=_shown_path(mc_ref))
+    mc.update(mc_reference_seconds_extrapolated=mc_ref_s)
+    result = dict(machine=machine, quick=quick, rows=rows, per_depth=per_depth, skip_rows=skip_rows, timing=timing,
+                  compiled=compiled, compile_error=compile_error, mc=mc, recommended=rec["config"],
+                  speedup_vs_mc=speedup,
+                  bench_seconds=time.perf_counter() - t_start, phase_seconds=phases)
+    result["files"] = _write_records(out, result, text, front, front_self, rec)
+    if progress:
+        print(text)
+        print(f"bench took {result['bench_seconds']:.0f} s; wrote {out}")
+    return result
+
+
+def _mc_reference(mc_ref, out: Path, regenerate: bool, progress: bool) -> Path:
+    """The MC reference path (shipped package data by default); regenerated first (~25 min) when asked."""
+    mc_ref = Path(mc_ref) if mc_ref is not None else (out / "mc_images_ref.pt" if regenerate else MC_REF)
+    if regenerate:
         from ..validate_images import ImageValidationConfig, run_image_validation
 
         mc_ref.parent.mkdir(parents=True, exist_ok=True)
@@ -84,31 +121,26 @@ def run_bench(quick: bool = False, out_dir=DEFAULT_OUT, *, mc_ref=None, regenera
                              mc_cache=mc_ref, progress=progress, verbose=False)
     if not mc_ref.is_file():
         raise SkinOpticsError(f"MC reference {mc_ref} is missing; run `skinoptics bench --regenerate-mc`")
-    machine = machine_info(1, device)
-    out.mkdir(parents=True, exist_ok=True)
-    dev = dev_errors(Path(dev_accuracy)) if dev_accuracy is not None else {}
-    t_start = time.perf_counter()
-    scene = ErrorScene(mc_ref, REF_DEPTHS_MM[::3] if quick else REF_DEPTHS_MM, device)
+    return mc_ref
+
+
+def _error_side(scene, quick: bool, dev: dict, machine: dict, progress: bool):
+    """Phase 1: every solver × grid; phase 2: the variants of the solver phase 1 recommends. ``(rows, per_depth)``."""
+    repeats = 1 if quick else 3
     configs = error_configs(quick)
     if progress:
         print(f"error side, phase 1: {len(configs)} configurations × {len(scene.depths)} depths", flush=True)
-    rows, per_depth = error_rows(scene, configs, 1 if quick else 3, dev, machine, progress)
+    rows, per_depth = error_rows(scene, configs, repeats, dev, machine, progress)
     _, solver = recommend(rows)
     configs = error_configs(quick, solver)
     if progress:
         print(f"error side, phase 2 ({solver}): {len(configs)} configurations", flush=True)
-    rows2, per_depth2 = error_rows(scene, configs, 1 if quick else 3, dev, machine, progress)
-    rows, per_depth = rows + rows2, per_depth + per_depth2
-    phases = dict(error_side=time.perf_counter() - t_start)
-    front = pareto_front(rows, x="seconds_het")
-    front_self = pareto_front(rows, x="seconds_het", y="de_self")
-    for i, r in enumerate(rows):
-        r["pareto"], r["pareto_numerical"] = i in front, i in front_self
-    rec, solver = recommend(rows)
-    grid, dtype = rec["grid"], rec["dtype"]
-    if progress:
-        print(f"recommended: {rec['config']}\nskip rules one at a time:", flush=True)
-    skip_rows = skip_rule_rows(scene, solver, grid, dtype, 64 if quick else 256, machine, progress)
+    rows2, per_depth2 = error_rows(scene, configs, repeats, dev, machine, progress)
+    return rows + rows2, per_depth + per_depth2
+
+
+def _scaling_rows(solver: str, quick: bool, full: bool, machine: dict, device: str, progress: bool) -> list[dict]:
+    """The recommended solver at 64²…1024² and the others at 64², 256², 1024², forward and forward+backward."""
     if progress:
         print("scaling:", flush=True)
     if quick:
@@ -117,49 +149,39 @@ def run_bench(quick: bool = False, out_dir=DEFAULT_OUT, *, mc_ref=None, regenera
         others = [s for s in SOLVERS if s != solver]
         plan = [(solver, (64, 128, 256, 512, 1024), b) for b in (False, True)]
         plan += [(s, (64, 256, 1024), b) for s in others for b in (False, True)]  # budget-guarded
-    timing = timing_rows(plan, SCALING_GRID, SCALING_DTYPE, machine, device, None if full else ROW_BUDGET_S,
-                          progress)
-    compiled, compile_error = [], None
-    if not quick:
-        if progress:
-            print("eager vs compiled:", flush=True)
-        res, err = run_child("compile_child", dict(solver=solver, grid=SCALING_GRID, dtype=SCALING_DTYPE,
-                                                     sizes=[256],
-                                                     repeats=2, device=device), 1800)
-        compiled = [dict(solver=solver, grid=SCALING_GRID, dtype=SCALING_DTYPE, **r, **machine) for r in (res or [])]
+    return timing_rows(plan, SCALING_GRID, SCALING_DTYPE, machine, device, None if full else ROW_BUDGET_S, progress)
+
+
+def _compiled_rows(solver: str, machine: dict, device: str, progress: bool):
+    """Eager against compiled at 256² in a fresh process: ``(rows, error text or None)``."""
+    if progress:
+        print("eager vs compiled:", flush=True)
+    res, err = run_child("compile_child", dict(solver=solver, grid=SCALING_GRID, dtype=SCALING_DTYPE, sizes=[256],
+                                               repeats=2, device=device), 1800)
+    compiled = [dict(solver=solver, grid=SCALING_GRID, dtype=SCALING_DTYPE, **r, **machine) for r in (res or [])]
+    if progress:
         if err:
-            compile_error = err
-            if progress:
-                print(f"  compiled run failed: {err}", flush=True)
+            print(f"  compiled run failed: {err}", flush=True)
         for r in compiled:
-            if progress:
-                progress_write(f"  {r['size']:<9} eager {r['eager_seconds']:.3f} s  compiled {r['compiled_seconds']:.3f} s"
+            progress_write(f"  {r['size']:<9} eager {r['eager_seconds']:.3f} s  compiled {r['compiled_seconds']:.3f} s"
                            f" (first call {r['first_compiled_seconds']:.1f} s)  max |Δ| {r['max_abs_diff_linear']:.1e}")
-    phases["skip_scaling_compiled"] = time.perf_counter() - t_start - phases["error_side"]
-    mc = mc_timing(scene, 2000 if quick else 10_000)
-    text, speedup, mc_ref_s = summary_markdown(rows, front, front_self, skip_rows, timing, compiled, mc, machine, quick, rec,
-                                       solver, scene.key, device, compile_error,
-                                       mc_ref_name=_shown_path(mc_ref))
-    mc.update(mc_reference_seconds_extrapolated=mc_ref_s)
+    return compiled, err or None
+
+
+def _write_records(out: Path, result: dict, text: str, front, front_self, rec) -> list[str]:
+    """CSV rows, ``bench.json``, the figures and ``summary.md`` (each written atomically); returns the paths."""
+    rows, compiled = result["rows"], result["compiled"]
     write_csv(out / "bench_errors.csv", rows)
-    write_csv(out / "bench_errors_per_depth.csv", per_depth)
-    write_csv(out / "bench_skip_rules.csv", skip_rows)
-    write_csv(out / "bench_scaling.csv", timing)
+    write_csv(out / "bench_errors_per_depth.csv", result["per_depth"])
+    write_csv(out / "bench_skip_rules.csv", result["skip_rows"])
+    write_csv(out / "bench_scaling.csv", result["timing"])
     if compiled:
         write_csv(out / "bench_compiled.csv", compiled)
     elif (out / "bench_compiled.csv").exists():
         (out / "bench_compiled.csv").unlink()
-    result = dict(machine=machine, quick=quick, rows=rows, per_depth=per_depth, skip_rows=skip_rows, timing=timing,
-                  compiled=compiled, compile_error=compile_error, mc=mc, recommended=rec["config"],
-                  speedup_vs_mc=speedup,
-                  bench_seconds=time.perf_counter() - t_start, phase_seconds=phases)
     write_text(out / "bench.json", json.dumps(result, indent=1, default=str))
-    write_plots(out, rows, front, front_self, timing, rec)
+    write_plots(out, rows, front, front_self, result["timing"], rec)
     write_text(out / "summary.md", text)
     names = ["bench_errors.csv", "bench_errors_per_depth.csv", "bench_skip_rules.csv", "bench_scaling.csv",
              "bench.json", "pareto.png", "scaling.png", "summary.md"] + (["bench_compiled.csv"] if compiled else [])
-    result["files"] = [str(out / f) for f in names]
-    if progress:
-        print(text)
-        print(f"bench took {result['bench_seconds']:.0f} s; wrote {out}")
-    return result
+    return [str(out / f) for f in names]

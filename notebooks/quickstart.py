@@ -27,7 +27,7 @@ import torch
 import skinoptics as so
 from skinoptics import solvers
 from skinoptics.cli import format_table
-from skinoptics.imaging import Camera, CameraGeometry, disk_mask, srgb_encode
+from skinoptics.imaging import Camera, CameraGeometry, disk_mask
 from skinoptics.imaging.render import Dermatoscope
 
 model = so.load_phantom("vct-derma-model2")

@@ -13,7 +13,6 @@ nodes. The image is continuous at the nodes and smooth between them, where the t
 import pytest
 import torch
 
-import skinoptics as so
 from skinoptics.imaging import Camera, CameraGeometry
 from skinoptics.imaging.render import Dermatoscope
 from skinoptics.imaging.scene import SkipRules

@@ -7,7 +7,7 @@ import torch
 import skinoptics as so
 from skinoptics.imaging import Camera, CameraGeometry, disk_mask
 from skinoptics.imaging.lateral import apply_lateral_spread, kernel_rms_radius_mm, lesion_kernel
-from skinoptics.imaging.render import Dermatoscope, camera_band
+from skinoptics.imaging.render import Dermatoscope
 from skinoptics.imaging.scene import SkipRules, render_reflectance
 
 pytestmark = pytest.mark.usefixtures("one_thread")

@@ -10,8 +10,7 @@ import pytest
 import torch
 
 from skinoptics.errors import ShapeError, ValidationError
-from skinoptics.inversion import (PARAMETERS, Bound, ForwardModel, TsumuraUnmixing, fit_image, fit_spectra,
-                                  tsumura_unmix)
+from skinoptics.inversion import PARAMETERS, Bound, ForwardModel, TsumuraUnmixing, fit_image, fit_spectra, tsumura_unmix
 from skinoptics.inversion.data import issa_path, load_issa
 from skinoptics.tissue import load_phantom
 

@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from skinoptics import load_phantom, list_phantoms
+from skinoptics import list_phantoms, load_phantom
 from skinoptics.errors import SkinOpticsError, ValidationError
 
 # VCT-Derma paper, Table 2 (ARCHITECTURE.md §3): thickness [µm], mus [1/mm], mua [1/mm], g, n at 600 nm

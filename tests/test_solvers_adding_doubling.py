@@ -70,7 +70,7 @@ def test_stacks_with_different_empty_layers_in_one_call():
     rb = reflectance(batch, "adding-doubling")
     assert rb.diffuse.shape == (3, 1)
     for i, keep in enumerate(([0, 1, 2], [0, 2], [1, 2])):
-        pick = lambda v: [[v[j] for j in keep]]  # noqa: E731
+        pick = lambda v, keep=keep: [[v[j] for j in keep]]
         r = reflectance(_props(pick(mua), pick(mus), pick(g), pick(n), [d[i][j] for j in keep]), "adding-doubling")
         torch.testing.assert_close(rb.diffuse[i], r.diffuse.reshape(1), rtol=1e-12, atol=1e-14)
         torch.testing.assert_close(rb.transmittance[i], r.transmittance.reshape(1), rtol=1e-12, atol=1e-14)

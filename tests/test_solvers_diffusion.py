@@ -9,8 +9,14 @@ import torch
 
 from skinoptics.errors import ShapeError, ValidationError
 from skinoptics.solvers import radial_profile, reflectance
-from skinoptics.solvers.diffusion import (boundary_factor, diffusion_radial_binned, dipole_radial_profile,
-                                          dipole_total_reflectance, reflection_moment_j, _solve)
+from skinoptics.solvers.diffusion import (
+    _solve,
+    boundary_factor,
+    diffusion_radial_binned,
+    dipole_radial_profile,
+    dipole_total_reflectance,
+    reflection_moment_j,
+)
 from skinoptics.tissue.properties import OpticalProperties
 
 F64 = torch.float64

@@ -15,8 +15,12 @@ import pytest
 import torch
 
 from skinoptics.solvers import reflectance
-from skinoptics.solvers.kubelka_munk import (CALIBRATED_PARAMS, km_coefficients, km_collimated_coefficients,
-                                             transport_albedo)
+from skinoptics.solvers.kubelka_munk import (
+    CALIBRATED_PARAMS,
+    km_coefficients,
+    km_collimated_coefficients,
+    transport_albedo,
+)
 from skinoptics.tissue.properties import OpticalProperties
 
 from helpers import load_mcml_dev, mcml_case_props

@@ -1,6 +1,5 @@
 """Spectra: hand-computed values from the published tables and laws, unit conversions, ranges, gradients."""
 
-import math
 
 import pytest
 import torch

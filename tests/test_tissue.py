@@ -7,8 +7,8 @@ import torch
 
 from skinoptics import spectra
 from skinoptics.errors import ShapeError, ValidationError, WavelengthRangeError
-from skinoptics.tissue import Layer, Lesion, OpticalProperties, SkinModel, load_phantom
 from skinoptics.spectra import ScatteringLaw
+from skinoptics.tissue import Layer, Lesion, OpticalProperties, SkinModel, load_phantom
 
 W = torch.tensor([450.0, 550.0, 600.0, 650.0], dtype=torch.float64)
 

@@ -3,7 +3,6 @@
 import math
 
 import pytest
-import torch
 
 from skinoptics.errors import ValidationError
 from skinoptics.experiments.validate_images import ImageValidationConfig, run_image_validation

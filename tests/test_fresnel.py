@@ -1,4 +1,5 @@
-"""Fresnel reflectance: textbook values, reciprocity of the hemispherical integrals, finite gradients."""
+"""Fresnel reflectance: textbook values; the hemispherical integrals against Stern's closed form and a direct
+adaptive integral (not the reciprocity relation the code itself uses); finite gradients."""
 
 import math
 
@@ -39,12 +40,50 @@ def test_diffuse_reflectivity_against_egan_hilgeman(n):
     assert float(fresnel.diffuse_reflectivity(torch.tensor(n, dtype=torch.float64), 1.0)) == pytest.approx(eh, abs=3e-3)
 
 
-@pytest.mark.parametrize("n", [1.0, 1.2, 1.53, 2.0])
-def test_diffuse_reflectivity_reciprocity(n):
-    # étendue/reciprocity: 1 − r_ext = n²(1 − r_int) exactly for a smooth interface
-    r_int = float(fresnel.diffuse_reflectivity(torch.tensor(n, dtype=torch.float64), 1.0))
+def _stern_external(n):
+    """Closed form of the hemispherical reflectance of a smooth air→n interface for diffuse unpolarised light
+    (Walsh 1926; Stern 1964, Appl. Opt. 3:111, eq. 4; written out e.g. in Egan & Hilgeman 1979, §3.3)."""
+    return (0.5 + (n - 1) * (3 * n + 1) / (6 * (n + 1) ** 2)
+            + n**2 * (n**2 - 1) ** 2 / (n**2 + 1) ** 3 * math.log((n - 1) / (n + 1))
+            - 2 * n**3 * (n**2 + 2 * n - 1) / ((n**2 + 1) * (n**4 - 1))
+            + 8 * n**4 * (n**4 + 1) / ((n**2 + 1) * (n**4 - 1) ** 2) * math.log(n))
+
+
+def _fresnel_np(mu, n1, n2):
+    """Textbook unpolarised Fresnel reflectance, written out here independently of skinoptics (1 beyond the critical
+    angle)."""
+    s2 = (n1 / n2) ** 2 * (1 - mu**2)
+    if s2 >= 1:
+        return 1.0
+    mt = math.sqrt(1 - s2)
+    rs = (n1 * mu - n2 * mt) / (n1 * mu + n2 * mt)
+    rp = (n1 * mt - n2 * mu) / (n1 * mt + n2 * mu)
+    return 0.5 * (rs * rs + rp * rp)
+
+
+@pytest.mark.parametrize("n", [1.2, 1.33, 1.4, 1.53, 2.0])
+def test_diffuse_reflectivity_external_closed_form(n):
+    # light entering the denser medium: the code's quadrature against Stern's closed form
     r_ext = float(fresnel.diffuse_reflectivity(torch.tensor(1.0, dtype=torch.float64), n))
-    assert 1 - r_ext == pytest.approx(n**2 * (1 - r_int), abs=1e-10)
+    assert r_ext == pytest.approx(_stern_external(n), abs=1e-10)
+
+
+@pytest.mark.parametrize("n", [1.2, 1.33, 1.4, 1.53, 2.0])
+def test_diffuse_reflectivity_internal_direct_integral(n):
+    # light leaving the denser medium: the code uses reciprocity; here the integral 2∫R(μ)μ dμ is done directly by
+    # adaptive quadrature split at the critical cosine (total reflection below it), without reciprocity
+    from scipy.integrate import quad
+
+    mu_c = math.sqrt(1 - 1 / n**2)
+    direct = mu_c**2 + quad(lambda mu: 2 * mu * _fresnel_np(mu, n, 1.0), mu_c, 1.0, epsabs=1e-13, epsrel=1e-13)[0]
+    r_int = float(fresnel.diffuse_reflectivity(torch.tensor(n, dtype=torch.float64), 1.0))
+    assert r_int == pytest.approx(direct, abs=1e-9)
+
+
+def test_diffuse_reflectivity_published_values():
+    # the published hemispherical reflectance of air→glass, n 1.5: 0.0918 (Stern 1964; Duntley 1942: 0.092)
+    one = torch.tensor(1.0, dtype=torch.float64)
+    assert float(fresnel.diffuse_reflectivity(one, 1.5)) == pytest.approx(0.0918, abs=5e-4)
 
 
 def test_gradients_finite_everywhere():

@@ -1,23 +1,70 @@
-"""Packaging: every sub-package is listed in pyproject.toml (a wheel would silently drop an unlisted one), and the
-phantoms and spectra ship as package data."""
+"""Packaging: packages are discovered (setup.py: every package under skinoptics/, plus models/ as
+skinoptics.models), and a real, non-editable wheel carries every sub-package and the data files: installed into a
+fresh virtual environment, ``skinoptics phantoms`` runs from a folder outside the source tree."""
 
-import tomllib
+import subprocess
+import sys
+import sysconfig
+import zipfile
 from importlib import resources
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
-
-
-def test_every_subpackage_is_listed():
-    cfg = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
-    listed = set(cfg["packages"])
-    found = {"skinoptics"} | {
-        "skinoptics." + ".".join(p.parent.relative_to(REPO / "skinoptics").parts)
-        for p in (REPO / "skinoptics").rglob("__init__.py") if p.parent != REPO / "skinoptics"}
-    assert found - listed == set(), f"add these to [tool.setuptools] packages: {sorted(found - listed)}"
-    assert "skinoptics.models" in listed and cfg["package-dir"]["skinoptics.models"] == "models"
 
 
 def test_package_data_present():
     assert resources.files("skinoptics.models").joinpath("vct-derma-model2.toml").is_file()
     assert resources.files("skinoptics.data").joinpath("hemoglobin_prahl.csv").is_file()
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("wheel")
+    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w",
+                        str(out), str(REPO)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    (whl,) = out.glob("skinoptics-*.whl")
+    return whl
+
+
+def test_wheel_has_every_package_and_data_file(wheel):
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for init in (REPO / "skinoptics").rglob("__init__.py"):
+        rel = init.relative_to(REPO).as_posix()
+        assert rel in names, f"{rel} is missing from the wheel"
+    data = [p for p in (REPO / "skinoptics" / "data").iterdir() if p.suffix in (".csv", ".pt")]
+    models = [p for p in (REPO / "models").rglob("*") if p.is_file() and p.suffix in (".toml", ".json", ".csv",
+                                                                                       ".parquet", ".npz")]
+    assert data and models
+    for p in data:
+        assert f"skinoptics/data/{p.name}" in names, p
+    for p in models:
+        assert "skinoptics/models/" + p.relative_to(REPO / "models").as_posix() in names, p
+
+
+def test_installed_wheel_runs_phantoms(wheel, tmp_path):
+    # a fresh venv that sees this environment's dependencies (torch, ...) through a .pth file, but not the editable
+    # install of the source tree (a .pth named inside a .pth is not processed), with the wheel installed into it
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
+    py = venv / "bin" / "python"
+    site = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    Path(site, "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    r = subprocess.run([sys.executable, "-m", "pip", "--python", str(py), "install", "--no-deps", "-q", str(wheel)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    script = venv / "bin" / "skinoptics"
+    assert script.exists(), "the wheel did not install the skinoptics console script"
+    r = subprocess.run([str(script), "phantoms"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "vct-derma-model2" in r.stdout
+    code = ("import skinoptics; from importlib import resources as r; print(skinoptics.__file__); "
+            "print(r.files('skinoptics.data').joinpath('mc_images_ref.pt').is_file())")
+    r = subprocess.run([str(py), "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    where, ref = r.stdout.split()
+    assert where.startswith(site) and not where.startswith(str(REPO)), where  # the wheel's copy, not the source tree
+    assert ref == "True"

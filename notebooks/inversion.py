@@ -78,3 +78,17 @@ for a, (title, m) in zip(ax, (("true depth [mm]", depth[0]), ("recovered depth [
     fig.colorbar(im, ax=a, fraction=0.046)
 fig.tight_layout()
 print("lesion depth: median |error| [µm]:", 1000 * float((res2.params["lesion_depth_mm"] - depth).abs().median()))
+
+# %% [markdown]
+# ## Checks
+# Asserted (the notebook test fails when they break): the images are noise-free and rendered with the model the
+# fit inverts, so the fit recovers the maps to solver precision (far below the 5 % / 20 µm targets), melanin is
+# flagged identifiable everywhere, and the uncertainties are positive and finite.
+
+# %%
+assert rel["epidermal_melanin"] < 1e-6 and rel["blood"] < 1e-4, rel
+assert float(res.identifiable["epidermal_melanin"].double().mean()) == 1.0
+depth_err_um = 1000 * float((res2.params["lesion_depth_mm"] - depth).abs().median())
+assert depth_err_um < 0.01, depth_err_um
+for std in (res.std["epidermal_melanin"], res2.std["lesion_depth_mm"]):
+    assert bool(torch.isfinite(std).all() and (std > 0).all())

@@ -68,3 +68,20 @@ ax.axis("off")
 print("solved", result.stats["with_lesion"]["columns_solved"], "unique pixel columns of",
       result.stats["with_lesion"]["pixels"])
 assert result.image.shape == (1, 3, 96, 96)
+
+# %% [markdown]
+# ## Checks
+# The physics this notebook shows, asserted (the notebook test fails when one breaks): reflectance is a fraction;
+# skin reflects more red than blue (haemoglobin and melanin absorb the blue);
+# oxy-haemoglobin's 577 nm band shows as a dip below the red; a melanin lesion darkens the skin, less the deeper it
+# lies; and the image is darker over the lesion than around it, in every channel.
+
+# %%
+assert bool(((healthy > 0) & (healthy < 1)).all())
+assert float(healthy[wl >= 620].mean()) > 1.15 * float(healthy[wl <= 480].mean())
+assert float(healthy[wl == 575]) < float(healthy[wl == 620])
+over = [solvers.reflectance(model.optical_properties(wl, lesion_depth_mm=d)).diffuse for d in (0.0258, 0.1458, 0.2858)]
+for shallow, deep in zip([*over], [*over[1:], healthy]):
+    assert bool((shallow < deep).all()), "a deeper lesion must reflect more, and healthy skin most"
+centre, corner = result.image[0, :, 48, 48], result.image[0, :, 2, 2]
+assert bool((centre < corner).all()) and float(result.image.min()) >= 0.0 and float(result.image.max()) <= 1.0

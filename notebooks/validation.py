@@ -65,3 +65,25 @@ ax.semilogy(rho, solvers.radial_profile(props, rho)[0], "-", label="diffusion")
 ax.set_xlabel("ρ [mm]")
 ax.set_ylabel("Rd(ρ) [1/mm²]")
 ax.legend()
+
+# %% [markdown]
+# ## Checks
+# Asserted, so that the notebook test fails when they break: the MC reflectance is a fraction with a small error;
+# the lesion darkens the skin at every wavelength, in MC and in both solvers; the radial profile falls off with
+# distance in both; and the diffusion profile agrees with the MC tally where the MC has photons (0.1-1 mm).
+
+# %%
+mc_rd = {name: simulate(p, 4000, seed=1, progress=False) for name, p in cases.items()}
+for r in mc_rd.values():
+    assert bool(((r.diffuse_reflectance > 0) & (r.diffuse_reflectance < 1)).all())
+    assert bool((r.diffuse_reflectance_se < 0.05 * r.diffuse_reflectance).all())
+assert bool((mc_rd["lesion at 145.8 µm"].diffuse_reflectance < mc_rd["no lesion"].diffuse_reflectance).all())
+for method in ("km", "km-calibrated", "diffusion"):
+    a, b = (solvers.reflectance(p, method=method).diffuse for p in cases.values())
+    assert bool((b < a).all()), method
+prof_mc, prof_d = mc.radial_reflectance[0], solvers.radial_profile(props, rho)[0]
+assert float(prof_mc[:4].mean()) > 10 * float(prof_mc[-10:].mean()) and bool((prof_d.diff() < 0).all())
+mid = (rho > 0.1) & (rho < 1.0)
+ratio = (prof_d[mid] / prof_mc[mid]).median()
+print("diffusion / MC radial profile, median over 0.1-1 mm:", float(ratio))
+assert 0.7 < float(ratio) < 1.3

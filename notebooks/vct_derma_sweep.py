@@ -71,3 +71,22 @@ img = plt.imread(out / "figure_grid_vct-derma-model2.png")
 fig, ax = plt.subplots(figsize=(12, 4))
 ax.imshow(img)
 ax.axis("off")
+
+# %% [markdown]
+# ## Checks
+# Asserted (the notebook test fails when they break): grey values are 8-bit; in both models the lesion region
+# lightens monotonically as the lesion goes deeper (less of the light reaching it comes back absorbed); and the
+# grey-optics Model 1 lesion stays colour-neutral while Model 2's turns bluer (b* more negative) with depth.
+
+# %%
+for model in ("vct-derma-model1", "vct-derma-model2"):
+    rows = sorted((r for r in res["rows"] if r["model"] == model), key=lambda r: r["depth_um"])
+    grey = [r["mean_grey"] for r in rows]
+    assert all(0 <= g <= 255 for g in grey)
+    assert all(a < b for a, b in zip(grey, grey[1:])), (model, grey)
+b1 = [abs(r["lesion_b"]) for r in res["rows"] if r["model"] == "vct-derma-model1"]
+b2 = [abs(r["lesion_b"]) for r in res["rows"] if r["model"] == "vct-derma-model2"]
+print("max |b*|: model 1", max(b1), "model 2", max(b2))
+assert max(b1) < 1.0 < max(b2)
+t2 = res["tyndall"]["vct-derma-model2"]
+assert t2["b_last"] < t2["b_first"] < 0, t2

@@ -103,5 +103,24 @@ def _process_docstring(app, what, name, obj, options, lines):
             lines[i] = line.replace(f"[{old}]", f"[{new}]")
 
 
+def _notebook_pages(app):
+    """docs/api/notebooks/<name>.rst for each notebooks/*.py (jupytext percent script): its text and code, with a
+    pointer to run it; written at build time so that a new notebook needs no docs edit."""
+    out = Path(app.srcdir) / "notebooks"
+    out.mkdir(exist_ok=True)
+    names = sorted(p.stem for p in (ROOT / "notebooks").glob("*.py"))
+    for name in names:
+        text = (ROOT / "notebooks" / f"{name}.py").read_text()
+        (out / f"{name}.py").write_text(text)
+        title = next((ln[4:].strip() for ln in text.splitlines() if ln.startswith("# # ")), name)
+        (out / f"{name}.rst").write_text(
+            f"{title}\n{'=' * len(title)}\n\n``notebooks/{name}.py`` (open with ``jupyter lab notebooks/``, or run "
+            f"``python notebooks/{name}.py``; ``tests/test_notebooks.py`` executes it with its checks).\n\n"
+            f".. literalinclude:: {name}.py\n   :language: python\n")
+    (out / "index.rst").write_text("Notebooks\n=========\n\n.. toctree::\n   :maxdepth: 1\n\n"
+                                   + "".join(f"   {n}\n" for n in names))
+
+
 def setup(app):
+    app.connect("builder-inited", _notebook_pages)
     app.connect("autodoc-process-docstring", _process_docstring, priority=600)

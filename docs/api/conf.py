@@ -63,6 +63,8 @@ import re  # noqa: E402
 
 _LITERAL = re.compile(r"(``.+?``|:\w+:`[^`]*`|`[^`]*`_?)")
 _BARS = re.compile(r"(?<![\\|\w])\|(\S(?:[^|\n]*?\S)?)\|(?![_\w])")
+# a literal or role glued to a following letter or superscript (``n``², :data:`N`²) is not markup to docutils
+_GLUED = re.compile(r"(``[^`]+``|:\w+:`[^`]+`)(?=[^\s\-.,:;!?\\/'\")\]}>`])")
 _CITE_DEF = re.compile(r"^(\s*)\.\. \[([A-Za-z][\w.-]*)\]")
 _citation_owner: dict[str, list[str]] = {}  # label -> names of the objects that define it, in order
 
@@ -71,6 +73,7 @@ def _escape_bars(line: str) -> str:
     stripped = line.strip()
     if (stripped.startswith("|") and stripped.endswith("|")) or (stripped.startswith("+") and "-+" in stripped):
         return line  # grid-table rows
+    line = _GLUED.sub(r"\1\\ ", line)
     parts = _LITERAL.split(line)
     return "".join(p if i % 2 else _BARS.sub(r"\\|\1\\|", p) for i, p in enumerate(parts))
 

@@ -154,6 +154,8 @@ class LensBlur(nn.Module):
     method : {"auto", "direct", "fft"}
         As for :func:`lens_blur`.
 
+    Notes
+    -----
     With neither ``sigma_mm`` nor ``psf`` the module is the identity. ``forward``: ``(B, C, H, W)`` →
     ``(B, C, H, W)``. The attributes may be changed after construction (e.g. a new ``sigma_mm`` in an optimisation).
     """

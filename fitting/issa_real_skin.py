@@ -103,7 +103,7 @@ def main(argv=None) -> int:
         de = delta_e00_d65(d.reflectance[:n], res.spectra.numpy(), d.wavelengths)
         results[cname] = (res, rmse, de)
 
-        def group_rows(keys):
+        def group_rows(keys, rmse=rmse, de=de):
             rows = []
             for g in ["all"] + sorted(set(keys)):
                 m = np.ones(n, bool) if g == "all" else keys == g

@@ -29,7 +29,6 @@ sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
 from common import BANDS_8, HERE, abs_err, environment, md_table, rel_err, stats, write_json  # noqa: E402
 
 from skinoptics.imaging import Camera  # noqa: E402
-from skinoptics.imaging.camera import apply_response  # noqa: E402
 from skinoptics.inversion import ForwardModel, TsumuraUnmixing, camera_observation, fit_image, fit_spectra  # noqa: E402
 from skinoptics.tissue import load_phantom  # noqa: E402
 
@@ -136,7 +135,7 @@ def main(argv=None) -> int:
         return lambda img: fit_image(img, model, camera=cam, free=free, specular="excluded",
                                      noise_sigma=0.01 * img.permute(0, 2, 3, 1).reshape(-1, 3), n_starts=args.starts)
 
-    res_rgb = run("RGB, mel+blood", trgb, fm_rgb2(trgb), fit_rgb(free2), as_image)
+    run("RGB, mel+blood", trgb, fm_rgb2(trgb), fit_rgb(free2), as_image)
 
     # RGB mel+blood+so2
     fm_rgb3 = ForwardModel(model, cam.wavelengths, free3, observe=obs)

@@ -33,9 +33,6 @@ from .camera import (
 )
 from .colour import delta_e2000, safe_sqrt, srgb_to_lab
 from .io import read_png, to_uint8, write_linear_image, write_png
-from .reader import ReaderResult, classify_colours
-from .render import Dermatoscope, DermoscopyResult, camera_band
-from .scene import SkipRules, SpectralImage, render_reflectance
 from .lateral import apply_lateral_spread, lesion_kernel
 from .lesions import (
     border_radius,
@@ -45,6 +42,9 @@ from .lesions import (
     irregular_mask,
     pixel_coordinates,
 )
+from .reader import ReaderResult, classify_colours
+from .render import Dermatoscope, DermoscopyResult, camera_band
+from .scene import SkipRules, SpectralImage, render_reflectance
 
 __all__ = [
     "Dermatoscope", "DermoscopyResult", "camera_band", "SkipRules", "SpectralImage", "render_reflectance",

@@ -19,7 +19,7 @@ checks them against finite differences). Large images are solved in chunks with 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import torch
 from torch import Tensor

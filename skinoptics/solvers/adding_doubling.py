@@ -73,7 +73,7 @@ def _by_empty_layers(props, per_segment: int, thin: float) -> ReflectanceResult:
     layers on its own (the direction grid depends on which interfaces exist) and put the results back in order."""
     from dataclasses import replace
 
-    batch, L, N = props.mua.shape[:-2], props.n_wavelengths, props.n_layers
+    batch = props.mua.shape[:-2]
     flat = props.reshape_batch(-1)
     full = flat.thickness.expand(flat.mua.shape) > 0  # (B, L, N)
     if not bool((full == full[:, :1]).all()):

@@ -62,8 +62,15 @@ from torch import Tensor
 from .. import fresnel
 from ..errors import ShapeError, ValidationError
 from ..tissue.properties import OpticalProperties
-from ._common import (BIG_THICKNESS_MM, ReflectanceResult, _diffuse_reflectivity, check_props, interface_terms,
-                      pair_values, stack_indices)
+from ._common import (
+    BIG_THICKNESS_MM,
+    ReflectanceResult,
+    _diffuse_reflectivity,
+    check_props,
+    interface_terms,
+    pair_values,
+    stack_indices,
+)
 from .kubelka_munk import km_layer, km_layer_collimated, solve_stack
 
 __all__ = ["reflection_moment_j", "boundary_factor", "dipole_total_reflectance", "dipole_radial_profile",

@@ -34,8 +34,13 @@ import torch
 from torch import Tensor
 
 from ..errors import ValidationError
-from ..units import (HB_MOLAR_MASS_G_PER_MOL, WHOLE_BLOOD_HB_G_PER_L, molar_decadic_to_mua_per_mm,
-                     per_cm_to_per_mm, per_m_to_per_mm)
+from ..units import (
+    HB_MOLAR_MASS_G_PER_MOL,
+    WHOLE_BLOOD_HB_G_PER_L,
+    molar_decadic_to_mua_per_mm,
+    per_cm_to_per_mm,
+    per_m_to_per_mm,
+)
 from .tables import check_range, interpolate, load_table
 
 __all__ = [

@@ -129,11 +129,10 @@ def test_pitch_and_fov_are_exclusive(tmp_path):
         cli(["-o", str(tmp_path / "a.png"), "--pitch-mm", "0.1", "--fov-mm", "3"])
 
 
-def test_registered_in_main_cli_when_listed():
+def test_registered_in_main_cli():
     from skinoptics import cli as main_cli
 
-    if "skinoptics.experiments.render" not in main_cli.COMMAND_MODULES:
-        pytest.skip("skinoptics.experiments.render is not yet listed in skinoptics.cli.COMMAND_MODULES")
+    assert render_cmd.__name__ in main_cli.COMMAND_MODULES, "the render command is not registered in skinoptics.cli"
     parser = main_cli.build_parser()
     args = parser.parse_args(["render", "-o", "x.png"])
     assert args.func is render_cmd.run

@@ -151,12 +151,11 @@ def test_dp1_matched_index_vs_bvp_exact(k):
 
 
 @pytest.mark.parametrize("ill", ["collimated", "diffuse"])
-def test_energy_and_split(ill):
+def test_split_layer_is_invariant(ill):
     a = _props([[0.1, 1.0, 0.05]], [[20.0, 30.0, 10.0]], [[0.9, 0.7, 0.8]], [[1.5, 1.34, 1.4]], [0.1, 0.3, 2.0])
     b = _props([[0.1, 1.0, 1.0, 0.05]], [[20.0, 30.0, 30.0, 10.0]], [[0.9, 0.7, 0.7, 0.8]], [[1.5, 1.34, 1.34, 1.4]],
                [0.1, 0.12, 0.18, 2.0])
     ra, rb = reflectance(a, "diffusion", ill), reflectance(b, "diffusion", ill)
-    torch.testing.assert_close(ra.energy_balance(), torch.ones_like(ra.diffuse), rtol=0, atol=1e-13)
     torch.testing.assert_close(ra.diffuse, rb.diffuse, rtol=1e-12, atol=0)
     torch.testing.assert_close(ra.transmittance, rb.transmittance, rtol=1e-12, atol=1e-15)
 

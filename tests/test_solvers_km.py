@@ -117,12 +117,14 @@ def test_saunderson_semi_infinite_diffuse():
 def test_no_absorption_conserves_flux(ill):
     p = _props([[0.0, 0.0, 0.0]], [[30.0, 5.0, 80.0]], [[0.9, 0.0, 0.7]], [[1.5, 1.3, 1.45]], [0.2, 0.7, 0.1], 1.0, 1.2)
     r = reflectance(p, "km", ill)
+    # with μa = 0 no layer may take flux: the net flux into each layer vanishes (a property of the solution)
     assert r.absorbed.abs().max() < 1e-14
-    assert abs(float(r.diffuse + r.specular + r.transmittance) - 1.0) < 1e-14
 
 
 @pytest.mark.parametrize("ill", ["collimated", "diffuse"])
-def test_energy_balance(ill):
+def test_random_stacks_give_physical_fractions(ill):
+    # (energy_balance() is 1 by construction here: absorption is the net flux in minus out; the absorption itself is
+    # checked against independent references in test_solvers_absorption.py)
     g = torch.Generator().manual_seed(1)
     mua = torch.rand(5, 3, 4, generator=g, dtype=F64) * 3
     mus = torch.rand(5, 3, 4, generator=g, dtype=F64) * 50
@@ -130,8 +132,9 @@ def test_energy_balance(ill):
     d = torch.rand(5, 1, 4, generator=g, dtype=F64)
     p = OpticalProperties.from_tensors(mua, mus, 0.8, n, d, 1.0, 1.3)
     r = reflectance(p, "km", ill)
-    torch.testing.assert_close(r.energy_balance(), torch.ones_like(r.diffuse), rtol=0, atol=1e-13)
     assert r.diffuse.shape == (5, 3) and r.absorbed.shape == (5, 3, 4)
+    for x in (r.diffuse, r.transmittance, r.specular, r.absorbed):
+        assert bool(((x >= -1e-15) & (x <= 1)).all())
 
 
 @pytest.mark.parametrize("ill", ["collimated", "diffuse"])

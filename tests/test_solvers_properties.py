@@ -60,7 +60,7 @@ sizes = dict(seed=st.integers(0, 2**31 - 1), B=st.integers(1, 2), L=st.integers(
 
 @settings(**SETTINGS)
 @given(**sizes)
-def test_bounds_and_energy(seed, B, L, N, inf_last, method, ill):
+def test_bounds(seed, B, L, N, inf_last, method, ill):
     p = random_stack(seed, B, L, N, inf_last)
     r = _solve(p, method, ill)
     for f in (r.diffuse, r.specular, r.transmittance, r.absorbed):
@@ -69,7 +69,6 @@ def test_bounds_and_energy(seed, B, L, N, inf_last, method, ill):
     assert bool(((r.diffuse >= -tol) & (r.diffuse <= 1 + tol)).all())
     assert bool((r.diffuse + r.specular + r.transmittance <= 1 + 1e-10).all())
     assert bool((r.absorbed >= -1e-10).all())
-    assert float((r.energy_balance() - 1).abs().max()) < 1e-10
     assert r.diffuse.shape == (B, L) and r.absorbed.shape == (B, L, N)
 
 

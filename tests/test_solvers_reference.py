@@ -24,7 +24,6 @@ def test_dev_stacks_valid(shared_dir):
         for m in ("km", "diffusion"):
             r = reflectance(p, m)
             assert 0 < float(r.diffuse) < 1
-            assert abs(float(r.energy_balance()) - 1) < 1e-12
             assert abs(float(r.specular) - c["specular"]) < 1e-6   # MCML's specular: normal-incidence Fresnel
 
 

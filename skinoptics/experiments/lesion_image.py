@@ -3,7 +3,7 @@ float image and the maps used).
 
 The command is a thin layer over :func:`render_lesion_image`, which builds a lesion mask (disk, ellipse or an
 irregular seeded border) on a pixel grid set by the pixel pitch or the field of view, renders it with
-:class:`skinoptics.imaging.render.Dermatoscope` and returns the result with the maps.
+:class:`skinoptics.imaging.dermatoscope.Dermatoscope` and returns the result with the maps.
 
 Files: every output path is checked before anything is computed (existing files are refused without
 ``--force``, directories must exist, suffixes must be known, paths must differ). The files are first written
@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from ..errors import SkinOpticsError, ValidationError
+from .options import wavelength_grid
 
 __all__ = ["render_lesion_image", "add_parser", "run", "SHAPES"]
 
@@ -43,21 +44,6 @@ def _camera_grid(text: str, illuminant, sensitivities, dtype=torch.float64):
         raise ValidationError("wavelengths", text, "'camera:N' with N >= 2 nodes, e.g. camera:12", source=_SRC)
     return camera_matched_wavelengths(int(n), illuminant=illuminant, sensitivities=sensitivities,
                                       spectral_range_nm=CAMERA_GRID_RANGE_NM, dtype=dtype)
-
-
-def _wavelength_grid(text: str, dtype=torch.float64) -> torch.Tensor:
-    """``"start:stop:count"`` [nm] → ``(count,)`` tensor (inclusive ends)."""
-    parts = text.split(":")
-    try:
-        start, stop, count = float(parts[0]), float(parts[1]), int(parts[2])
-        if len(parts) != 3:
-            raise ValueError
-    except (ValueError, IndexError):
-        raise ValidationError("wavelengths", text, "'START:STOP:COUNT' [nm], e.g. 400:700:31, or 'camera:N'",
-                              source=_SRC) from None
-    if not (0 < start < stop and count >= 2):
-        raise ValidationError("wavelengths", text, "0 < START < STOP [nm] and COUNT >= 2", source=_SRC)
-    return torch.linspace(start, stop, count, dtype=dtype)
 
 
 def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk", radius_mm: float = 1.0,
@@ -122,7 +108,7 @@ def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk
     """
     from ..imaging import Camera, CameraGeometry, ContactPlate, disk_mask, ellipse_mask, irregular_mask
     from ..imaging.camera import DEFAULT_ILLUMINANT, DEFAULT_SENSITIVITIES
-    from ..imaging.render import Dermatoscope
+    from ..imaging.dermatoscope import Dermatoscope
     from ..tissue import load_phantom
 
     if shape not in SHAPES:
@@ -152,7 +138,7 @@ def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk
         wl = _camera_grid(wavelengths, light, sens)
         quadrature, spectral_range = "projected", CAMERA_GRID_RANGE_NM
     else:
-        wl = _wavelength_grid(wavelengths) if isinstance(wavelengths, str) else torch.as_tensor(wavelengths)
+        wl = wavelength_grid(wavelengths, source=_SRC) if isinstance(wavelengths, str) else torch.as_tensor(wavelengths)
     quadrature = quadrature or "trapezoid"
     if quadrature not in ("trapezoid", "projected"):
         raise ValidationError("quadrature", quadrature, "'trapezoid' or 'projected'", source=_SRC)
@@ -332,7 +318,7 @@ def run(args) -> int:
     return 0
 
 
-def main(argv=None) -> int:  # pragma: no cover - convenience for `python -m skinoptics.experiments.render`
+def main(argv=None) -> int:  # pragma: no cover - convenience for `python -m skinoptics.experiments.lesion_image`
     parser = argparse.ArgumentParser(prog="skinoptics")
     add_parser(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["render", *(sys.argv[1:] if argv is None else argv)])

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from skinoptics.errors import ValidationError
-from skinoptics.experiments import render as render_cmd
+from skinoptics.experiments import lesion_image as render_cmd
 from skinoptics.imaging.io import read_png
 
 pytestmark = pytest.mark.usefixtures("one_thread")

@@ -10,13 +10,11 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 REPO = Path(__file__).resolve().parents[1]
 
 
 def test_api_reference_builds_without_warnings(tmp_path):
-    pytest.importorskip("sphinx", reason="sphinx is in the test and docs extras")
+    import sphinx  # noqa: F401  (the test and docs extras: a missing one fails here, it does not skip)
     src = tmp_path / "api"
     shutil.copytree(REPO / "docs" / "api", src, ignore=shutil.ignore_patterns("_build", "generated"))
     env = dict(os.environ, SKINOPTICS_ROOT=str(REPO), OMP_NUM_THREADS="1")

@@ -14,8 +14,8 @@ NOTEBOOKS = sorted((REPO / "notebooks").glob("*.py"))
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_executes(path, tmp_path):
-    jupytext = pytest.importorskip("jupytext", reason="the test extra (jupytext) is not installed")
-    nbclient = pytest.importorskip("nbclient", reason="the test extra (nbclient) is not installed")
+    import jupytext  # the test extra: a missing one fails here, it does not skip
+    import nbclient
     nb = jupytext.read(path)
     client = nbclient.NotebookClient(nb, timeout=300, kernel_name="python3",
                                      resources={"metadata": {"path": str(tmp_path)}})

@@ -28,14 +28,17 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
+from .. import solvers
 from ..errors import SkinOpticsError, ValidationError
-from ..tissue import load_phantom
 from .options import float_list, name_list
 from .sweep_report import write_report
+
+if TYPE_CHECKING:
+    import torch
 
 __all__ = ["SweepConfig", "run_sweep", "PAPER_TABLE3", "PAPER_TABLE4", "DEFAULT_DEPTHS_MM", "add_parser"]
 
@@ -63,7 +66,7 @@ class SweepConfig:
     illuminant: str = "LED-B3"
     sensitivities: str = "Nikon 5100 (NPL)"
     response: str = "linear"
-    method: str = "km-calibrated"
+    method: str = solvers.DEFAULT_IMAGE_SOLVER
     polarised: bool = False
     lateral: bool = True
     crop_factor: float = 1.25
@@ -148,10 +151,12 @@ def run_sweep(out_dir, config: SweepConfig | None = None, *, force: bool = False
         ``rows`` (one per model and depth), ``summary`` per model, ``tyndall``, ``mc`` rows, ``files`` and
         ``seconds`` (wall time of the simulation and measurement, before writing).
     """
+    import torch
     from tqdm.auto import tqdm
 
     from ..imaging import Camera, CameraGeometry, disk_mask, srgb_encode
     from ..imaging.dermatoscope import Dermatoscope
+    from ..tissue import load_phantom
 
     cfg = (config or SweepConfig()).validate()
     out = Path(out_dir)
@@ -221,6 +226,8 @@ def _mc_overlay(cfg, models, cam, pitch, progress) -> list[dict]:
     """Monte Carlo reference images at a few depths (wide-field, cylindrical lesion), measured like the analytic ones.
 
     The MC image is traced on a coarser grid (at most 64² pixels over the field of view) and upsampled (nearest)."""
+    import torch
+
     from ..montecarlo import Cylinder, ImageGrid, simulate
 
     rows = []
@@ -256,9 +263,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--force", action="store_true", help="replace the output folder if it exists")
     p.add_argument("--models", default=",".join(SweepConfig.models), help="comma-separated phantom names or .toml paths")
     p.add_argument("--depths-um", type=float_list, default=None, help="comma-separated lesion top depths [µm] (default 25.8, 45.8 … 285.8)")
-    p.add_argument("--method", default="km-calibrated", choices=("km-calibrated", "km", "diffusion"),
-                   help="analytic solver (default km-calibrated: Kubelka-Munk with the K, S mapping fitted to "
-                        "adding-doubling; 2.6 %% median Rd error on the external MCML dev stacks)")
+    p.add_argument("--method", default=solvers.DEFAULT_IMAGE_SOLVER, choices=solvers.image_solvers(),
+                   help=f"analytic solver (default {solvers.DEFAULT_IMAGE_SOLVER}; 2.6 %% median Rd error on the "
+                        "external MCML dev stacks): " + solvers.describe_solvers(solvers.image_solvers()).replace("%", "%%"))
     p.add_argument("--pixels", type=int, default=128, help="image side [pixels] (default 128)")
     p.add_argument("--fov-mm", type=float, default=10.0, help="field of view [mm] (default 10)")
     p.add_argument("--radius-mm", type=float, default=2.0, help="lesion radius [mm] (default 2)")

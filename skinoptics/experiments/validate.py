@@ -18,8 +18,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import torch
-
+from .. import solvers
 from ..errors import SkinOpticsError, ValidationError
 from .options import float_list, name_list
 
@@ -56,9 +55,7 @@ class ValidationReport:
 
 
 def _methods(requested):
-    from .. import solvers
-
-    available = tuple(getattr(solvers, "METHODS", ("km", "diffusion")))
+    available = tuple(solvers.SOLVERS)
     if requested is None:
         return available
     bad = [m for m in requested if m not in available]
@@ -69,6 +66,8 @@ def _methods(requested):
 
 def _grid(models, wavelengths, depths, grey_model, grey_wavelength, dtype):
     """Yield (model name, depth or None, OpticalProperties (L, N))."""
+    import torch
+
     from ..tissue import load_phantom
 
     for name in models:
@@ -118,7 +117,8 @@ def run_validation(*, models=("vct-derma-model2",), wavelengths=None, n_waveleng
     -------
     ValidationReport
     """
-    from .. import solvers
+    import torch
+
     from ..montecarlo import simulate
 
     methods = _methods(methods)
@@ -272,7 +272,8 @@ def add_parser(subparsers):
                         "always included")
     p.add_argument("--models", default="vct-derma-model2", help="comma-separated phantoms (default vct-derma-model2)")
     p.add_argument("--grey-model", default="vct-derma-model1", help="grey phantom at 600 nm ('none' to skip)")
-    p.add_argument("--methods", default=None, help="comma-separated analytic methods (default: all)")
+    p.add_argument("--methods", default=None,
+                   help="comma-separated analytic methods (default: all): " + solvers.describe_solvers())
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="validate_out", help="output directory (default ./validate_out)")
     p.add_argument("--no-plot", action="store_true", help="skip the plot")

@@ -108,3 +108,19 @@ def test_readme_numbers_match_their_records():
            if old != new]
     assert not bad, "README numbers differ from their records (python tools/regenerate.py --readme):\n" + "\n".join(
         f"  {ref}: README {old!r}, record {new!r}" for ref, old, new in bad)
+
+
+def test_stamped_outputs_unchanged_since_regeneration():
+    # records/NAME.json holds the sha256 of every output as tools/regenerate.py left it: an output edited (or
+    # regenerated some other way) afterwards no longer carries its provenance honestly
+    import hashlib
+
+    names = {r["name"] for r in regen.load_records()}
+    for listing in sorted((REPO / "records").glob("*.json")):
+        data = json.loads(listing.read_text())
+        assert data["name"] in names, f"{listing.name}: no record {data['name']!r} in records.toml"
+        for rel, digest in data["outputs"].items():
+            f = REPO / rel
+            assert f.is_file() and hashlib.sha256(f.read_bytes()).hexdigest() == digest, (
+                f"{rel} changed after `python tools/regenerate.py --only {data['name']}` stamped it: "
+                "regenerate it through the tool")

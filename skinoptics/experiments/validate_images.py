@@ -78,8 +78,12 @@ def run_image_validation(config: ImageValidationConfig | None = None, *, out_dir
         ``rows`` (one per depth and method), ``mc_seconds``, ``analytic_seconds`` per method, and the files written.
     """
     from ..imaging import Camera, CameraGeometry, Dermatoscope, disk_mask
-    from ..imaging.colour import (delta_e2000_array, delta_e2000_linear_srgb, linear_srgb_to_lab_array,
-                                  relative_luminance)
+    from ..imaging.colour import (
+        delta_e2000_array,
+        delta_e2000_linear_srgb,
+        linear_srgb_to_lab_array,
+        relative_luminance,
+    )
     from ..montecarlo import Cylinder, ImageGrid, simulate
     from ..tissue import load_phantom
 

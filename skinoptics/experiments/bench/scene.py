@@ -57,8 +57,8 @@ class ErrorScene:
         import torch
 
         from ...imaging import Camera, CameraGeometry, disk_mask
-        from ...tissue import load_phantom
         from ...imaging.colour import delta_e2000_linear_srgb, linear_srgb_to_lab_array
+        from ...tissue import load_phantom
 
         stored = torch.load(ref_path)
         key, images = stored["key"], stored["images"]
@@ -122,8 +122,8 @@ class ErrorScene:
         return self.converged[k]
 
     def errors(self, lin_t, depth, solver):
-        from ..sweep import measure_lesion
         from ...imaging.colour import delta_e2000_array, delta_e2000_linear_srgb, linear_srgb_to_lab_array
+        from ..sweep import measure_lesion
 
         mc = self.mc[depth]
         lin = lin_t[0].permute(1, 2, 0).numpy()

@@ -11,31 +11,52 @@ import math
 from dataclasses import asdict, dataclass, fields, replace
 
 from ..errors import ValidationError
-from ..spectra import AnisotropyLaw, ScatteringLaw
+from ..spectra import CHROMOPHORES, AnisotropyLaw, ScatteringLaw
 
 __all__ = ["Layer", "Lesion", "LAYER_FIELDS", "VOLUME_FRACTIONS", "check_field", "check_volume_sum"]
 
 INF = math.inf
 
-#: field → (lower, upper, lower inclusive, upper inclusive, unit/description)
-LAYER_FIELDS: dict[str, tuple[float, float, bool, bool, str]] = {
+#: Structural fields: field → (lower, upper, lower inclusive, upper inclusive, unit/description).
+_STRUCTURE_FIELDS: dict[str, tuple[float, float, bool, bool, str]] = {
     "thickness_mm": (0.0, INF, True, True, "mm"),
     "n": (1.0, INF, True, False, "refractive index"),
     "g": (-1.0, 1.0, False, False, "anisotropy"),
     "mus_per_mm": (0.0, INF, True, False, "1/mm (grey scattering)"),
     "mua_per_mm": (0.0, INF, True, False, "1/mm (grey absorption)"),
-    "melanin": (0.0, 1.0, True, True, "melanosome volume fraction"),
-    "eumelanin_ratio": (0.0, 1.0, True, True, "eumelanin share of melanin"),
-    "blood": (0.0, 1.0, True, True, "blood volume fraction"),
-    "so2": (0.0, 1.0, True, True, "oxygen saturation"),
-    "beta_carotene_g_per_L": (0.0, INF, True, False, "g/L"),
-    "bilirubin_g_per_L": (0.0, INF, True, False, "g/L"),
-    "water": (0.0, 1.0, True, True, "volume fraction"),
-    "fat": (0.0, 1.0, True, True, "volume fraction"),
-    "baseline": (0.0, INF, True, False, "scale on the bloodless-skin baseline"),
 }
+
+
+def chromophore_fields() -> dict[str, tuple[tuple[float, float, bool, bool, str], float]]:
+    """Layer fields generated from :data:`skinoptics.spectra.CHROMOPHORES`: field → (range spec, default)."""
+    out = {}
+    for c in CHROMOPHORES.values():
+        lo, hi = c.allowed
+        out[c.field] = ((lo, hi, True, not math.isinf(hi), c.unit), 0.0)
+        if c.mix_field:
+            out[c.mix_field] = ((0.0, 1.0, True, True, c.mix_unit), c.mix_default)
+    return out
+
+
+#: field → (lower, upper, lower inclusive, upper inclusive, unit/description): the structural fields and one per
+#: chromophore concentration / mixing fraction of the registry.
+LAYER_FIELDS: dict[str, tuple[float, float, bool, bool, str]] = {
+    **_STRUCTURE_FIELDS, **{k: spec for k, (spec, _) in chromophore_fields().items()}}
 #: Fields that are volume fractions of the same layer and must sum to at most 1.
-VOLUME_FRACTIONS = ("melanin", "blood", "water", "fat")
+VOLUME_FRACTIONS = tuple(c.field for c in CHROMOPHORES.values() if c.volume_fraction)
+
+
+def _with_chromophore_fields(cls):
+    """Add one float field per registry concentration / mixing fraction to the dataclass ``cls`` (before ``group``)."""
+    ann = {k: v for k, v in cls.__annotations__.items() if k != "group"}
+    for fld, (_, default) in chromophore_fields().items():
+        ann[fld] = "float"
+        setattr(cls, fld, default)
+    ann["group"] = cls.__annotations__["group"]
+    cls.__annotations__ = ann
+    return cls
+
+
 _SCATTER_FIELDS = {"a_prime_per_mm": (0.0, INF, True, False, "1/mm"), "f_ray": (0.0, 1.0, True, True, "fraction"),
                    "b_mie": (0.0, INF, True, False, "Mie exponent")}
 
@@ -67,6 +88,7 @@ def check_volume_sum(values: dict, *, layer: str | None, source: str | None) -> 
 
 
 @dataclass(frozen=True)
+@_with_chromophore_fields
 class Layer:
     """One tissue slab.
 
@@ -86,16 +108,11 @@ class Layer:
         Grey (wavelength-independent) scattering coefficient [1/mm].
     mua_per_mm : float
         Grey absorption [1/mm] added to the chromophores (Model 1 uses only this).
-    melanin : float
-        Melanosome volume fraction [0, 1]; absorption r·Eu + (1 − r)·Ph with r = ``eumelanin_ratio``.
-    blood : float
-        Whole-blood volume fraction [0, 1] with oxygen saturation ``so2`` [0, 1].
-    beta_carotene_g_per_L, bilirubin_g_per_L : float
-        Concentrations [g/L].
-    water, fat : float
-        Volume fractions [0, 1].
-    baseline : float
-        Scale on Jacques' bloodless-skin baseline absorption [dimensionless] (collagen/keratin background).
+    <chromophore fields> : float
+        One field per entry of :data:`skinoptics.spectra.CHROMOPHORES` (generated from the registry), e.g.
+        ``melanin`` [melanosome volume fraction] with ``eumelanin_ratio``, ``blood`` [whole-blood volume fraction]
+        with ``so2``, ``beta_carotene_g_per_L`` and ``bilirubin_g_per_L`` [g/L], ``water``, ``fat`` [volume
+        fraction], ``baseline`` [scale on Jacques' bloodless-skin absorption]. Ranges in :data:`LAYER_FIELDS`.
     group : str
         Free tag ("epidermis", "dermis", "blood_net", …) used by tables and map aliases.
     """
@@ -107,15 +124,6 @@ class Layer:
     scattering: ScatteringLaw | None = None
     mus_per_mm: float | None = None
     mua_per_mm: float = 0.0
-    melanin: float = 0.0
-    eumelanin_ratio: float = 1.0
-    blood: float = 0.0
-    so2: float = 0.75
-    beta_carotene_g_per_L: float = 0.0
-    bilirubin_g_per_L: float = 0.0
-    water: float = 0.0
-    fat: float = 0.0
-    baseline: float = 0.0
     group: str = ""
 
     def __post_init__(self):

@@ -208,20 +208,17 @@ class SkinModel:
             return v.unsqueeze(-1) if isinstance(v, Tensor) else v
 
         mua = torch.zeros_like(wl) + col(p["mua_per_mm"])
-        if _nonzero(p["baseline"]):
-            mua = mua + col(p["baseline"]) * basis("baseline")
-        if _nonzero(p["melanin"]):
-            r = col(p["eumelanin_ratio"])
-            mel = r * basis("eumelanin") + (1.0 - r) * basis("pheomelanin") if _nonzero_pheo(p["eumelanin_ratio"]) \
-                else basis("eumelanin")
-            mua = mua + col(p["melanin"]) * mel
-        if _nonzero(p["blood"]):
-            s = col(p["so2"])
-            mua = mua + col(p["blood"]) * (s * basis("oxyhaemoglobin") + (1.0 - s) * basis("deoxyhaemoglobin"))
-        for fld, chrom in (("beta_carotene_g_per_L", "beta_carotene"), ("bilirubin_g_per_L", "bilirubin"),
-                           ("water", "water"), ("fat", "fat")):
-            if _nonzero(p[fld]):
-                mua = mua + col(p[fld]) * basis(chrom)
+        for chrom in spectra.CHROMOPHORES.values():  # the registry is the one list of absorbers
+            conc = p[chrom.field]
+            if not _nonzero(conc):
+                continue
+            first = basis(chrom.spectra[0])
+            if chrom.mix_field is not None:
+                m = p[chrom.mix_field]
+                if _nonzero(m - 1.0) if not isinstance(m, Tensor) else True:
+                    m = col(m)
+                    first = m * first + (1.0 - m) * basis(chrom.spectra[1])
+            mua = mua + col(conc) * first
         g = p["g"].g(wl) if isinstance(p["g"], AnisotropyLaw) else torch.zeros_like(wl) + col(p["g"])
         if isinstance(p["g"], AnisotropyLaw):
             with torch.no_grad():
@@ -371,5 +368,3 @@ def _nonzero(v) -> bool:
     return isinstance(v, Tensor) or v != 0.0
 
 
-def _nonzero_pheo(r) -> bool:
-    return isinstance(r, Tensor) or r != 1.0

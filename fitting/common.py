@@ -50,3 +50,25 @@ def md_table(header: list[str], rows: list[list]) -> str:
 
 def write_json(path: Path, obj) -> None:
     path.write_text(json.dumps(obj, indent=1, default=float) + "\n")
+
+
+def lab_d65(reflectance, wavelengths) -> np.ndarray:
+    """CIELAB ``(N, 3)`` of reflectance spectra ``(N, L)`` under D65, CIE 1931 2° (colour-science integration)."""
+    import colour
+
+    wavelengths = np.asarray(wavelengths, float)
+    shape = colour.SpectralShape(float(wavelengths[0]), float(wavelengths[-1]),
+                                 float(wavelengths[1] - wavelengths[0]))
+    cmfs = colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"].copy().align(shape)
+    ill = colour.SDS_ILLUMINANTS["D65"].copy().align(shape)
+    wp = colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D65"]
+    xyz = colour.msds_to_XYZ(np.atleast_2d(np.asarray(reflectance, float)), cmfs, ill, method="Integration",
+                             shape=shape) / 100.0
+    return np.asarray(colour.XYZ_to_Lab(xyz, wp))
+
+
+def delta_e00(lab1, lab2) -> np.ndarray:
+    """CIEDE2000 between CIELAB arrays (broadcasting; colour-science)."""
+    import colour
+
+    return np.asarray(colour.delta_E(np.asarray(lab1, float), np.asarray(lab2, float), method="CIE 2000"))

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
-from common import HERE, environment, md_table, stats, write_json  # noqa: E402
+from common import HERE, delta_e00, environment, lab_d65, md_table, stats, write_json  # noqa: E402
 
 #: Two configurations. "physical": every parameter inside its documented physiological range (scattering slope
 #: change |Δb| ≤ 1, i.e. an effective power-law exponent that stays positive). "flexible": the scattering scale and
@@ -48,18 +48,7 @@ MELANIN_LITERATURE = {"CA": (0.013, 0.063), "CN": (0.013, 0.16), "AF": (0.11, 0.
 
 def delta_e00_d65(r1: np.ndarray, r2: np.ndarray, wavelengths: np.ndarray) -> np.ndarray:
     """CIEDE2000 between reflectance spectra ``(N, L)`` under D65, CIE 1931 2° (colour-science)."""
-    import colour
-
-    shape = colour.SpectralShape(float(wavelengths[0]), float(wavelengths[-1]),
-                                 float(wavelengths[1] - wavelengths[0]))
-    cmfs = colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"].copy().align(shape)
-    ill = colour.SDS_ILLUMINANTS["D65"].copy().align(shape)
-    wp = colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D65"]
-    labs = []
-    for r in (r1, r2):
-        xyz = colour.msds_to_XYZ(np.asarray(r, float), cmfs, ill, method="Integration", shape=shape) / 100.0
-        labs.append(colour.XYZ_to_Lab(xyz, wp))
-    return np.asarray(colour.delta_E(labs[0], labs[1], method="CIE 2000"))
+    return delta_e00(lab_d65(r1, wavelengths), lab_d65(r2, wavelengths))
 
 
 def main(argv=None) -> int:

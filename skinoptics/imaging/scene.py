@@ -146,16 +146,10 @@ def _fold_constant_maps(model: SkinModel, md: dict[str, Tensor]) -> tuple[SkinMo
                 kwargs["lesion_mask"] = v
             folded.append(key)
             continue
-        for lname, fld in model._resolve_map(key):
-            if lname == "lesion":
-                if model.lesion is None:
-                    varying[key] = value  # let optical_properties raise its clear error
-                    break
-                from dataclasses import replace
-                model = replace(model, lesion=model.lesion.replace(**{fld: v}))
-            else:
-                model = model.with_layer(lname, **{fld: v})
+        if model.lesion is None and any(lname == "lesion" for lname, _ in model._resolve_map(key)):
+            varying[key] = value  # let optical_properties raise its clear error
         else:
+            model = model.with_map_value(key, v)  # alias factors and scattering-law fields applied
             folded.append(key)
     return model, varying, kwargs, folded
 

@@ -37,7 +37,30 @@ name                              range                  scale   literature
                                                                  (unmodelled specular / calibration offset)
 ================================  =====================  ======  ==============================================
 
-Any ``"layer.field"`` name of the phantom may be freed too, with explicit ``bounds={name: (lo, hi)}``.
+The physiological phantoms (``models/skin-physiological.toml`` and the calibrated ``skin-*``/``fitzpatrick-*``
+that extend it) keep the names above with their own meaning — ``epidermal_melanin`` the suprabasal melanosome
+fraction (the basal layer carries 2×), ``blood`` the upper-plexus blood fraction (the other dermal layers carry
+fixed shares, Meglinski & Matcher 2002) — and add ``epidermal_scattering``, ``dermal_scattering`` (a' = mus'(500
+nm) [1/mm]), ``dermal_b_mie``, ``dermal_f_ray``, ``epidermal_b_mie`` and ``baseline``. Their cited ranges come from
+:func:`registry_bound` (``fitting/issa_calibration.py`` passes them as ``bounds``):
+
+================================  =====================  ======  ==============================================
+``epidermal_melanin``             [0.005, 0.215]         log     melanin range 0.5–43 % (Jacques 1998), ÷2 for
+                                                                 the basal layer's 2×
+``eumelanin_ratio``               [0.5, 1]               linear  Thody 1991; Del Bino 2015
+``blood``                         [0.015, 0.3]           log     upper plexus ≤ 30 % (M&M 2002); papillary share
+                                                                 0.133× inside 0.2–4 %
+``so2``                           [0.4, 0.98]            linear  venous–arterial
+``carotene``                      [1e-5, 2e-3]           log     g/L (Donner & Jensen 2006; BioSpec)
+``epidermal_scattering``          [3, 10]                log     a' [1/mm] (Salomatina 2006; Jacques 2013)
+``dermal_scattering``             [2, 7]                 log     a' [1/mm] (Salomatina 2006; Jacques 2013;
+                                                                 Bashkatov 2005)
+``dermal_b_mie``                  [0.2, 2]               linear  Bashkatov 2005 (0.22) – Jacques 2013
+================================  =====================  ======  ==============================================
+
+Any other map of the phantom (an alias of its ``[maps]`` table or ``"layer.field"``) may be freed too: a chromophore
+concentration, mixing fraction or scattering-law field takes its cited range from the registries
+(:func:`registry_bound`); other fields need explicit ``bounds={name: (lo, hi)}``.
 
 References
 ----------
@@ -56,7 +79,7 @@ from torch import Tensor
 
 from ..errors import ValidationError
 
-__all__ = ["Bound", "PARAMETERS", "EXTRA_PARAMETERS", "resolve_bounds", "U_MAX"]
+__all__ = ["Bound", "PARAMETERS", "EXTRA_PARAMETERS", "resolve_bounds", "registry_bound", "U_MAX"]
 
 #: The unconstrained variable is kept in [−U_MAX, U_MAX] (σ(±12) = 6e-6 from the bound).
 U_MAX = 12.0
@@ -142,6 +165,41 @@ PARAMETERS: dict[str, Bound] = {
 EXTRA_PARAMETERS = ("scattering_scale", "scattering_slope", "specular_offset")
 
 
+def registry_bound(model, name: str) -> Bound | None:
+    """Default range of a map that the phantom defines (an alias or ``"layer.field"``), from the cited registries.
+
+    The first target's field decides: a chromophore concentration takes its ``physiological`` range from
+    :data:`skinoptics.spectra.CHROMOPHORES` (log scale when it spans more than a decade), a mixing fraction its
+    ``mix_range``, a scattering-law field the :data:`skinoptics.spectra.SCATTERING_RANGES` of its layer's group
+    (``epidermis`` or dermis). ``None`` when nothing applies (thickness, n, g: give explicit bounds).
+    """
+    from ..spectra import CHROMOPHORES, SCATTERING_RANGES
+
+    try:
+        targets = model.resolve_map(name)
+    except ValidationError:
+        return None
+    lo, hi, scale, unit = -math.inf, math.inf, "linear", ""
+    for lname, fld, factor in targets:  # the range that keeps every target inside its own
+        rng = None
+        for c in CHROMOPHORES.values():
+            if fld == c.field:
+                rng, unit = c.physiological, c.unit
+                scale = "log" if c.physiological[0] > 0 and c.physiological[1] / c.physiological[0] > 10 else scale
+            elif fld == c.mix_field:
+                rng, unit = c.mix_range, c.mix_unit
+        if rng is None and lname != "lesion" and fld in ("a_prime_per_mm", "f_ray", "b_mie"):
+            group = "epidermis" if model.layer(lname).group == "epidermis" else "dermis"
+            rng, unit = SCATTERING_RANGES[group][fld], fld
+            scale = "log" if fld == "a_prime_per_mm" else scale
+        if rng is None:
+            return None
+        lo, hi = max(lo, rng[0] / factor), min(hi, rng[1] / factor)
+    if not lo < hi:
+        return None
+    return Bound(lo, hi, scale if lo > 0 else "linear", unit)
+
+
 def resolve_bounds(free, model, bounds=None) -> dict[str, Bound]:
     """Bounds of the free parameters, validated against the phantom's map names.
 
@@ -176,7 +234,7 @@ def resolve_bounds(free, model, bounds=None) -> dict[str, Bound]:
                                   ", or a 'layer.field' map of the phantom (with bounds)", source="inversion")
         if name.startswith("lesion") and model.lesion is None:
             raise ValidationError("free", name, "a phantom with a lesion", source="inversion")
-        b = bounds.get(name, PARAMETERS.get(name))
+        b = bounds.get(name) or PARAMETERS.get(name) or registry_bound(model, name)
         if b is None:
             raise ValidationError("bounds", name, "an explicit (lo, hi) range for a 'layer.field' parameter",
                                   source="inversion")

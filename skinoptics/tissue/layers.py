@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass, fields, replace
 from ..errors import ValidationError
 from ..spectra import CHROMOPHORES, AnisotropyLaw, ScatteringLaw
 
-__all__ = ["Layer", "Lesion", "LAYER_FIELDS", "VOLUME_FRACTIONS", "check_field", "check_volume_sum"]
+__all__ = ["Layer", "Lesion", "LAYER_FIELDS", "SCATTER_FIELDS", "chromophore_fields", "VOLUME_FRACTIONS", "check_field", "check_volume_sum"]
 
 INF = math.inf
 
@@ -57,7 +57,8 @@ def _with_chromophore_fields(cls):
     return cls
 
 
-_SCATTER_FIELDS = {"a_prime_per_mm": (0.0, INF, True, False, "1/mm"), "f_ray": (0.0, 1.0, True, True, "fraction"),
+#: Fields of a layer's ScatteringLaw (also per-pixel maps ``"layer.a_prime_per_mm"`` etc.).
+SCATTER_FIELDS = {"a_prime_per_mm": (0.0, INF, True, False, "1/mm"), "f_ray": (0.0, 1.0, True, True, "fraction"),
                    "b_mie": (0.0, INF, True, False, "Mie exponent")}
 
 
@@ -146,13 +147,20 @@ class Layer:
             raise ValidationError("mus_per_mm", self.mus_per_mm, "absent when a scattering law is given",
                                   layer=self.name, source=src)
         if self.scattering is not None:
-            for k, spec in _SCATTER_FIELDS.items():
+            for k, spec in SCATTER_FIELDS.items():
                 check_field(f"scattering.{k}", getattr(self.scattering, k), layer=self.name, source=src, spec=spec)
         check_volume_sum(asdict(self), layer=self.name, source=src)
         return self
 
     def replace(self, **changes) -> "Layer":
-        """A copy with ``changes`` applied (validated)."""
+        """A copy with ``changes`` applied (validated); ``a_prime_per_mm``, ``f_ray``, ``b_mie`` change the law."""
+        scat = {k: changes.pop(k) for k in list(changes) if k in SCATTER_FIELDS}
+        if scat:
+            if self.scattering is None:
+                k = sorted(scat)[0]
+                raise ValidationError(k, scat[k], "a layer with a scattering law", layer=self.name,
+                                      source="Layer.replace")
+            changes["scattering"] = replace(self.scattering, **{k: float(v) for k, v in scat.items()})
         unknown = set(changes) - {f.name for f in fields(self)}
         if unknown:
             raise ValidationError(sorted(unknown)[0], changes[sorted(unknown)[0]], "a Layer field: " +

@@ -11,7 +11,7 @@ from torch import Tensor
 from .. import spectra
 from ..errors import ShapeError, ValidationError
 from ..spectra import AnisotropyLaw
-from .layers import LAYER_FIELDS, VOLUME_FRACTIONS, Layer, Lesion
+from .layers import LAYER_FIELDS, SCATTER_FIELDS, VOLUME_FRACTIONS, Layer, Lesion
 from .properties import OpticalProperties
 
 __all__ = ["SkinModel", "LESION_MAPS"]
@@ -23,7 +23,8 @@ LESION_MAPS = {
     "lesion_thickness_mm": "lesion thickness [mm]",
     "lesion_melanin": "lesion melanosome volume fraction (alias of lesion.melanin)",
 }
-_MAP_FIELDS = tuple(k for k in LAYER_FIELDS if k != "mus_per_mm")
+#: Per-pixel map fields: every layer field but grey scattering, and the parameters of a layer's scattering law.
+_MAP_FIELDS = tuple(k for k in LAYER_FIELDS if k != "mus_per_mm") + tuple(SCATTER_FIELDS)
 _SRC = "SkinModel.optical_properties"
 
 
@@ -118,7 +119,17 @@ class SkinModel:
             names += [f"lesion.{f}" for f in _MAP_FIELDS if f != "thickness_mm"]
         return names
 
-    def _resolve_target(self, target: str, where: str) -> tuple[str, str]:
+    def _resolve_target(self, target: str, where: str) -> tuple[str, str, float]:
+        """``"layer.field"`` or ``"layer.field*factor"`` → (layer, field, factor)."""
+        factor = 1.0
+        if "*" in target:
+            target, _, ftxt = target.partition("*")
+            try:
+                factor = float(ftxt)
+            except ValueError:
+                factor = float("nan")
+            if not (factor > 0.0 and factor < float("inf")):
+                raise ValidationError("map target factor", ftxt, "a positive number ('layer.field*2')", source=where)
         if "." not in target:
             raise ValidationError("map target", target, "'layer.field'", source=where)
         lname, fld = target.split(".", 1)
@@ -126,17 +137,39 @@ class SkinModel:
             raise ValidationError("map target", target, "a layer of " + ", ".join(self.layer_names), source=where)
         if fld not in _MAP_FIELDS:
             raise ValidationError("map target", target, "a field of " + ", ".join(_MAP_FIELDS), source=where)
-        return lname, fld
+        return lname, fld, factor
 
-    def _resolve_map(self, key: str) -> list[tuple[str, str]]:
+    def resolve_map(self, key: str) -> list[tuple[str, str, float]]:
+        """The targets of map ``key``: ``(layer, field, factor)``; the field is set to ``factor × map value``.
+
+        An alias target may carry a factor (``"basal_layer.melanin*2"``), so that one map sets a profile.
+        """
         if key in self.map_aliases:
             return [self._resolve_target(t, _SRC) for t in self.map_aliases[key]]
         if key == "lesion_melanin":
-            return [("lesion", "melanin")]
+            return [("lesion", "melanin", 1.0)]
         if "." in key:
             return [self._resolve_target(key, _SRC)]
         raise ValidationError("maps", key, "one of " + ", ".join(list(self.map_aliases) + list(LESION_MAPS)) +
                               ", or 'layer.field'", source=_SRC)
+
+    def _resolve_map(self, key: str) -> list[tuple[str, str]]:
+        """(layer, field) pairs of map ``key`` (see :meth:`resolve_map` for the factors)."""
+        return [(lname, fld) for lname, fld, _ in self.resolve_map(key)]
+
+    def with_map_value(self, key: str, value: float) -> "SkinModel":
+        """A copy with the scalar map ``key`` folded into the layers (factors applied, validated)."""
+        from dataclasses import replace as _replace
+        model = self
+        for lname, fld, factor in self.resolve_map(key):
+            v = float(value) * factor
+            if lname == "lesion":
+                if model.lesion is None:
+                    raise ValidationError("maps", key, "a phantom with a lesion", source=_SRC)
+                model = _replace(model, lesion=model.lesion.replace(**{fld: v}))
+            else:
+                model = model.with_layer(lname, **{fld: v})
+        return model
 
     # ------------------------------------------------------------------ maps
     @staticmethod
@@ -182,15 +215,18 @@ class SkinModel:
             if key in LESION_MAPS and key != "lesion_melanin":
                 continue
             value = value.to(dtype=dtype, device=device)
-            for lname, fld in self._resolve_map(key):
+            for lname, fld, factor in self.resolve_map(key):
                 target = params[index[lname]] if lname != "lesion" else lesion
                 if target is None:
                     raise ValidationError("maps", key, "a phantom with a lesion", source=_SRC)
-                lo, hi, lo_inc, hi_inc, unit = LAYER_FIELDS[fld]
+                if fld in SCATTER_FIELDS and target["scattering"] is None:
+                    raise ValidationError(f"maps['{key}']", fld, "a layer with a scattering law", layer=lname,
+                                          source=_SRC)
+                lo, hi, lo_inc, hi_inc, unit = LAYER_FIELDS.get(fld) or SCATTER_FIELDS[fld]
                 _range_check(value, key, f"{lname}.{fld}", lo, hi, lo_inc, hi_inc, unit)
                 if fld == "g" and isinstance(target["g"], AnisotropyLaw):
                     raise ValidationError(f"maps['{key}']", "g map", "layers with a constant g", layer=lname, source=_SRC)
-                target[fld] = value
+                target[fld] = value if factor == 1.0 else value * factor
         for name, p in zip(self.layer_names + (("lesion",) if lesion else ()), params + ([lesion] if lesion else [])):
             total = sum(p[k] for k in VOLUME_FRACTIONS)
             if isinstance(total, Tensor):
@@ -226,7 +262,12 @@ class SkinModel:
                     raise ValidationError("g", float(g.abs().max()), "(-1, 1) at every wavelength", source=_SRC)
         if p["scattering"] is not None:
             law = p["scattering"]
-            mus = law.musp(wl) / (1.0 - g)
+            a, fr, b = (p.get(k, getattr(law, k)) for k in SCATTER_FIELDS)
+            if any(isinstance(v, Tensor) for v in (a, fr, b)):
+                musp = spectra.reduced_scattering(wl, col(a), col(fr), col(b))
+            else:
+                musp = law.musp(wl)
+            mus = musp / (1.0 - g)
         else:
             mus = torch.zeros_like(wl) + col(p["mus_per_mm"])
         return mua, mus, g

@@ -8,6 +8,7 @@ Schema (see ``models/vct-derma-model2.toml``)::
     [lesion]        the fields of :class:`~skinoptics.tissue.Lesion`
     [maps]          map alias → list of "layer.field"
     [overrides.X]   with ``extends``: fields of layer X (or ``lesion``) to change
+    [calibration]   optional record of how the phantom was calibrated (targets, achieved colour; not read)
 
 Every error names the file, the layer and the field, with the value and the allowed range.
 """
@@ -28,6 +29,7 @@ __all__ = ["load_phantom", "list_phantoms", "phantom_from_dict"]
 
 _LAYER_KEYS = {f.name for f in fields(Layer)}
 _LESION_KEYS = {f.name for f in fields(Lesion)} - {"name"}
+_PHANTOM_KEYS = {"name", "description", "reference", "n_above", "n_below", "extends"}
 
 
 def _builtin_dir():
@@ -89,11 +91,17 @@ def phantom_from_dict(data: dict, source: str = "<dict>", *, _depth: int = 0) ->
     """Build a :class:`SkinModel` from parsed TOML (``source`` names the file in errors)."""
     if _depth > 8:
         raise SkinOpticsError(f"{source}: 'extends' chain deeper than 8 (a cycle?)")
-    known = {"phantom", "layers", "lesion", "maps", "overrides"}
+    known = {"phantom", "layers", "lesion", "maps", "overrides", "calibration"}
     unknown = sorted(set(data) - known)
     if unknown:
         raise ValidationError(unknown[0], "table", "one of [" + "], [".join(sorted(known)) + "]", source=source)
     ph = data.get("phantom", {})
+    bad = sorted(set(ph) - _PHANTOM_KEYS)
+    if bad:
+        raise ValidationError(f"phantom.{bad[0]}", ph[bad[0]], "a key of [phantom]: " + ", ".join(sorted(_PHANTOM_KEYS)),
+                              source=source)
+    if not isinstance(data.get("calibration", {}), dict):
+        raise ValidationError("calibration", data["calibration"], "a table (the calibration record)", source=source)
     name = ph.get("name", Path(source).stem)
     if "extends" in ph:
         base = load_phantom(ph["extends"], _depth=_depth + 1)

@@ -142,11 +142,22 @@ def test_raise_exception_unknown_parameter(model, clean):
     with pytest.raises(ValidationError, match="free"):
         fit_spectra(clean, BANDS, model, ("epidermal_melanin", "haemoglobin"))
     with pytest.raises(ValidationError, match="bounds"):
-        fit_spectra(clean, BANDS, model, ("epidermal_melanin", "dermis.baseline"))  # layer.field needs bounds
+        fit_spectra(clean, BANDS, model, ("epidermal_melanin", "dermis.n"))  # a non-chromophore field needs bounds
     with pytest.raises(ValidationError):
         fit_spectra(clean, BANDS, model, ("blood", "blood"))
     with pytest.raises(ValidationError):
         fit_spectra(clean, BANDS, model, FREE3, optimizer="newton")
+
+
+def test_chromophore_fields_take_the_registry_range(model):
+    """A freed 'layer.<chromophore field>' defaults to the cited physiological range of its registry entry."""
+    from skinoptics.inversion.parameters import resolve_bounds
+    from skinoptics.spectra import CHROMOPHORES
+
+    b = resolve_bounds(("dermis.baseline", "dermis.bilirubin_g_per_L"), model)
+    assert (b["dermis.baseline"].lo, b["dermis.baseline"].hi) == CHROMOPHORES["baseline"].physiological
+    assert (b["dermis.bilirubin_g_per_L"].lo, b["dermis.bilirubin_g_per_L"].hi) == \
+        CHROMOPHORES["bilirubin"].physiological
 
 
 def test_raise_exception_wavelengths_out_of_range(model):

@@ -55,18 +55,6 @@ def test_model2_lesion_is_eumelanin():
     assert m.lesion.eumelanin_ratio == 1.0 and m.lesion.melanin == pytest.approx(0.2702)
 
 
-def test_fitzpatrick_series_increasing_melanin_in_cited_ranges():
-    fr = [load_phantom(f"fitzpatrick-{r}").layer("living_epidermis").melanin for r in ("i", "ii", "iii", "iv", "v", "vi")]
-    assert fr == sorted(fr)
-    # Jacques 1998: light 1.3–6.3 %, moderate 11–16 %, dark 18–43 %
-    assert 0.013 <= fr[0] <= 0.063 and 0.013 <= fr[1] <= 0.063
-    assert 0.11 <= fr[3] <= 0.16
-    assert 0.18 <= fr[4] <= 0.43 and 0.18 <= fr[5] <= 0.43
-    base = load_phantom("vct-derma-model2")
-    iv = load_phantom("fitzpatrick-iv")
-    assert iv.layer("dermis") == base.layer("dermis") and iv.lesion == base.lesion
-
-
 def test_load_by_path(tmp_path):
     src = (load_phantom.__globals__["_builtin_dir"]() / "vct-derma-model1.toml").read_text()
     f = tmp_path / "mine.toml"

@@ -106,13 +106,41 @@ def bounds_of(base):
     return {k: registry_bound(base, k) for k in FREE}
 
 
-def fit(y, wl, w, *, max_iter=30, progress=False):
+def fit(y, wl, w, *, max_iter=30, progress=False, base=None):
     from skinoptics.inversion import fit_spectra
     from skinoptics.tissue import load_phantom
 
-    base = load_phantom(BASE)
+    base = load_phantom(BASE) if base is None else base
     return fit_spectra(y, wl, base, FREE, bounds=bounds_of(base), method=METHOD, illumination="collimated",
                        specular=w, n_starts=1, lut_size=2048, max_iter=max_iter, chunk_size=512, progress=progress)
+
+
+def hypothesis_models():
+    """Variants of the template, each undoing one modelling choice (the issue's hypotheses), fitted like it."""
+    from dataclasses import replace
+
+    from skinoptics.tissue import load_phantom
+
+    base = load_phantom(BASE)
+    dermal = ("papillary_dermis", "upper_plexus", "reticular_dermis", "deep_plexus")
+    out = {"physiological template (as shipped)": base}
+    m = base
+    for name in dermal:
+        m = m.with_layer(name, baseline=2.028)
+    out["grey dermal baseline of Table 2 (2.03 × Jacques in the dermis)"] = m
+    m = base
+    for name in ("papillary_dermis", "reticular_dermis", "hypodermis"):
+        m = m.with_layer(name, blood=0.0)
+    out["blood only in the two plexuses"] = replace(m, map_aliases={
+        **base.map_aliases, "blood": ("upper_plexus.blood", "deep_plexus.blood*0.3333")})
+    m = base
+    for name in dermal:
+        m = m.with_layer(name, f_ray=0.0)
+    out["no Rayleigh term in the dermis (f_Ray 0)"] = m
+    m = replace(base, layers=base.layers[:-1], n_below=1.0, map_aliases={
+        k: tuple(t for t in v if not t.startswith("hypodermis.")) for k, v in base.map_aliases.items()})
+    out["no hypodermis, air below (Model 2's boundary)"] = m
+    return out
 
 
 def refine_to_colour(fm, tlab, u0, target_lab, reg=0.02, steps=60):
@@ -229,6 +257,21 @@ def main(argv=None) -> int:
     record["specular_grid"] = grid_rows
     record["specular_weight"] = w
     print(f"specular weight {w} ({time.perf_counter() - t_start:.0f} s)", flush=True)
+
+    # 1b. hypotheses: one modelling choice undone at a time, same subset, free set and w ------------------------
+    hyp_rows = []
+    for label, model in hypothesis_models().items():
+        r = fit(torch.tensor(R[sub]), wl, w, max_iter=20, base=model)
+        de = delta_e00(lab_meas[sub], lab_d65(r.spectra.numpy(), d.wavelengths))
+        af = eth[sub] == "AF"
+        hyp_rows.append([label, *stats(de), float(np.median(de[af])) if af.any() else float("nan"),
+                         float(np.median(r.rmse.numpy()))])
+    r = fit(torch.tensor(R[sub]), wl, 1.0, max_iter=20)
+    de = delta_e00(lab_meas[sub], lab_d65(r.spectra.numpy(), d.wavelengths))
+    hyp_rows.append(["specular w = 1 (a smooth surface) instead of the chosen w", *stats(de),
+                     float(np.median(de[eth[sub] == "AF"])), float(np.median(r.rmse.numpy()))])
+    record["hypotheses"] = hyp_rows
+    print(f"hypotheses done ({time.perf_counter() - t_start:.0f} s)", flush=True)
 
     # 2. inversion ------------------------------------------------------------------------------------------
     t0 = time.perf_counter()
@@ -412,6 +455,8 @@ def main(argv=None) -> int:
              f"Chosen: **w = {w:g}** (lowest median ΔE00). w = 1 (a smooth surface) leaves dark skin too bright "
              "in the blue: its 400 nm reflectance (AF median 0.053, 5 % below 0.040) is at or below the Fresnel term "
              "alone.", "",
+             "### Hypotheses (issue 12): each row undoes one modelling choice on the same subset", "",
+             md_table(["variant", "ΔE00 median", "ΔE00 p95", "AF ΔE00 median", "RMSE median"], hyp_rows), "",
              "## 2. Spectral inversion (physical ranges)", "",
              f"Free: {', '.join(FREE)}; ranges: " + "; ".join(f"{k} [{b.lo:.3g}, {b.hi:.3g}] ({b.scale})"
                                                             for k, b in bnds.items()) +

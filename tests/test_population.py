@@ -43,6 +43,10 @@ def test_population_melanin_order():
     assert med["african"] > 2 * max(med["caucasian"], med["chinese"])
 
 
+def test_issa_codes_are_aliases():
+    assert sample_patients("AF", 5, seed=2) == [dict(p) for p in sample_patients("african", 5, seed=2)]
+
+
 def test_patient_model_sets_the_layers():
     p = sample_patients("chinese", 1, seed=11)[0]
     m = patient_model(p)

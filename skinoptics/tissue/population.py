@@ -31,9 +31,13 @@ from ..errors import SkinOpticsError, ValidationError
 from .model import SkinModel
 from .phantoms import load_phantom
 
-__all__ = ["Population", "list_populations", "load_population", "sample_patients", "patient_model"]
+__all__ = ["Population", "GROUP_CODES", "list_populations", "load_population", "sample_patients", "patient_model"]
 
 _SRC = "tissue.population"
+
+
+#: ISSA group codes accepted as population names.
+GROUP_CODES = {"CA": "caucasian", "CN": "chinese", "AF": "african"}
 
 
 def _dir():
@@ -106,6 +110,7 @@ def load_population(name_or_path) -> Population:
         Unknown name, or a file with missing/inconsistent fields (the error names the file and field).
     """
     s = str(name_or_path)
+    s = GROUP_CODES.get(s, s)
     if s.endswith(".json") or Path(s).exists():
         path = Path(s)
         if not path.is_file():
@@ -147,7 +152,8 @@ def sample_patients(population: str, n: int, seed: int) -> list[dict]:
     Parameters
     ----------
     population : str
-        A shipped population (:func:`list_populations`) or a JSON path.
+        A shipped population (:func:`list_populations`: ``"caucasian"``, ``"chinese"``, ``"african"``, or the ISSA
+        codes ``"CA"``, ``"CN"``, ``"AF"``) or a JSON path.
     n : int
         Number of patients, ≥ 1.
     seed : int

@@ -176,7 +176,7 @@ def registry_bound(model, name: str) -> Bound | None:
     from ..spectra import CHROMOPHORES, SCATTERING_RANGES
 
     try:
-        targets = model.resolve_map(name)
+        targets = model.map_targets(name)
     except ValidationError:
         return None
     lo, hi, scale, unit = -math.inf, math.inf, "linear", ""

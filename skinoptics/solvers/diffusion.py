@@ -52,7 +52,6 @@ References
 
 from __future__ import annotations
 
-import functools
 import math
 
 import numpy as np
@@ -61,19 +60,15 @@ from torch import Tensor
 
 from .. import fresnel
 from ..errors import ShapeError, ValidationError
+from ..numerics import gauss_legendre
 from ..tissue.properties import OpticalProperties
-from ._common import (BIG_THICKNESS_MM, ReflectanceResult, _diffuse_reflectivity, check_props, interface_terms,
+from ._common import (BIG_THICKNESS_MM, ReflectanceResult, check_props, diffuse_reflectivity_blocked, interface_terms,
                       pair_values, stack_indices)
 from .kubelka_munk import km_layer, km_layer_collimated, solve_stack
 
 __all__ = ["reflection_moment_j", "boundary_factor", "dipole_total_reflectance", "dipole_radial_profile",
            "dp1_coefficients", "diffusion_reflectance", "diffusion_radial_profile", "diffusion_radial_binned",
            "hankel_grid"]
-
-
-@functools.lru_cache(maxsize=8)
-def _gl(order: int):
-    return np.polynomial.legendre.leggauss(order)
 
 
 def reflection_moment_j(n1, n2, order: int = 64) -> Tensor:
@@ -84,7 +79,7 @@ def reflection_moment_j(n1, n2, order: int = 64) -> Tensor:
     """
     n1, n2 = torch.broadcast_tensors(torch.as_tensor(n1), torch.as_tensor(n2))
     mu_c = fresnel.critical_cosine(n1, n2)
-    x, w = _gl(order)
+    x, w = gauss_legendre(order)
     x = torch.as_tensor(x, dtype=n1.dtype, device=n1.device)
     w = torch.as_tensor(w, dtype=n1.dtype, device=n1.device)
     lo = mu_c.unsqueeze(-1)
@@ -100,7 +95,7 @@ def boundary_factor(n_inside, n_outside) -> tuple[Tensor, Tensor]:
     R_eff = (R_φ + R_j)/(2 − R_φ + R_j) with R_φ = ∫ 2μ R dμ and R_j = ∫ 3μ² R dμ (Haskell et al. 1994,
     eq. 2.9), both from the Fresnel equations for light inside (n_inside) hitting the boundary.
     """
-    r_phi = _diffuse_reflectivity(*torch.broadcast_tensors(torch.as_tensor(n_inside), torch.as_tensor(n_outside)))
+    r_phi = diffuse_reflectivity_blocked(*torch.broadcast_tensors(torch.as_tensor(n_inside), torch.as_tensor(n_outside)))
     r_j = reflection_moment_j(n_inside, n_outside)
     r_eff = (r_phi + r_j) / (2.0 - r_phi + r_j)
     return r_eff, (1.0 + r_eff) / (1.0 - r_eff)
@@ -277,7 +272,7 @@ def diffusion_reflectance(props, illumination: str = "collimated", interface: st
 def hankel_grid(k_max: float, panel: float, order: int = 8, *, dtype=torch.float64, device=None):
     """Composite Gauss-Legendre nodes and weights on [0, k_max] [1/mm] with panels of width ≤ ``panel``."""
     n_panels = max(1, int(math.ceil(k_max / panel)))
-    x, w = _gl(order)
+    x, w = gauss_legendre(order)
     edges = np.linspace(0.0, k_max, n_panels + 1)
     half = np.diff(edges)[:, None] / 2
     mid = (edges[:-1, None] + edges[1:, None]) / 2

@@ -139,10 +139,12 @@ class SkinModel:
             raise ValidationError("map target", target, "a field of " + ", ".join(_MAP_FIELDS), source=where)
         return lname, fld, factor
 
-    def resolve_map(self, key: str) -> list[tuple[str, str, float]]:
+    def map_targets(self, key: str) -> list[tuple[str, str, float]]:
         """The targets of map ``key``: ``(layer, field, factor)``; the field is set to ``factor × map value``.
 
-        An alias target may carry a factor (``"basal_layer.melanin*2"``), so that one map sets a profile.
+        ``key`` is an alias of :attr:`map_aliases`, ``"lesion_melanin"`` or ``"layer.field"``; an alias target may
+        carry a factor (``"basal_layer.melanin*2"``), so that one map sets a profile. An unknown name raises
+        :class:`ValidationError` listing the allowed ones.
         """
         if key in self.map_aliases:
             return [self._resolve_target(t, _SRC) for t in self.map_aliases[key]]
@@ -153,15 +155,15 @@ class SkinModel:
         raise ValidationError("maps", key, "one of " + ", ".join(list(self.map_aliases) + list(LESION_MAPS)) +
                               ", or 'layer.field'", source=_SRC)
 
-    def _resolve_map(self, key: str) -> list[tuple[str, str]]:
-        """(layer, field) pairs of map ``key`` (see :meth:`resolve_map` for the factors)."""
-        return [(lname, fld) for lname, fld, _ in self.resolve_map(key)]
+    def resolve_map(self, key: str) -> list[tuple[str, str]]:
+        """The ``(layer, field)`` targets of a map name (:meth:`map_targets` without the factors)."""
+        return [(lname, fld) for lname, fld, _ in self.map_targets(key)]
 
     def with_map_value(self, key: str, value: float) -> "SkinModel":
         """A copy with the scalar map ``key`` folded into the layers (factors applied, validated)."""
         from dataclasses import replace as _replace
         model = self
-        for lname, fld, factor in self.resolve_map(key):
+        for lname, fld, factor in self.map_targets(key):
             v = float(value) * factor
             if lname == "lesion":
                 if model.lesion is None:
@@ -173,7 +175,9 @@ class SkinModel:
 
     # ------------------------------------------------------------------ maps
     @staticmethod
-    def _maps_to_dict(maps, map_names) -> dict[str, Tensor]:
+    def maps_to_dict(maps, map_names=None) -> dict[str, Tensor]:
+        """Normalise maps to a dict of ``(B, H, W)`` tensors: accepts that dict, ``(B, 1, H, W)`` values, or a
+        ``(B, K, H, W)`` tensor with ``map_names`` (K names); None → ``{}``."""
         if maps is None:
             return {}
         if isinstance(maps, Mapping):
@@ -215,7 +219,7 @@ class SkinModel:
             if key in LESION_MAPS and key != "lesion_melanin":
                 continue
             value = value.to(dtype=dtype, device=device)
-            for lname, fld, factor in self.resolve_map(key):
+            for lname, fld, factor in self.map_targets(key):
                 target = params[index[lname]] if lname != "lesion" else lesion
                 if target is None:
                     raise ValidationError("maps", key, "a phantom with a lesion", source=_SRC)
@@ -311,11 +315,11 @@ class SkinModel:
         if bool(torch.isnan(wl).any()) or bool((wl <= 0).any()):
             raise ValidationError("wavelengths", float(wl.min()), "(0, inf) nm, no NaN", source=_SRC)
         dtype, device = wl.dtype, wl.device
-        md = self._maps_to_dict(maps, map_names)
+        md = self.maps_to_dict(maps, map_names)
         batch_shape = next(iter(md.values())).shape if md else torch.Size()
         for k in md:
             if k not in LESION_MAPS:
-                self._resolve_map(k)
+                self.resolve_map(k)
         params, lesion_p = self._layer_params(md, dtype, device)
 
         cache: dict[str, Tensor] = {}

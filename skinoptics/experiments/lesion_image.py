@@ -3,7 +3,7 @@ float image and the maps used).
 
 The command is a thin layer over :func:`render_lesion_image`, which builds a lesion mask (disk, ellipse or an
 irregular seeded border) on a pixel grid set by the pixel pitch or the field of view, renders it with
-:class:`skinoptics.imaging.render.Dermatoscope` and returns the result with the maps.
+:class:`skinoptics.imaging.dermatoscope.Dermatoscope` and returns the result with the maps.
 
 Files: every output path is checked before anything is computed (existing files are refused without
 ``--force``, directories must exist, suffixes must be known, paths must differ). The files are first written
@@ -22,7 +22,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .. import solvers
 from ..errors import SkinOpticsError, ValidationError
+from .options import wavelength_grid
 
 __all__ = ["render_lesion_image", "add_parser", "run", "SHAPES"]
 
@@ -45,26 +47,11 @@ def _camera_grid(text: str, illuminant, sensitivities, dtype=torch.float64):
                                       spectral_range_nm=CAMERA_GRID_RANGE_NM, dtype=dtype)
 
 
-def _wavelength_grid(text: str, dtype=torch.float64) -> torch.Tensor:
-    """``"start:stop:count"`` [nm] → ``(count,)`` tensor (inclusive ends)."""
-    parts = text.split(":")
-    try:
-        start, stop, count = float(parts[0]), float(parts[1]), int(parts[2])
-        if len(parts) != 3:
-            raise ValueError
-    except (ValueError, IndexError):
-        raise ValidationError("wavelengths", text, "'START:STOP:COUNT' [nm], e.g. 400:700:31, or 'camera:N'",
-                              source=_SRC) from None
-    if not (0 < start < stop and count >= 2):
-        raise ValidationError("wavelengths", text, "0 < START < STOP [nm] and COUNT >= 2", source=_SRC)
-    return torch.linspace(start, stop, count, dtype=dtype)
-
-
 def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk", radius_mm: float = 1.0,
                         semi_axes_mm=None, angle_deg: float = 0.0, irregularity: float = 0.25, seed: int = 0,
                         depth_mm: float | None = None, thickness_mm: float | None = None, pixels=(256, 256),
                         pixel_pitch_mm: float | None = None, field_of_view_mm: float | None = None,
-                        working_distance_mm: float = 6.0, method: str = "km-calibrated",
+                        working_distance_mm: float = 6.0, method: str = solvers.DEFAULT_IMAGE_SOLVER,
                         sensitivities: str | None = None,
                         illuminant: str | None = None, colour_correction: bool = True, polarised: bool = True,
                         contact_plate: bool = False, exposure: float = 1.0, blur_sigma_mm: float | None = None,
@@ -89,8 +76,10 @@ def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk
         Pixel pitch [mm/pixel] or imaged width [mm]; at most one (default: a 10 mm field).
     working_distance_mm : float
         Lens-to-skin distance [mm].
-    method : {"km-calibrated", "km", "diffusion"}
-        Analytic solver (default ``km-calibrated``, the most accurate against Monte Carlo in ``skinoptics bench``).
+    method : str
+        Analytic solver, one of :func:`skinoptics.solvers.image_solvers` (default
+        :data:`~skinoptics.solvers.DEFAULT_IMAGE_SOLVER`, ``km-calibrated``, the most accurate against Monte Carlo
+        in ``skinoptics bench``).
     sensitivities, illuminant : str, optional
         Camera curves and light (names from colour-science; default ``Nikon 5100 (NPL)`` and ``LED-B3``).
     colour_correction : bool
@@ -122,7 +111,7 @@ def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk
     """
     from ..imaging import Camera, CameraGeometry, ContactPlate, disk_mask, ellipse_mask, irregular_mask
     from ..imaging.camera import DEFAULT_ILLUMINANT, DEFAULT_SENSITIVITIES
-    from ..imaging.render import Dermatoscope
+    from ..imaging.dermatoscope import Dermatoscope
     from ..tissue import load_phantom
 
     if shape not in SHAPES:
@@ -152,7 +141,7 @@ def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk
         wl = _camera_grid(wavelengths, light, sens)
         quadrature, spectral_range = "projected", CAMERA_GRID_RANGE_NM
     else:
-        wl = _wavelength_grid(wavelengths) if isinstance(wavelengths, str) else torch.as_tensor(wavelengths)
+        wl = wavelength_grid(wavelengths, source=_SRC) if isinstance(wavelengths, str) else torch.as_tensor(wavelengths)
     quadrature = quadrature or "trapezoid"
     if quadrature not in ("trapezoid", "projected"):
         raise ValidationError("quadrature", quadrature, "'trapezoid' or 'projected'", source=_SRC)
@@ -269,9 +258,9 @@ def add_parser(subparsers):
     x.add_argument("--fov-mm", type=float, metavar="MM", help="imaged width [mm] (default 10)")
     g.add_argument("--working-distance-mm", type=float, default=6.0, metavar="MM", help="default 6")
     g = p.add_argument_group("optics and camera")
-    g.add_argument("--solver", choices=("km", "km-calibrated", "diffusion"), default="km-calibrated",
-                   help="analytic solver (default km-calibrated, the most accurate against Monte Carlo; km is the "
-                        "classic Star mapping)")
+    g.add_argument("--solver", choices=solvers.image_solvers(), default=solvers.DEFAULT_IMAGE_SOLVER,
+                   help=f"analytic solver (default {solvers.DEFAULT_IMAGE_SOLVER}): "
+                        + solvers.describe_solvers(solvers.image_solvers()))
     g.add_argument("--camera", metavar="NAME", help="camera sensitivities (colour-science name, e.g. "
                    "'Nikon 5100 (NPL)', the default) or 'cie1931' (XYZ -> sRGB)")
     g.add_argument("--illuminant", metavar="NAME", help="illuminant (colour-science name; default LED-B3, or D65 …)")
@@ -332,7 +321,7 @@ def run(args) -> int:
     return 0
 
 
-def main(argv=None) -> int:  # pragma: no cover - convenience for `python -m skinoptics.experiments.render`
+def main(argv=None) -> int:  # pragma: no cover - convenience for `python -m skinoptics.experiments.lesion_image`
     parser = argparse.ArgumentParser(prog="skinoptics")
     add_parser(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["render", *(sys.argv[1:] if argv is None else argv)])

@@ -6,8 +6,8 @@ import torch
 
 import skinoptics as so
 from skinoptics.imaging import Camera, CameraGeometry, disk_mask
+from skinoptics.imaging.dermatoscope import Dermatoscope
 from skinoptics.imaging.lateral import apply_lateral_spread, kernel_rms_radius_mm, lesion_kernel
-from skinoptics.imaging.dermatoscope import Dermatoscope, camera_band
 from skinoptics.imaging.scene import SkipRules, reflectance_image
 
 pytestmark = pytest.mark.usefixtures("one_thread")

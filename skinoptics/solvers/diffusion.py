@@ -62,8 +62,15 @@ from .. import fresnel
 from ..errors import ShapeError, ValidationError
 from ..numerics import gauss_legendre
 from ..tissue.properties import OpticalProperties
-from ._common import (BIG_THICKNESS_MM, ReflectanceResult, check_props, diffuse_reflectivity_blocked, interface_terms,
-                      pair_values, stack_indices)
+from ._common import (
+    BIG_THICKNESS_MM,
+    ReflectanceResult,
+    check_props,
+    diffuse_reflectivity_blocked,
+    interface_terms,
+    pair_values,
+    stack_indices,
+)
 from .kubelka_munk import km_layer, km_layer_collimated, solve_stack
 
 __all__ = ["reflection_moment_j", "boundary_factor", "dipole_total_reflectance", "dipole_radial_profile",

@@ -33,7 +33,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from ..errors import SkinOpticsError, ValidationError
 
@@ -47,15 +46,18 @@ SWEEP_LESION = {"thickness_mm": 0.1, "melanin": 0.05, "eumelanin_ratio": 0.9}
 _SRC = "skinoptics gallery"
 
 
-def default_camera(pixels=(2, 1), field_of_view_mm: float = 1.0, wavelengths: int = 12, dtype=torch.float64):
-    """The default render camera (as ``skinoptics render``): 12 camera-matched nodes, projected quadrature, sRGB."""
+def default_camera(pixels=(2, 1), field_of_view_mm: float = 1.0, wavelengths: int = 12, dtype=None):
+    """The default render camera (as ``skinoptics render``): 12 camera-matched nodes, projected quadrature, sRGB;
+    ``dtype`` default float64."""
+    import torch
+
     from ..imaging import Camera, CameraGeometry, camera_matched_wavelengths
     from ..imaging.camera import DEFAULT_ILLUMINANT, DEFAULT_SENSITIVITIES
     from .lesion_image import CAMERA_GRID_RANGE_NM
 
     h, w = pixels
     wl = camera_matched_wavelengths(wavelengths, illuminant=DEFAULT_ILLUMINANT, sensitivities=DEFAULT_SENSITIVITIES,
-                                    spectral_range_nm=CAMERA_GRID_RANGE_NM, dtype=dtype)
+                                    spectral_range_nm=CAMERA_GRID_RANGE_NM, dtype=dtype or torch.float64)
     geo = CameraGeometry(float(field_of_view_mm), (h, w), 6.0)
     return Camera(wl, illuminant=DEFAULT_ILLUMINANT, sensitivities=DEFAULT_SENSITIVITIES, response="srgb",
                   geometry=geo, colour_correction=True, quadrature="projected", spectral_range_nm=CAMERA_GRID_RANGE_NM)
@@ -67,12 +69,11 @@ def _scope(camera, method="km-calibrated"):
     return Dermatoscope(camera, method=method, polarised=True, lateral=False)
 
 
-def _lab(srgb: torch.Tensor) -> np.ndarray:
-    """sRGB (…, 3) in [0, 1] → CIELAB D65 via colour-science."""
-    import colour
+def _lab(srgb) -> np.ndarray:
+    """sRGB (…, 3) in [0, 1] → CIELAB D65 (:func:`skinoptics.imaging.colour.srgb_to_lab_array`)."""
+    from ..imaging.colour import srgb_to_lab_array
 
-    d65 = colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D65"]
-    return colour.XYZ_to_Lab(colour.sRGB_to_XYZ(np.asarray(srgb, dtype=np.float64), illuminant=d65), d65)
+    return srgb_to_lab_array(np.asarray(srgb, dtype=np.float64))
 
 
 def _hue(lab) -> float:
@@ -101,6 +102,8 @@ def core_colour(phantom, lesion_type, *, camera=None, method: str = "km-calibrat
         ``srgb`` and ``skin_srgb`` (8-bit), ``reader`` (the core's colour name, white judged against the skin),
         ``grey`` / ``skin_grey`` (Rec. 709 luma of the linear image × 255, the sweep's grey value).
     """
+    import torch
+
     from ..imaging.reader import classify_colours
     from ..tissue import load_phantom
     from ..tissue.lesion_types import compose_lesion, load_lesion_type
@@ -424,6 +427,7 @@ def _targets(rows) -> dict:
 def _structures_figure(path: Path, seed: int) -> None:
     """One panel per structure generator (default parameters, 6 mm field, lesion radius 2 mm)."""
     import matplotlib.pyplot as plt
+    import torch
 
     from ..imaging import disk_mask
     from ..tissue.structures import STRUCTURES
@@ -447,10 +451,9 @@ def _structures_figure(path: Path, seed: int) -> None:
 
 
 def _srgb_of_lab(lab) -> np.ndarray:
-    import colour
+    from ..imaging.colour import lab_to_srgb_array
 
-    d65 = colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D65"]
-    return colour.XYZ_to_sRGB(colour.Lab_to_XYZ(np.asarray(lab), d65), illuminant=d65)
+    return lab_to_srgb_array(lab)
 
 
 def add_parser(subparsers) -> None:

@@ -27,7 +27,7 @@ from ..errors import ShapeError, ValidationError
 
 __all__ = ["delta_e2000", "srgb_to_lab", "safe_sqrt", "REC709_LUMINANCE", "relative_luminance", "encode_srgb_array",
            "srgb_to_xyz_array", "xyz_to_srgb_array", "xyz_to_lab_array", "srgb_to_lab_array",
-           "linear_srgb_to_lab_array", "delta_e2000_array", "delta_e2000_linear_srgb"]
+           "linear_srgb_to_lab_array", "lab_to_srgb_array", "delta_e2000_array", "delta_e2000_linear_srgb"]
 
 #: Rec. 709 / sRGB weights of linear R, G, B in the relative luminance Y (ITU-R BT.709-6, IEC 61966-2-1).
 REC709_LUMINANCE = (0.2126, 0.7152, 0.0722)
@@ -220,6 +220,13 @@ def xyz_to_srgb_array(xyz) -> np.ndarray:
 def srgb_to_lab_array(srgb) -> np.ndarray:
     """sRGB-encoded ``(…, 3)`` in [0, 1] → CIELAB (D65): the numpy twin of :func:`srgb_to_lab`."""
     return xyz_to_lab_array(srgb_to_xyz_array(srgb))
+
+
+def lab_to_srgb_array(lab) -> np.ndarray:
+    """CIELAB (D65) ``(…, 3)`` → sRGB-encoded values (not clipped): the inverse of :func:`srgb_to_lab_array`."""
+    import colour
+
+    return xyz_to_srgb_array(colour.Lab_to_XYZ(np.asarray(lab), _d65()))
 
 
 def linear_srgb_to_lab_array(linear) -> np.ndarray:

@@ -20,13 +20,10 @@ COMMAND_MODULES = ("skinoptics.experiments.sweep", "skinoptics.experiments.lesio
 
 
 def _cmd_phantoms(args) -> int:
+    from .experiments.options import print_listing
     from .tissue import list_phantoms
 
-    items = list_phantoms()
-    width = max(len(k) for k in items)
-    for name, desc in items.items():
-        print(f"{name:<{width}}  {desc}")
-    return 0
+    return print_listing(list_phantoms())
 
 
 def format_table(rows: list[dict], fmt: str = "text") -> str:

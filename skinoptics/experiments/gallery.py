@@ -481,12 +481,9 @@ def add_parser(subparsers) -> None:
 
 def _run_lesions(args) -> int:
     from ..tissue.lesion_types import list_lesion_types
+    from .options import print_listing
 
-    items = list_lesion_types()
-    width = max(len(k) for k in items)
-    for name, desc in items.items():
-        print(f"{name:<{width}}  {desc}")
-    return 0
+    return print_listing(list_lesion_types())
 
 
 def _run_cli(args) -> int:

@@ -1,4 +1,4 @@
-"""Parsers of command-line option values shared by the experiment commands."""
+"""Parsers of command-line option values and output helpers shared by the commands."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import argparse
 
 from ..errors import ValidationError
 
-__all__ = ["float_list", "name_list", "wavelength_grid"]
+__all__ = ["float_list", "name_list", "wavelength_grid", "print_listing"]
 
 
 def float_list(text: str) -> tuple[float, ...]:
@@ -42,3 +42,12 @@ def wavelength_grid(text: str, *, source: str, dtype=None):
     if not (0 < start < stop and count >= 2):
         raise ValidationError("wavelengths", text, "0 < START < STOP [nm] and COUNT >= 2", source=source)
     return torch.linspace(start, stop, count, dtype=dtype or torch.float64)
+
+
+def print_listing(items: dict[str, str]) -> int:
+    """Print ``name  description`` lines, names padded to one width (``skinoptics phantoms``, ``gallery lesions``);
+    returns the exit status 0."""
+    width = max((len(k) for k in items), default=0)
+    for name, desc in items.items():
+        print(f"{name:<{width}}  {desc}")
+    return 0

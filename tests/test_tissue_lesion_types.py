@@ -98,7 +98,7 @@ def test_composition_keeps_depths_and_is_exact_outside_the_lesion():
     names = props.layer_names
     tumour = sum(props.thickness[0, 0, 0, 0, i] for i, n in enumerate(names) if n.endswith("+invasive_tumour"))
     granular = host.layers[0].thickness_mm
-    dej = granular + host.layer("living_epidermis").thickness_mm
+    dej = sum(l.thickness_mm for l in host.layers if l.group == "epidermis")  # the 'dej' landmark (basal included)
     assert float(tumour) == pytest.approx(granular + 0.5 - dej, abs=1e-12)
     deeper = compose_lesion(host, "superficial-spreading-melanoma", mask, breslow_mm=1.0,
                             profiles={c: torch.ones_like(mask) for c in ("junctional_melanin", "invasive_tumour")})
@@ -153,19 +153,16 @@ def test_reader_names_core(cores, name, want):
     assert cores[name]["reader"] == want, (name, cores[name]["lab"])
 
 
-# Misses on the current (uncalibrated, Model-2-based) fitzpatrick phantoms, whose skin is grey (a* 4.5, b* 13.6 on
-# fitzpatrick-ii): strict xfail, so they fail loudly once the calibrated skin makes them pass (then drop the mark).
-@pytest.mark.xfail(strict=True, reason="fitzpatrick-ii dense junctional core (39.1, 5.3, 4.1): C* 6.6 reads blue-grey")
+# These were strict xfails on the Model-2-based fitzpatrick phantoms (grey skin); they pass on the calibrated
+# physiological fitzpatrick-ii (skin branch), so the marks are dropped.
 def test_reader_dense_junctional_is_dark_brown(cores):
     assert cores["junctional-nevus-dense"]["reader"] == "dark brown"
 
 
-@pytest.mark.xfail(strict=True, reason="fitzpatrick-ii blood-lake core (43.7, 17.0, 1.4) reads blue-grey")
 def test_reader_blood_lakes_are_red(cores):
     assert cores["vascular-lesion"]["reader"] == "red"
 
 
-@pytest.mark.xfail(strict=True, reason="fitzpatrick-ii fibrosis core: L* +2.2 over the skin (< 3) and C* above it")
 def test_reader_fibrosis_is_white(cam):
     assert core_colour(HOST, "regression", camera=cam, components=["fibrosis"])["reader"] == "white"
 

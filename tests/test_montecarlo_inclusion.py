@@ -14,12 +14,13 @@ WL = torch.tensor([450.0, 650.0], dtype=torch.float64)
 def test_cylinder_is_the_composed_piece():
     host = load_phantom("fitzpatrick-ii")
     cyl = lesion_cylinder(host, "blue-nevus", WL, 2.0)
-    z_dermis = sum(l.thickness_mm for l in host.layers[:host.layer_names.index("dermis")])
+    ret = "reticular_dermis" if "reticular_dermis" in host.layer_names else "dermis"  # the landmark's layer
+    z_dermis = sum(l.thickness_mm for l in host.layers[:host.layer_names.index(ret)])
     assert cyl.top_mm == pytest.approx(z_dermis + 0.1, abs=1e-12)   # reticular_dermis.top + offset 0.1 mm
     assert cyl.thickness_mm == pytest.approx(0.8, abs=1e-12)
     mua, _, _, n = cyl.optics(2, WL)
     dermis = host.optical_properties(WL)
-    i = dermis.layer_names.index("dermis")
+    i = dermis.layer_names.index(ret)
     assert bool((mua > dermis.mua[:, i]).all()) and torch.equal(n, dermis.n[:, i])
     with pytest.raises(ValidationError, match="one piece"):
         lesion_cylinder(host, "junctional-nevus-dense", WL, 2.0)

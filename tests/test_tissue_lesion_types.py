@@ -98,7 +98,7 @@ def test_composition_keeps_depths_and_is_exact_outside_the_lesion():
     names = props.layer_names
     tumour = sum(props.thickness[0, 0, 0, 0, i] for i, n in enumerate(names) if n.endswith("+invasive_tumour"))
     granular = host.layers[0].thickness_mm
-    dej = sum(l.thickness_mm for l in host.layers if l.group == "epidermis")  # the 'dej' landmark (basal included)
+    dej = sum(layer.thickness_mm for layer in host.layers if layer.group == "epidermis")  # DEJ: below the epidermis
     assert float(tumour) == pytest.approx(granular + 0.5 - dej, abs=1e-12)
     deeper = compose_lesion(host, "superficial-spreading-melanoma", mask, breslow_mm=1.0,
                             profiles={c: torch.ones_like(mask) for c in ("junctional_melanin", "invasive_tumour")})
@@ -153,8 +153,8 @@ def test_reader_names_core(cores, name, want):
     assert cores[name]["reader"] == want, (name, cores[name]["lab"])
 
 
-# These were strict xfails on the Model-2-based fitzpatrick phantoms (grey skin); they pass on the calibrated
-# physiological fitzpatrick-ii (skin branch), so the marks are dropped.
+# The reader targets for the densest junctional melanin, blood lakes and fibrosis (judged against the
+# surrounding calibrated skin).
 def test_reader_dense_junctional_is_dark_brown(cores):
     assert cores["junctional-nevus-dense"]["reader"] == "dark brown"
 

@@ -4,9 +4,9 @@ import pytest
 import torch
 
 from skinoptics.errors import ValidationError
+from skinoptics.montecarlo.inclusion import lesion_cylinder
 from skinoptics.tissue import load_phantom
 from skinoptics.tissue.lesion_types import compose_lesion
-from skinoptics.montecarlo.inclusion import lesion_cylinder
 
 WL = torch.tensor([450.0, 650.0], dtype=torch.float64)
 

@@ -62,7 +62,7 @@ def test_pitch_or_field_of_view():
 
 def test_cli_writes_png_linear_and_maps(tmp_path, capsys):
     out, lin, mp = tmp_path / "a.png", tmp_path / "a.npy", tmp_path / "a.npz"
-    assert cli(["-o", str(out), "--linear", str(lin), "--maps", str(mp), "--depth-mm", "0.1",
+    assert cli(["-o", str(out), "--linear", str(lin), "--maps", str(mp), "--phantom", "vct-derma-model2", "--depth-mm", "0.1",
                 "--shape", "ellipse", "--semi-axes-mm", "1.0", "0.6", "--angle-deg", "30", *FAST]) == 0
     assert files(tmp_path) == ["a.npy", "a.npz", "a.png"]
     assert "wrote" in capsys.readouterr().out
@@ -99,7 +99,9 @@ def test_cli_refuses_to_overwrite_without_force(tmp_path, capsys):
 
 @pytest.mark.parametrize("bad", [
     ["--wavelengths", "700:400:5"],
-    ["--depth-mm", "5.0"],  # below the 2 mm stack
+    ["--phantom", "vct-derma-model2", "--depth-mm", "5.0"],  # below the 2 mm stack
+    ["--depth-mm", "0.1"],  # a lesion type sets its own depths
+    ["--lesion", "no-such-lesion"],
     ["--linear", "{tmp}/x.txt"],
     ["--maps", "{tmp}/missing/m.npz"],
     ["--linear", "{tmp}/a.png"],  # same path as the PNG
@@ -155,3 +157,20 @@ def test_bad_camera_grid(kw, field):
     with pytest.raises(ValidationError) as e:
         render_cmd.render_lesion_image(pixels=8, field_of_view_mm=3.0, lateral=False, **kw)
     assert e.value.field == field
+
+
+def test_default_render_is_calibrated_skin_with_a_library_lesion(tmp_path):
+    """The default patient is the ISSA-calibrated skin with a compound nevus: brown (h_ab in the red-orange range,
+    as objective colour extraction of pigmented lesions finds; Sakai et al. 2017) and darker than the skin."""
+    from skinoptics.imaging.colour import srgb_to_lab_array
+
+    out, mp = tmp_path / "d.png", tmp_path / "d.npz"
+    assert cli(["-o", str(out), "--maps", str(mp), "--size", "32", "--fov-mm", "4"]) == 0
+    with np.load(mp) as z:
+        assert str(z["phantom"]) == "skin-caucasian" and str(z["lesion_type"]) == "compound-nevus"
+        mask = z["lesion_mask"]
+    rgb = np.asarray(read_png(out))[0].transpose(1, 2, 0).reshape(-1, 3)
+    lab = srgb_to_lab_array(rgb)
+    core, skin = lab[mask.reshape(-1) > 0.99].mean(0), lab[mask.reshape(-1) < 0.01].mean(0)
+    hue = np.degrees(np.arctan2(core[2], core[1]))
+    assert 20.0 <= hue <= 80.0 and core[0] < skin[0] - 10.0, (core, skin)

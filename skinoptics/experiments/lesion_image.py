@@ -49,7 +49,14 @@ def _camera_grid(text: str, illuminant, sensitivities, dtype=None):
                                       spectral_range_nm=CAMERA_GRID_RANGE_NM, dtype=dtype or torch.float64)
 
 
-def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk", radius_mm: float = 1.0,
+#: The default patient and lesion of ``skinoptics render``: the ISSA-calibrated Caucasian skin phantom with a compound
+#: nevus from the lesion library (``models/lesions``).
+DEFAULT_PHANTOM = "skin-caucasian"
+DEFAULT_LESION_TYPE = "compound-nevus"
+
+
+def render_lesion_image(phantom: str = DEFAULT_PHANTOM, *, lesion_type: str | None = None, shape: str = "disk",
+                        radius_mm: float = 1.0,
                         semi_axes_mm=None, angle_deg: float = 0.0, irregularity: float = 0.25, seed: int = 0,
                         depth_mm: float | None = None, thickness_mm: float | None = None, pixels=(256, 256),
                         pixel_pitch_mm: float | None = None, field_of_view_mm: float | None = None,
@@ -65,7 +72,12 @@ def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk
     Parameters
     ----------
     phantom : str
-        Built-in phantom name or ``.toml`` path.
+        Built-in phantom name or ``.toml`` path (default :data:`DEFAULT_PHANTOM`).
+    lesion_type : str, optional
+        A lesion type of the library (``skinoptics lesions``; name or ``.toml`` path), composed into the phantom by
+        :func:`skinoptics.tissue.lesion_types.compose_lesion` with its structures drawn from ``seed``. Default: the
+        phantom's own ``[lesion]`` table where it has one (the VCT-Derma Table 2 lesion), else
+        :data:`DEFAULT_LESION_TYPE`. ``depth_mm``/``thickness_mm`` apply only to a ``[lesion]`` table.
     shape : {"disk", "ellipse", "irregular"}
         Lesion outline. ``radius_mm`` [mm] is the disk radius and the irregular border's mean radius;
         ``semi_axes_mm`` ``(a, b)`` [mm] and ``angle_deg`` [deg] set the ellipse (default ``(radius, radius/2)``);
@@ -132,9 +144,16 @@ def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk
                               working_distance_mm)
     pitch = geometry.pixel_pitch_mm
     model = load_phantom(phantom)
-    if model.lesion is None:
-        raise ValidationError("phantom", phantom, "a phantom with a [lesion] table", source=_SRC)
-    depth = model.lesion.default_depth_mm if depth_mm is None else float(depth_mm)
+    if lesion_type is None and model.lesion is None:
+        lesion_type = DEFAULT_LESION_TYPE
+    if lesion_type is not None:
+        for name, value in (("depth_mm", depth_mm), ("thickness_mm", thickness_mm)):
+            if value is not None:
+                raise ValidationError(name, value, f"unset with a lesion type ('{lesion_type}' sets its own depths)",
+                                      source=_SRC)
+        depth = None
+    else:
+        depth = model.lesion.default_depth_mm if depth_mm is None else float(depth_mm)
     sens = sensitivities or DEFAULT_SENSITIVITIES
     light = illuminant or DEFAULT_ILLUMINANT
     spectral_range = None
@@ -168,9 +187,17 @@ def render_lesion_image(phantom: str = "vct-derma-model2", *, shape: str = "disk
     scope = Dermatoscope(cam, method=method, polarised=polarised, lateral=lateral,
                          contact_plate=ContactPlate() if contact_plate else None)
     gen = torch.Generator().manual_seed(int(noise_seed)) if noise else None
-    result = scope.render(model, maps, lesion_depth_mm=depth, generator=gen)
+    if lesion_type is not None:
+        from ..tissue.lesion_types import compose_lesion
+
+        comp = compose_lesion(model, lesion_type, mask, pixel_pitch_mm=pitch, seed=seed, dtype=wl.dtype)
+        result = scope.render(comp.model, comp.maps, generator=gen)
+        maps = {"lesion_mask": comp.mask, **comp.maps}
+    else:
+        result = scope.render(model, maps, lesion_depth_mm=depth, generator=gen)
     saved = {k: v[0].detach().cpu().numpy() for k, v in maps.items()}
-    saved.update(lesion_depth_mm=np.float64(depth), pixel_pitch_mm=np.float64(pitch),
+    saved.update(lesion_depth_mm=np.float64(np.nan if depth is None else depth), pixel_pitch_mm=np.float64(pitch),
+                 lesion_type=np.str_(lesion_type or "phantom [lesion]"),
                  field_of_view_mm=np.float64(geometry.field_of_view_mm),
                  working_distance_mm=np.float64(working_distance_mm), wavelengths_nm=wl.cpu().numpy(),
                  phantom=np.str_(model.name), shape=np.str_(shape), seed=np.int64(seed), method=np.str_(method),
@@ -241,8 +268,11 @@ def add_parser(subparsers):
     p.add_argument("--maps", metavar="FILE.npz", help="also write the maps and settings used")
     p.add_argument("--force", action="store_true", help="replace existing output files")
     g = p.add_argument_group("scene")
-    g.add_argument("--phantom", default="vct-derma-model2", help="built-in phantom name or .toml path "
-                   "(default vct-derma-model2; see `skinoptics phantoms`)")
+    g.add_argument("--phantom", default=DEFAULT_PHANTOM, help="built-in phantom name or .toml path "
+                   f"(default {DEFAULT_PHANTOM}; see `skinoptics phantoms`)")
+    g.add_argument("--lesion", dest="lesion_type", metavar="TYPE",
+                   help=f"lesion type (see `skinoptics lesions`; default: the phantom's own [lesion] table if it has "
+                        f"one, e.g. vct-derma-model2's Table 2 lesion, else {DEFAULT_LESION_TYPE})")
     g.add_argument("--shape", choices=SHAPES, default="disk", help="lesion outline (default disk)")
     g.add_argument("--radius-mm", type=float, default=1.0, metavar="MM",
                    help="disk radius / irregular mean radius [mm] (default 1)")
@@ -303,7 +333,7 @@ def run(args) -> int:
         size = tuple(args.size) if len(args.size) == 2 else (args.size[0], args.size[0])
         _check_outputs(paths, args.force)
         result, maps = render_lesion_image(
-            args.phantom, shape=args.shape, radius_mm=args.radius_mm, semi_axes_mm=args.semi_axes_mm,
+            args.phantom, lesion_type=args.lesion_type, shape=args.shape, radius_mm=args.radius_mm, semi_axes_mm=args.semi_axes_mm,
             angle_deg=args.angle_deg, irregularity=args.irregularity, seed=args.seed, depth_mm=args.depth_mm,
             thickness_mm=args.thickness_mm, pixels=size, pixel_pitch_mm=args.pitch_mm, field_of_view_mm=args.fov_mm,
             working_distance_mm=args.working_distance_mm, method=args.solver, sensitivities=args.camera,
@@ -316,10 +346,12 @@ def run(args) -> int:
         print(f"skinoptics: error: {exc}", file=sys.stderr)
         return 2
     st = result.stats
-    print(f"rendered {maps['shape']} lesion of {maps['phantom']} at depth {float(maps['lesion_depth_mm']):.4g} mm: "
+    depth = float(maps["lesion_depth_mm"])
+    where = f"at depth {depth:.4g} mm" if np.isfinite(depth) else f"({maps['lesion_type']})"
+    solved = st["with_lesion"]["columns_solved"] if "with_lesion" in st else st.get("columns_solved", "?")
+    print(f"rendered {maps['shape']} lesion of {maps['phantom']} {where}: "
           f"{size[0]}x{size[1]} px, pitch {float(maps['pixel_pitch_mm']):.4g} mm/px, "
-          f"{st['wavelengths_solved']}/{st['wavelengths']} wavelengths, "
-          f"{st['with_lesion']['columns_solved']} columns solved")
+          f"{st['wavelengths_solved']}/{st['wavelengths']} wavelengths, {solved} columns solved")
     for f in written:
         print(f"wrote {f}")
     return 0

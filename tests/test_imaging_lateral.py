@@ -22,3 +22,47 @@ def test_radial_kernel_matches_direct(depth_mm, with_lesion):
     # both sum to 1; the difference moves less than 1e-4 of the contrast and no pixel is off by 1e-5 of the peak
     assert float((fast - direct).abs().sum((-2, -1)).max()) < 1e-4
     assert float(((fast - direct).abs().amax((-2, -1)) / direct.amax((-2, -1))).max()) < 1e-5
+
+
+# ---------------------------------------------------------------- the frequency-domain path (issue 13, speed2)
+from skinoptics.imaging.lateral import apply_lateral_spread, kernel_model, pixel_transfer  # noqa: E402
+
+
+@pytest.mark.parametrize("depth_mm,with_lesion,radius_px", [(0.05, True, 300), (0.1, True, 300), (0.2, True, 300),
+                                                            (0.05, False, 800), (0.4, False, 800)])
+def test_transfer_matches_transformed_direct_kernel(depth_mm, with_lesion, radius_px):
+    """The closed-form transfer function against the DFT of the real-space image-source sum (64 slab image pairs,
+    so converged; not truncated: 50 lateral scales, capped where the tail mass is < 1e-5)."""
+    wl = WL[::2]
+    model = load_phantom("vct-derma-model2")
+    bg = model.optical_properties(wl)
+    lesion = model.lesion_properties(wl) if with_lesion else None
+    direct = lesion_kernel(bg, depth_mm, 0.01, max_radius_px=radius_px, lesion=lesion, truncate=50.0, images=64)
+    n = direct.shape[-1]
+    dft = torch.fft.rfft2(torch.fft.ifftshift(direct, dim=(-2, -1))).real  # symmetric kernel: real spectrum
+    closed = pixel_transfer(kernel_model(bg, depth_mm, 0.01, lesion=lesion), n, n)
+    assert closed.shape == dft.shape
+    assert float((closed - dft).abs().max()) < 4e-4
+    back = torch.fft.fftshift(torch.fft.irfft2(closed, s=(n, n)), dim=(-2, -1))
+    assert float((back - direct).abs().sum((-2, -1)).max()) < 1e-3  # L1: moves < 0.1 % of the contrast
+
+
+@pytest.mark.parametrize("depth_mm", [0.06, 0.15])
+def test_frequency_domain_image_matches_real_space_kernel(depth_mm):
+    """apply_lateral_spread through the transfer function (FFT grid padded by the tail radius) against the
+    real-space kernel path (kernel truncated at half the image, 8 slab images) on a disc lesion."""
+    from skinoptics.imaging import disk_mask
+
+    model = load_phantom("vct-derma-model2")
+    bg_props, les_props = model.optical_properties(WL), model.lesion_properties(WL)
+    n, pitch = 400, 0.01
+    mask = disk_mask((n, n), pitch, 0.3, edge_width_px=0.0)[:, 0].to(torch.float64)
+    bg = torch.full((1, len(WL), n, n), 0.4, dtype=torch.float64) + 0.05 * torch.linspace(0, 1, n, dtype=torch.float64)
+    les = bg - 0.3 * mask[:, None]
+    kw = dict(lesion_props=les_props, lesion_mask=mask)
+    st_new, st_old = {}, {}
+    new = apply_lateral_spread(les, bg, bg_props, depth_mm, pitch, stats=st_new, **kw)
+    old = apply_lateral_spread(les, bg, bg_props, depth_mm, pitch, stats=st_old, frequency_domain=False, **kw)
+    assert st_new["lateral_bins"][0]["path"] == "transfer" and "path" not in st_old["lateral_bins"][0]
+    assert float((old - les).abs().max()) > 0.01  # the spread does something here
+    assert float((new - old).abs().max()) < 1e-4  # Rd, with a lesion contrast of 0.3

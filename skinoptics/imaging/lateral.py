@@ -30,6 +30,10 @@ Model and assumptions
    dermal transport length, 1/μt′ ≈ 0.2–0.3 mm in Table 2).
 5. Only the lesion's top depth sets the kernel. Depth maps are interpolated between depth nodes
    (``depth_bin_mm``), each node convolved with its own kernel (superposition).
+6. **Frequency domain** (default of :func:`apply_lateral_spread`). The kernel's 2-D Fourier transform is closed
+   form (:meth:`KernelModel.transfer`: FT of e^{−μr}/r is 2π e^{−|z|q}/q, q = √(μ² + k²); the slab image series
+   sums to a sinh ratio), so no real-space kernel is built and no kernel FFT is taken; the FFT grid is padded only
+   by the radius outside which the kernel holds less than :data:`TAIL_MASS` of its mass, not half the image.
 
 Known limit (measured): Monte Carlo images show a dark halo *outside* the lesion edge, where light that entered
 the skin next to the lesion is absorbed through its sides. A contrast-conserving kernel (Σ K = 1) cannot
@@ -65,6 +69,11 @@ SUBSAMPLED_PX = 8
 RADIAL_SAMPLES_PER_PX = 4
 #: Wavelengths convolved at once in the FFT path (bounds memory).
 FFT_WAVELENGTH_CHUNK = 4
+#: Kernel mass allowed outside the FFT padding (:meth:`KernelModel.tail_radius_px`); the image error it causes is
+#: at most this fraction of the lesion contrast.
+TAIL_MASS = 1e-4
+#: Relative transfer-function amplitude at the Nyquist frequency above which the first alias ring is added.
+ALIAS_TOL = 1e-5
 
 
 def homogenised_optics(background: OpticalProperties, depth_mm: float, margin_mm: float = SAMPLED_DEPTH_MARGIN_MM):
@@ -83,6 +92,128 @@ def homogenised_optics(background: OpticalProperties, depth_mm: float, margin_mm
     mua = (w * background.mua).sum(-1) / wsum
     musp = (w * background.musp).sum(-1) / wsum
     return mua, musp, background.n[..., 0], background.n_above
+
+
+class KernelModel:
+    """The optics and the real-space/frequency-domain forms of one depth node's sensitivity kernel.
+
+    Built by :func:`kernel_model`. ``dipole(rho2)`` is the diffuse fluence/flux ``(L, *s)`` at squared lateral
+    distance ``rho2`` [mm²] (not normalised); :meth:`transfer` is its closed-form 2-D Fourier transform; the
+    kernel of :func:`lesion_kernel` is ``b δ + (1 − b) φ/Σφ`` with the ballistic fraction ``b = e^{−μt′ z}``.
+    """
+
+    def __init__(self, depth_mm, pixel_pitch_mm, mua, musp, zb, absorbing, images):
+        self.depth_mm, self.pitch, self.images = float(depth_mm), float(pixel_pitch_mm), int(images)
+        self.mut = mua + musp
+        self.z0 = 1.0 / self.mut
+        self.mueff = torch.sqrt(3.0 * mua * self.mut)
+        self.zb = zb
+        self.absorbing = absorbing
+        self.use_slab = absorbing is not None and bool(absorbing.any())
+        self.ballistic = torch.exp(-self.mut * self.depth_mm)  # (L,)
+        z = self.depth_mm
+        self.soft = (self.pitch / 6) ** 2
+        self.h1sq = (z - self.z0) ** 2 + self.soft  # (L,) squared source height [mm²] (softened by (pitch/6)²)
+        self.h2sq = (z + self.z0 + 2 * zb) ** 2  # image source
+        if self.use_slab:
+            self.Ls = z + zb  # slab width [mm]
+            self.u0 = zb + torch.clamp(self.z0, max=z / 2.0)  # source position in the slab [mm]
+
+    def radius_px(self, truncate: float) -> int:
+        """Half-width [px] of the truncated real-space kernel (``truncate`` lateral scales + the 1/μ_eff tail)."""
+        scale = float((self.depth_mm + self.z0 + 2 * self.zb).max())
+        tail = float((1.0 / self.mueff.clamp_min(1e-6)).min())
+        return max(1, int(math.ceil(truncate * min(scale + tail, 5 * scale + 1e-9) / self.pitch)))
+
+    def dipole(self, rho2: Tensor) -> Tensor:
+        """Diffuse part ``(L, *rho2.shape)`` at squared lateral distances ``rho2`` [mm²] (``rho2`` is 2-D)."""
+        m = self.mueff[:, None, None]
+        r1 = torch.sqrt(self.h1sq[:, None, None] + rho2)
+        r2 = torch.sqrt(self.h2sq[:, None, None] + rho2)
+        semi = (torch.exp(-m * r1) / r1 - torch.exp(-m * r2) / r2).clamp_min(0.0)
+        if not self.use_slab:
+            return semi
+        # slab u ∈ [0, Ls] (u = z + z_b): zero fluence at the extrapolated surface u = 0 and at the absorbing lesion
+        # top u = Ls; source at u0 = z_b + min(z0, d/2); images at ±u0 + 2kLs with alternating sign. The kernel is the
+        # downward flux −D ∂φ/∂u at u = Ls (the light that the lesion takes away), Σ_k [f(Δ1) − f(Δ2)] with
+        # f(Δ) = Δ (μ_eff + 1/r) e^{−μ_eff r}/r², Δ1 = Ls − u0 − 2kLs, Δ2 = Ls + u0 − 2kLs.
+        ks = torch.arange(-self.images, self.images + 1, dtype=rho2.dtype, device=rho2.device)
+        Ls, u0 = self.Ls[:, None, None], self.u0[:, None, None]
+        mk = m.unsqueeze(-1)
+        J = 0.0
+        for sign, delta in ((1.0, Ls - u0), (-1.0, Ls + u0)):
+            d = (delta - 2 * ks[:, None, None, None] * Ls).unsqueeze(-1)  # (2K+1, L, 1, 1, 1)
+            rr = torch.sqrt(d ** 2 + rho2.reshape(1, 1, *rho2.shape[-2:], 1) + self.soft)
+            J = J + sign * (d * (mk + 1.0 / rr) * torch.exp(-mk * rr) / rr ** 2).sum(0)
+        return torch.where(self.absorbing[:, None, None], J[..., 0].clamp_min(0.0), semi)
+
+    def transfer(self, k2: Tensor, images: int | None = None) -> Tensor:
+        """Closed-form 2-D Fourier transform ``(L, *k2.shape)`` of :meth:`dipole` at squared spatial frequency ``k2``
+        [rad²/mm²] (``k2`` is 2-D), up to a factor 2π.
+
+        FT{e^{−μ√(h² + ρ²)}/√(h² + ρ²)} = 2π e^{−h q}/q with q = √(μ² + k²), so the dipole is
+        (e^{−h₁q} − e^{−h₂q})/q. The slab flux f(Δ) = −∂_Δ e^{−μr}/r transforms to sign(Δ) e^{−|Δ|q} (the
+        (pitch/6)² softening only tames the real-space peak and is left out); its 2K + 1 image pairs sum to
+        2 sinh(u₀q) Σ_j x^{2j+1} (j ≤ K, plus j ≤ K − 1), x = e^{−L_s q}, a truncated geometric series
+        (``images=K``, the transform of the real-space sum with K pairs); ``images=None`` sums it to infinity,
+        2 sinh(u₀q)/sinh(L_s q), the converged slab (the 8-pair real-space kernel differs from it by ~1e-2 in L1
+        at 0.1 mm: its truncated sum has a clamped negative tail).
+        """
+        m = self.mueff[:, None, None]
+        q = torch.sqrt(m ** 2 + k2).clamp_min(1e-12)
+        h1 = torch.sqrt(self.h1sq - self.soft)[:, None, None]  # continuous transform: no softening
+        h2 = torch.sqrt(self.h2sq)[:, None, None]
+        semi = -torch.exp(-h1 * q) * torch.expm1(-(h2 - h1) * q) / q
+        if not self.use_slab:
+            return semi
+        Ls, u0, K = self.Ls[:, None, None], self.u0[:, None, None], images
+        # 2 sinh(u0 q) x = e^{−(Ls−u0)q} − e^{−(Ls+u0)q} (no overflow); Σ_{j≤n} x^{2j} = (1 − x^{2n+2})/(1 − x²)
+        lead = torch.exp(-(Ls - u0) * q) * -torch.expm1(-2 * u0 * q)
+        if K is None:  # the infinite series: 2 sinh(u0 q)/sinh(Ls q)
+            geo = 2.0 / -torch.expm1(-2 * Ls * q)
+        else:
+            x2 = torch.exp(-2 * Ls * q)
+            geo = (2.0 - x2 ** (K + 1) - x2 ** K) / -torch.expm1(-2 * Ls * q)
+        return torch.where(self.absorbing[:, None, None], lead * geo, semi)
+
+    def tail_radius_px(self, tail_mass: float, max_radius_px: int) -> int:
+        """Smallest radius R [px] ≤ ``max_radius_px`` whose disc holds all but ``tail_mass`` of the diffuse part
+        (every wavelength), from the radial profile integrated ∫ φ 2πρ dρ (trapezoid, step pitch/4)."""
+        h = self.pitch / 4
+        n = 4 * int(max_radius_px) + 1
+        rho = torch.arange(n, dtype=self.mut.dtype, device=self.mut.device) * h
+        with torch.no_grad():
+            f = self.dipole(rho[None, :] ** 2)[:, 0] * rho  # (L, n)
+            cum = torch.cumsum(torch.cat([f.new_zeros(f.shape[0], 1), 0.5 * (f[:, 1:] + f[:, :-1])], -1), -1)
+            outside = 1.0 - cum / cum[:, -1:].clamp_min(1e-300)  # (L, n) mass beyond rho (within the cap)
+            ok = (outside <= tail_mass).all(0)
+        idx = int(torch.nonzero(ok)[0]) if bool(ok.any()) else n - 1
+        return max(1, min(int(max_radius_px), int(math.ceil(idx / 4))))
+
+
+def kernel_model(background: OpticalProperties, depth_mm: float, pixel_pitch_mm: float, *,
+                 lesion: OpticalProperties | None = None, images: int = 8) -> KernelModel:
+    """The optics of the kernel of a lesion whose top is ``depth_mm`` [mm] deep (see :func:`lesion_kernel`)."""
+    if not (depth_mm >= 0 and math.isfinite(depth_mm)):
+        raise ValidationError("depth_mm", depth_mm, "[0, inf) mm", source="lesion_kernel")
+    if not (pixel_pitch_mm > 0 and math.isfinite(pixel_pitch_mm)):
+        raise ValidationError("pixel_pitch_mm", pixel_pitch_mm, "(0, inf) mm/pixel", source="lesion_kernel")
+    absorbing = None
+    if lesion is not None:
+        absorbing = (lesion.mua[..., 0] >= lesion.musp[..., 0])  # (L,)
+        if lesion.mua.shape[-2] != background.mua.shape[-2]:
+            raise ShapeError(f"lesion_kernel: lesion has {lesion.mua.shape[-2]} wavelengths, background "
+                             f"{background.mua.shape[-2]}")
+    use_slab = absorbing is not None and bool(absorbing.any())
+    mua, musp, n_top, n_above = homogenised_optics(background, depth_mm)
+    if use_slab:  # the slab above an absorbing lesion: only the tissue between the surface and the lesion top
+        s_mua, s_musp, _, _ = homogenised_optics(background, max(depth_mm, 1e-4), margin_mm=0.0)
+        mua = torch.where(absorbing, s_mua, mua)
+        musp = torch.where(absorbing, s_musp, musp)
+    rd = fresnel.diffuse_reflectivity(n_top, n_above)
+    A = (1.0 + rd) / (1.0 - rd)
+    zb = 2.0 * A / (3.0 * (mua + musp))
+    return KernelModel(depth_mm, pixel_pitch_mm, mua, musp, zb, absorbing, images)
 
 
 def lesion_kernel(background: OpticalProperties, depth_mm: float, pixel_pitch_mm: float, *,
@@ -121,69 +252,12 @@ def lesion_kernel(background: OpticalProperties, depth_mm: float, pixel_pitch_mm
         raise ValidationError("depth_mm", depth_mm, "[0, inf) mm", source="lesion_kernel")
     if not (pixel_pitch_mm > 0 and math.isfinite(pixel_pitch_mm)):
         raise ValidationError("pixel_pitch_mm", pixel_pitch_mm, "(0, inf) mm/pixel", source="lesion_kernel")
-    absorbing = None
-    if lesion is not None:
-        absorbing = (lesion.mua[..., 0] >= lesion.musp[..., 0])  # (L,)
-        if lesion.mua.shape[-2] != background.mua.shape[-2]:
-            raise ShapeError(f"lesion_kernel: lesion has {lesion.mua.shape[-2]} wavelengths, background "
-                             f"{background.mua.shape[-2]}")
-    use_slab = absorbing is not None and bool(absorbing.any())
-    mua, musp, n_top, n_above = homogenised_optics(background, depth_mm)
-    if use_slab:  # the slab above an absorbing lesion: only the tissue between the surface and the lesion top
-        s_mua, s_musp, _, _ = homogenised_optics(background, max(depth_mm, 1e-4), margin_mm=0.0)
-        mua = torch.where(absorbing, s_mua, mua)
-        musp = torch.where(absorbing, s_musp, musp)
-    mut = mua + musp
-    z0 = 1.0 / mut
-    D = 1.0 / (3.0 * mut)
-    mueff = torch.sqrt(3.0 * mua * mut)
-    rd = fresnel.diffuse_reflectivity(n_top, n_above)
-    A = (1.0 + rd) / (1.0 - rd)
-    zb = 2.0 * A * D
-    scale = float((depth_mm + z0 + 2 * zb).max())
-    tail = float((1.0 / mueff.clamp_min(1e-6)).min())
-    radius = int(math.ceil(truncate * min(scale + tail, 5 * scale + 1e-9) / pixel_pitch_mm))
-    radius = max(radius, 1)
+    km = kernel_model(background, depth_mm, pixel_pitch_mm, lesion=lesion, images=images)
+    dipole, mut, z = km.dipole, km.mut, depth_mm
+    dtype, device = mut.dtype, mut.device
+    radius = km.radius_px(truncate)
     if max_radius_px is not None:
         radius = max(1, min(radius, int(max_radius_px)))
-    dtype, device = mua.dtype, mua.device
-    z = depth_mm
-    a1 = ((z - z0) ** 2)[:, None, None] + (pixel_pitch_mm / 6) ** 2
-    a2 = ((z + z0 + 2 * zb) ** 2)[:, None, None]
-    m = mueff[:, None, None]
-
-    def semi_infinite(rho2):  # (L, *, *) dipole fluence of the source and its image at squared distance rho2 [mm²]
-        r1 = torch.sqrt(a1 + rho2)
-        r2 = torch.sqrt(a2 + rho2)
-        return (torch.exp(-m * r1) / r1 - torch.exp(-m * r2) / r2).clamp_min(0.0)
-
-    if use_slab:
-        # slab u ∈ [0, Ls] (u = z + z_b): zero fluence at the extrapolated surface u = 0 and at the absorbing lesion
-        # top u = Ls; source at u0 = z_b + min(z0, d/2); images at ±u0 + 2kLs with alternating sign. The kernel is the
-        # downward flux −D ∂φ/∂u at u = Ls (the light that the lesion takes away), Σ_k [f(Δ1) − f(Δ2)] with
-        # f(Δ) = Δ (μ_eff + 1/r) e^{−μ_eff r}/r², Δ1 = Ls − u0 − 2kLs, Δ2 = Ls + u0 − 2kLs.
-        Ls = (depth_mm + zb)[:, None, None]
-        u0 = (zb + torch.clamp(z0, max=depth_mm / 2.0))[:, None, None]
-        soft = (pixel_pitch_mm / 6) ** 2
-        ks = torch.arange(-images, images + 1, dtype=dtype, device=device)
-
-        d1 = (Ls - u0 - 2 * ks[:, None, None, None] * Ls).unsqueeze(-1)  # (2K+1, L, 1, 1, 1)
-        d2 = (Ls + u0 - 2 * ks[:, None, None, None] * Ls).unsqueeze(-1)
-        mk = m.unsqueeze(-1)
-
-        def slab(rho2):  # rho2 (a, b) → (L, a, b); the image sum is one broadcast over k (no Python loop)
-            J = 0.0
-            for sign, delta in ((1.0, d1), (-1.0, d2)):
-                rr = torch.sqrt(delta ** 2 + rho2.reshape(1, 1, *rho2.shape[-2:], 1) + soft)
-                J = J + sign * (delta * (mk + 1.0 / rr) * torch.exp(-mk * rr) / rr ** 2).sum(0)
-            return J[..., 0].clamp_min(0.0)
-
-        sel = absorbing[:, None, None]
-
-        def dipole(rho2):
-            return torch.where(sel, slab(rho2), semi_infinite(rho2))
-    else:
-        dipole = semi_infinite
 
     # the kernel is radially symmetric: evaluate one quadrant (offsets 0…radius) and mirror it; pixel-centre
     # values, except within SUBSAMPLED_PX of the axis, where the mean of 3×3 sub-samples per pixel tames the
@@ -265,6 +339,64 @@ def spread(image: Tensor, kernel: Tensor) -> Tensor:
     return out
 
 
+#: Samples of the 1-D radial transfer table that :func:`pixel_transfer` interpolates linearly.
+TRANSFER_TABLE = 1 << 15
+
+
+def pixel_transfer(km: KernelModel, Mh: int, Mw: int) -> Tensor:
+    """Transfer function ``(L, Mh, Mw // 2 + 1)`` (``rfft2`` layout) of the pixel kernel ``b δ + (1 − b) φ`` on an
+    ``Mh × Mw`` periodic grid of pitch ``km.pitch`` [mm], from the closed form :meth:`KernelModel.transfer` (infinite
+    slab image series) times the pixel box sinc(kx p/2π) sinc(ky p/2π), normalised to 1 at k = 0. Where the
+    transform is not negligible at the Nyquist frequency (> :data:`ALIAS_TOL`; shallow, sharp kernels) the first
+    alias ring (k + 2πm/p, |m| ≤ 1 per axis) is summed (the box sinc vanishes at those rings' k = 0, so the sum
+    stays 1 there). The transform is radially symmetric: it is evaluated on a 1-D table of :data:`TRANSFER_TABLE`
+    samples of |k| and interpolated linearly (relative error ≲ (Δk h)²/8 < 1e-6 for the heights h ≲ 1 mm here).
+    """
+    p, dt, dev = km.pitch, km.mut.dtype, km.mut.device
+    kx = 2 * math.pi * torch.fft.fftfreq(Mh, d=p, dtype=dt, device=dev)[: Mh // 2 + 1]  # |kx| symmetric: half
+    ky = 2 * math.pi * torch.fft.rfftfreq(Mw, d=p, dtype=dt, device=dev)
+    zero = km.transfer(torch.zeros(1, 1, dtype=dt, device=dev), None)[:, 0]  # (L, 1)
+    nyq = km.transfer(torch.full((1, 1), (math.pi / p) ** 2, dtype=dt, device=dev), None)[:, 0] * (2 / math.pi)
+    rings = (0,) if float((nyq / zero).abs().max()) <= ALIAS_TOL else (-1, 0, 1)
+    k_max = math.hypot(float(kx.abs().max()), float(ky.abs().max())) + 2 * math.pi * max(rings) * math.sqrt(2) / p
+    step = k_max / (TRANSFER_TABLE - 2)
+    kt = torch.arange(TRANSFER_TABLE, dtype=dt, device=dev) * step
+    table = km.transfer(kt[None, :] ** 2, None)[:, 0] / zero  # (L, n) normalised radial transform
+    H = 0.0
+    for mx in rings:
+        ax = kx + 2 * math.pi * mx / p
+        sx = torch.sinc(ax * p / (2 * math.pi))
+        for my in rings:
+            ay = ky + 2 * math.pi * my / p
+            box = sx[:, None] * torch.sinc(ay * p / (2 * math.pi))[None, :]
+            pos = torch.sqrt(ax[:, None] ** 2 + ay[None, :] ** 2) / step
+            i0 = pos.floor().long().clamp(max=TRANSFER_TABLE - 2)
+            f = pos - i0.to(dt)
+            H = H + torch.lerp(table[:, i0], table[:, i0 + 1], f) * box
+    b = km.ballistic[:, None, None]
+    H = H * (1.0 - b) + b
+    return torch.cat([H, H[:, 1:(Mh + 1) // 2].flip(-2)], -2)  # rows of negative kx mirror the positive ones
+
+
+def spread_transfer(image: Tensor, km: KernelModel, pad_px: int) -> Tensor:
+    """Convolve ``(B, L, H, W)`` with the kernel of ``km`` in the frequency domain: reflect-pad by ``pad_px``
+    (the kernel's tail radius, < min(H, W)), real FFT of a fast length, times :func:`pixel_transfer`, inverse FFT.
+    No real-space kernel is built and no kernel FFT is taken."""
+    B, L, H, W = image.shape
+    r = int(pad_px)
+    Mh, Mw = _fast_size(H + 2 * r), _fast_size(W + 2 * r)
+    T = pixel_transfer(km, Mh, Mw).to(image.dtype)
+    out = torch.empty_like(image)
+    for s in range(0, L, FFT_WAVELENGTH_CHUNK):
+        sl = slice(s, s + FFT_WAVELENGTH_CHUNK)
+        x = torch.nn.functional.pad(image[:, sl], (r, r, r, r), mode="reflect") if r else image[:, sl]
+        xf = torch.fft.rfft2(x, s=(Mh, Mw))
+        del x
+        xf = xf * T[sl]
+        out[:, sl] = torch.fft.irfft2(xf, s=(Mh, Mw))[..., r:r + H, r:r + W]
+    return out
+
+
 def kernel_rms_radius_mm(kernel: Tensor, pixel_pitch_mm: float) -> Tensor:
     """RMS radius √(Σ K ρ²) [mm] of each ``(L, k, k)`` kernel slice."""
     k = kernel.shape[-1]
@@ -276,7 +408,7 @@ def kernel_rms_radius_mm(kernel: Tensor, pixel_pitch_mm: float) -> Tensor:
 def apply_lateral_spread(with_lesion: Tensor, background: Tensor, background_props: OpticalProperties, depth_mm,
                          pixel_pitch_mm: float, *, lesion_mask: Tensor | None = None, depth_bin_mm: float = 0.005,
                          min_rms_px: float = 0.5, stats: dict | None = None,
-                         lesion_props: OpticalProperties | None = None) -> Tensor:
+                         lesion_props: OpticalProperties | None = None, frequency_domain: bool = True) -> Tensor:
     """Image reflectance with the lesion contrast spread by the depth-dependent kernel.
 
     Parameters
@@ -291,6 +423,10 @@ def apply_lateral_spread(with_lesion: Tensor, background: Tensor, background_pro
         [mm/pixel].
     lesion_mask : Tensor ``(B, H, W)``, optional
         Where the lesion is (restricts the depth nodes to lesion pixels).
+    frequency_domain : bool
+        Convolve by the closed-form transfer function (:func:`spread_transfer`, FFT grid padded by the kernel's
+        :data:`TAIL_MASS` radius) where the kernel is wider than :data:`SUBSAMPLED_PX`; False: the real-space
+        kernel of :func:`lesion_kernel` (8 slab images, truncated at half the image) as before.
     min_rms_px : float
         Skip rule: where the kernel's RMS radius is below this many pixels the convolution is skipped (the
         kernel is then a near-δ; the error is bounded by the kernel mass off the centre pixel, reported in
@@ -335,8 +471,17 @@ def apply_lateral_spread(with_lesion: Tensor, background: Tensor, background_pro
         part = delta if where is None else delta * where[:, None]
         if where is not None:
             rest = rest - part
-        kernel = lesion_kernel(background_props, z, pixel_pitch_mm, max_radius_px=(min(H, W) - 1) // 2,
-                               lesion=lesion_props)
+        cap = (min(H, W) - 1) // 2
+        if frequency_domain:
+            km = kernel_model(background_props, z, pixel_pitch_mm, lesion=lesion_props)
+            tail = km.tail_radius_px(TAIL_MASS, min(cap, km.radius_px(6.0)))
+            if tail > SUBSAMPLED_PX and float((1.0 - km.ballistic).max()) ** 0.5 * tail >= min_rms_px:
+                blurred = spread_transfer(part, km, tail)
+                stats["lateral_bins"].append(dict(depth_mm=z, skipped=False, path="transfer", pad_px=tail))
+                out = out + blurred
+                continue
+            cap = tail
+        kernel = lesion_kernel(background_props, z, pixel_pitch_mm, max_radius_px=cap, lesion=lesion_props)
         rms = kernel_rms_radius_mm(kernel, pixel_pitch_mm) / pixel_pitch_mm
         if float(rms.max()) < min_rms_px:
             c = kernel.shape[-1] // 2

@@ -121,8 +121,22 @@ class OpticalProperties:
             ("n", self.n, lambda x: (x >= 1) & torch.isfinite(x), "[1, inf)"),
             ("thickness", self.thickness, lambda x: (x >= 0) & ~torch.isnan(x), "[0, inf] mm"),
         )
+        # fast path: one min/max pass per field (NaN propagates through aminmax and fails every comparison, so
+        # this passes exactly when the element-wise checks below do); the element-wise pass runs only on failure,
+        # to name the offending value
+        bounds = {"mua": (0.0, True), "mus": (0.0, True), "n": (1.0, True)}
         with torch.no_grad():
             for name, x, ok, allowed in checks:
+                if x.numel():
+                    # a broadcast (stride-0) dimension repeats one slice: check that slice once
+                    base = x[tuple(slice(0, 1) if st == 0 else slice(None) for st in x.stride())]
+                    lo, hi = (float(v) for v in torch.aminmax(base))
+                    if name in bounds and lo >= bounds[name][0] and hi < math.inf:
+                        continue
+                    if name == "g" and lo > -1.0 and hi < 1.0:
+                        continue
+                    if name == "thickness" and lo >= 0.0 and not math.isnan(hi):
+                        continue
                 good = ok(x)
                 if not bool(good.all()):
                     bad = (~good).nonzero()[0]

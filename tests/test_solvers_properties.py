@@ -146,3 +146,22 @@ def test_gradients_finite_at_exact_edges(method, ill):
     (r.diffuse.sum() + r.transmittance.sum()).backward()
     for x in (mua, mus, g, n):
         assert bool(torch.isfinite(x.grad).all())
+
+
+def test_select_layers_equals_index_select():
+    """select_layers' run-of-narrow-views path gives the same tensors as torch.index_select (issue 13)."""
+    import torch
+
+    from skinoptics.tissue import OpticalProperties
+
+    g = torch.Generator().manual_seed(1)
+    shape = (4, 3, 6)
+    props = OpticalProperties.from_tensors(torch.rand(shape, generator=g), 5 + torch.rand(shape, generator=g),
+                                           0.8 * torch.rand(shape, generator=g), 1.3 + torch.rand(shape, generator=g),
+                                           torch.rand(6, generator=g))
+    for index in ([0, 1, 2, 4, 5], [3], [5, 0, 1], [-1, -2]):
+        sel = props.select_layers(index)
+        t = torch.tensor([i % 6 for i in index])
+        for k in ("mua", "mus", "g", "n", "thickness"):
+            assert torch.equal(getattr(sel, k), torch.index_select(getattr(props, k), -1, t))
+        assert sel.layer_names == tuple(props.layer_names[i] for i in index)

@@ -476,9 +476,20 @@ def apply_lateral_spread(with_lesion: Tensor, background: Tensor, background_pro
             km = kernel_model(background_props, z, pixel_pitch_mm, lesion=lesion_props)
             tail = km.tail_radius_px(TAIL_MASS, min(cap, km.radius_px(6.0)))
             if tail > SUBSAMPLED_PX and float((1.0 - km.ballistic).max()) ** 0.5 * tail >= min_rms_px:
-                blurred = spread_transfer(part, km, tail)
-                stats["lateral_bins"].append(dict(depth_mm=z, skipped=False, path="transfer", pad_px=tail))
-                out = out + blurred
+                # only the window of the contrast's bounding box ± the tail radius is convolved (outside it the
+                # spread contrast is below TAIL_MASS of the contrast); reflect padding of that window equals the
+                # image's reflect border: a window side inside the image has ≥ tail zero pixels next to it
+                with torch.no_grad():
+                    rows = (part != 0).any(-1).any(0).any(0).nonzero()
+                    cols = (part != 0).any(-2).any(0).any(0).nonzero()
+                if rows.numel() == 0:
+                    continue
+                y0, y1 = max(0, int(rows[0]) - tail), min(H, int(rows[-1]) + 1 + tail)
+                x0, x1 = max(0, int(cols[0]) - tail), min(W, int(cols[-1]) + 1 + tail)
+                blurred = spread_transfer(part[..., y0:y1, x0:x1], km, tail)
+                stats["lateral_bins"].append(dict(depth_mm=z, skipped=False, path="transfer", pad_px=tail,
+                                                  window=(y0, y1, x0, x1)))
+                out = out + torch.nn.functional.pad(blurred, (x0, W - x1, y0, H - y1))
                 continue
             cap = tail
         kernel = lesion_kernel(background_props, z, pixel_pitch_mm, max_radius_px=cap, lesion=lesion_props)

@@ -441,7 +441,9 @@ def apply_lateral_spread(with_lesion: Tensor, background: Tensor, background_pro
                          f"{tuple(background.shape)} must both be (B, L, H, W)")
     stats = stats if stats is not None else {}
     delta = with_lesion - background
-    if not bool((delta != 0).any()):
+    with torch.no_grad():
+        contrast = (delta != 0).any(1)  # (B, H, W): pixels with lesion contrast at some wavelength
+    if not bool(contrast.any()):
         stats["lateral"] = "skipped: no lesion contrast"
         return with_lesion
     B, L, H, W = delta.shape
@@ -465,11 +467,11 @@ def apply_lateral_spread(with_lesion: Tensor, background: Tensor, background_pro
             if depth.requires_grad or bool((weight != 0).any()):
                 bins.append((v * depth_bin_mm, weight))
     out = background.clone()
-    rest = delta.clone()
+    rest = delta if depth.dim() else None  # contrast not yet assigned to a node (depth maps)
     stats["lateral_bins"] = []
     for z, where in bins:
         part = delta if where is None else delta * where[:, None]
-        if where is not None:
+        if rest is not None:
             rest = rest - part
         cap = (min(H, W) - 1) // 2
         if frequency_domain:
@@ -480,8 +482,8 @@ def apply_lateral_spread(with_lesion: Tensor, background: Tensor, background_pro
                 # spread contrast is below TAIL_MASS of the contrast); reflect padding of that window equals the
                 # image's reflect border: a window side inside the image has ≥ tail zero pixels next to it
                 with torch.no_grad():
-                    rows = (part != 0).any(-1).any(0).any(0).nonzero()
-                    cols = (part != 0).any(-2).any(0).any(0).nonzero()
+                    nz = (contrast if where is None else contrast & (where != 0)).any(0)  # (H, W)
+                    rows, cols = nz.any(-1).nonzero(), nz.any(-2).nonzero()
                 if rows.numel() == 0:
                     continue
                 y0, y1 = max(0, int(rows[0]) - tail), min(H, int(rows[-1]) + 1 + tail)
@@ -489,7 +491,7 @@ def apply_lateral_spread(with_lesion: Tensor, background: Tensor, background_pro
                 blurred = spread_transfer(part[..., y0:y1, x0:x1], km, tail)
                 stats["lateral_bins"].append(dict(depth_mm=z, skipped=False, path="transfer", pad_px=tail,
                                                   window=(y0, y1, x0, x1)))
-                out = out + torch.nn.functional.pad(blurred, (x0, W - x1, y0, H - y1))
+                out[..., y0:y1, x0:x1] += blurred  # out is this function's own copy
                 continue
             cap = tail
         kernel = lesion_kernel(background_props, z, pixel_pitch_mm, max_radius_px=cap, lesion=lesion_props)
@@ -502,4 +504,4 @@ def apply_lateral_spread(with_lesion: Tensor, background: Tensor, background_pro
         blurred = spread(part, kernel)
         stats["lateral_bins"].append(dict(depth_mm=z, skipped=False, rms_px=float(rms.max()), kernel_px=kernel.shape[-1]))
         out = out + blurred
-    return out + (rest if depth.dim() else 0.0)
+    return out if rest is None else out + rest

@@ -15,7 +15,8 @@ from .errors import SkinOpticsError
 
 #: Modules that add sub-commands (each exposes ``add_parser(subparsers)``).
 COMMAND_MODULES = ("skinoptics.experiments.sweep", "skinoptics.experiments.render", "skinoptics.experiments.validate",
-                   "skinoptics.experiments.compare", "skinoptics.experiments.fit", "skinoptics.experiments.bench")
+                   "skinoptics.experiments.compare", "skinoptics.experiments.fit", "skinoptics.experiments.bench",
+                   "skinoptics.trials.cli")
 
 
 def _cmd_phantoms(args) -> int:

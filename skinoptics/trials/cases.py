@@ -1,0 +1,174 @@
+"""One trial case: a patient under a device, rendered, read and compared with the ground-truth reference rendering.
+
+The reader metrics (all from the white-balanced linear camera values, clipped to [0, 1], read as linear sRGB, as
+``skinoptics sweep`` measures; the device's response curve only changes the written image):
+
+- ``mean_grey``: scikit-image ``rgb2gray`` × 255 over a square crop of side 2 · crop_factor · r centred on the lesion
+  (the sweep's "crop around the lesion"); ``contrast`` = 1 − Y_lesion / Y_skin (Weber, luminance);
+- ``lesion_L/a/b``, ``skin_L/a/b``: CIELAB (D65) of the mean colour of the lesion core (the outline scaled by
+  core_factor) and of the skin (outside the outline scaled by skin_factor);
+- ``de00_lesion``, ``de00_skin``: CIEDE2000 (colour-science) of the lesion/skin colour against the same patient
+  rendered by the reference device (ground truth, default colorimetric CIE 1931 → sRGB under D65, no specular,
+  ideal optics); ``de00_lesion_skin``: lesion against skin in this image;
+- ``abcd_count``, ``abcd_colours``: the virtual reader's ABCD colours of the lesion core
+  (:func:`skinoptics.imaging.reader.classify_colours` on the sRGB-encoded image); ``truth_abcd_*`` the same on the
+  reference rendering; ``abcd_agree``: 1.0 when the counts agree, else 0.0.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from functools import lru_cache
+
+import numpy as np
+
+__all__ = ["render_case", "make_dermatoscope", "METRIC_COLUMNS", "STRING_COLUMNS"]
+
+#: Float metric columns of a result part (NaN where a case failed or a metric is switched off).
+METRIC_COLUMNS = ("mean_grey", "contrast", "lesion_L", "lesion_a", "lesion_b", "skin_L", "skin_a", "skin_b",
+                  "de00_lesion", "de00_skin", "de00_lesion_skin", "abcd_count", "truth_abcd_count", "abcd_agree")
+STRING_COLUMNS = ("abcd_colours", "truth_abcd_colours")
+
+
+@lru_cache(maxsize=16)
+def make_dermatoscope(device_json: str, imaging_json: str):
+    """A :class:`~skinoptics.imaging.render.Dermatoscope` for a device (JSON of the spec's device table).
+
+    Cached per process: building the camera (colour-science resampling, colour-correction fit) is done once per
+    worker and device.
+    """
+    import torch
+
+    from ..imaging import Camera, CameraGeometry, ContactPlate
+    from ..imaging.render import Dermatoscope
+
+    d, im = json.loads(device_json), json.loads(imaging_json)
+    lo, hi, n = im["wavelengths_nm"]
+    wl = torch.linspace(lo, hi, int(n), dtype=torch.float64)
+    noise = d["noise"] if isinstance(d["noise"], dict) else None
+    cam = Camera(wl, illuminant=d["illuminant"], sensitivities=d["camera"], response=d["response"], gamma=d["gamma"],
+                 exposure=d["exposure"], blur_sigma_mm=d["blur_sigma_mm"] or None,
+                 colour_correction=d["colour_correction"],
+                 geometry=CameraGeometry(im["field_of_view_mm"], (im["pixels"], im["pixels"]),
+                                         im["working_distance_mm"]),
+                 noise=noise is not None, **(noise or {}))
+    plate = ContactPlate(**d["contact_plate"]) if isinstance(d["contact_plate"], dict) else None
+    return Dermatoscope(cam, method=im["method"], polarised=d["polarised"], contact_plate=plate,
+                        lateral=im["lateral"], extinction_ratio=d["extinction_ratio"])
+
+
+@lru_cache(maxsize=32)
+def _geometry(pkey: str, pixels: int, pitch: float, core: float, skin: float):
+    from .population import lesion_geometry
+
+    row = json.loads(pkey)
+    mask = lesion_geometry(row, pixels, pitch)
+    core_m = lesion_geometry(row, pixels, pitch, core, edge_width_px=0.0)
+    skin_m = lesion_geometry(row, pixels, pitch, skin, edge_width_px=0.0)
+    return mask, core_m, skin_m
+
+
+def _crop(pixels: int, pitch: float, radius_mm: float, crop_factor: float):
+    """Crop rows/columns around the centred lesion, as :func:`skinoptics.experiments.sweep.measure_lesion`."""
+    half = crop_factor * radius_mm / pitch
+    r0, r1 = max(int(round(pixels / 2 - half)), 0), int(round(pixels / 2 + half))
+    return slice(r0, r1), slice(r0, r1)
+
+
+def _measure(linear, core_m, skin_m, crop, metrics: dict) -> dict:
+    """Reader metrics of one ``(1, 3, H, W)`` linear image (see the module docstring)."""
+    import colour
+    from skimage.color import rgb2gray
+
+    from ..experiments.sweep import lab_of_linear_srgb
+    from ..imaging import srgb_encode
+    from ..imaging.reader import classify_colours
+
+    img = linear[0].detach().clamp(0, 1).permute(1, 2, 0).cpu().numpy()
+    core, skin = core_m[0].numpy() > 0.5, skin_m[0].numpy() < 0.5
+    les_lin, skin_lin = img[core].mean(0), img[skin].mean(0)
+    (_, les_lab), (_, skin_lab) = lab_of_linear_srgb(les_lin), lab_of_linear_srgb(skin_lin)
+    lum = np.array([0.2126, 0.7152, 0.0722])
+    out = dict(lesion_L=float(les_lab[0]), lesion_a=float(les_lab[1]), lesion_b=float(les_lab[2]),
+               skin_L=float(skin_lab[0]), skin_a=float(skin_lab[1]), skin_b=float(skin_lab[2]),
+               de00_lesion_skin=float(colour.delta_E(les_lab, skin_lab, method="CIE 2000")))
+    if metrics["mean_grey"]:
+        out["mean_grey"] = float((rgb2gray(img) * 255.0)[crop].mean())
+    if metrics["contrast"]:
+        out["contrast"] = float(1.0 - (les_lin @ lum) / (skin_lin @ lum))
+    if metrics["abcd"]:
+        res = classify_colours(srgb_encode(linear.clamp(0, 1)), core_m)
+        out["abcd_count"] = float(res.count[0])
+        out["abcd_colours"] = ",".join(res.colours(0))
+    return out, les_lab, skin_lab
+
+
+@lru_cache(maxsize=8)
+def _reference(pkey: str, ref_json: str, imaging_json: str, metrics_json: str):
+    """Ground-truth rendering of a patient (cached per worker: every device of a patient shares it)."""
+    from ..imaging import srgb_encode
+    from .population import build_patient
+
+    row, im, metrics = json.loads(pkey), json.loads(imaging_json), json.loads(metrics_json)
+    scope = make_dermatoscope(ref_json, imaging_json)
+    pitch = scope.camera.pixel_pitch_mm
+    mask, core_m, skin_m = _geometry(pkey, im["pixels"], pitch, metrics["core_factor"], metrics["skin_factor"])
+    model = build_patient(row["phantom"], row["overrides"])
+    res = scope.render(model, {"lesion_mask": mask}, lesion_depth_mm=row["lesion_depth_mm"])
+    crop = _crop(im["pixels"], pitch, row["lesion_radius_mm"], metrics["crop_factor"])
+    meas, les_lab, skin_lab = _measure(res.linear, core_m, skin_m, crop, metrics)
+    image = srgb_encode(res.linear.clamp(0, 1))[0].permute(1, 2, 0).numpy()
+    return meas, les_lab, skin_lab, image
+
+
+def render_case(case: dict, ctx: dict) -> tuple[dict, np.ndarray | None, np.ndarray | None]:
+    """Render and read one case.
+
+    Parameters
+    ----------
+    case : dict
+        A manifest row (patient parameters, ``device_json``, ``seed``).
+    ctx : dict
+        ``imaging_json``, ``reference_json``, ``metrics`` (the spec's sections).
+
+    Returns
+    -------
+    (dict, ndarray or None, ndarray or None)
+        Metric columns, the device's displayed image ``(H, W, 3)`` in [0, 1] and the reference image.
+    """
+    import colour
+    import torch
+
+    from .population import build_patient, patient_key
+
+    metrics = ctx["metrics"]
+    pkey = patient_key(case)
+    scope = make_dermatoscope(case["device_json"], ctx["imaging_json"])
+    pitch = scope.camera.pixel_pitch_mm
+    pixels = json.loads(ctx["imaging_json"])["pixels"]
+    mask, core_m, skin_m = _geometry(pkey, pixels, pitch, metrics["core_factor"], metrics["skin_factor"])
+    model = build_patient(case["phantom"], case["overrides"])
+    gen = torch.Generator().manual_seed(int(case["seed"]))
+    res = scope.render(model, {"lesion_mask": mask}, lesion_depth_mm=case["lesion_depth_mm"], generator=gen)
+    crop = _crop(pixels, pitch, case["lesion_radius_mm"], metrics["crop_factor"])
+    out, les_lab, skin_lab = _measure(res.linear, core_m, skin_m, crop, metrics)
+    ref_image = None
+    if metrics["colour"] or metrics["abcd"]:
+        ref, ref_les, ref_skin, ref_image = _reference(pkey, ctx["reference_json"], ctx["imaging_json"],
+                                                       json.dumps(metrics, sort_keys=True))
+        if metrics["colour"]:
+            out["de00_lesion"] = float(colour.delta_E(les_lab, ref_les, method="CIE 2000"))
+            out["de00_skin"] = float(colour.delta_E(skin_lab, ref_skin, method="CIE 2000"))
+        if metrics["abcd"]:
+            out["truth_abcd_count"] = ref["abcd_count"]
+            out["truth_abcd_colours"] = ref["abcd_colours"]
+            out["abcd_agree"] = float(ref["abcd_count"] == out["abcd_count"])
+    image = res.image[0].detach().clamp(0, 1).permute(1, 2, 0).numpy()
+    return out, image, ref_image
+
+
+def empty_metrics() -> dict:
+    """NaN/empty metric columns (a failed case)."""
+    return {**{k: math.nan for k in METRIC_COLUMNS}, **{k: "" for k in STRING_COLUMNS}}
+

@@ -1,0 +1,381 @@
+"""Running a planned trial: shards of cases on a :class:`concurrent.futures.Executor`, atomic parts, resume.
+
+Engines (all behind the one ``Executor`` interface; no scheduler of our own):
+
+- ``process`` (default): :class:`concurrent.futures.ProcessPoolExecutor` (spawn), one torch thread per worker;
+- ``dask``: a ``distributed`` client's executor (``pip install skinoptics[dask]``): a local cluster bound to
+  127.0.0.1 (``workers`` processes × 1 thread, no dashboard), or a remote scheduler (``address="tcp://…"`` or
+  ``"tls://…"`` with a :class:`distributed.security.Security`); Dask ``resources`` (e.g. ``{"GPU": 1}``) pin shards
+  to GPU workers. On Slurm/PBS start the cluster with dask-jobqueue and pass its scheduler address;
+- ``serial``: in this process (reference runs and tests).
+
+A shard is a contiguous block of cases (one manifest row group). A worker renders the shard's cases, writes their
+images into ``images/.tmp-…`` and the rows into ``parts/.tmp-…``, then renames both into place
+(``images/shard-NNNNN/``, ``parts/part-NNNNN.parquet``). The part file is the shard's commit marker: ``run`` again
+(after a crash, a killed worker or a killed driver) skips every shard whose part exists and redoes the others, so no
+case is lost and none appears twice. A shard run twice (a worker lost after writing) writes the same bytes again.
+A case that raises gets ``status = "error: …"`` and NaN metrics; the shard still completes. At most
+``max_in_flight`` shards (default 2 × workers) are submitted at once.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import socket
+import time
+import uuid
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
+from pathlib import Path
+
+from ..errors import SkinOpticsError
+from .manifest import MANIFEST, read_meta, software_versions
+
+__all__ = ["run_trial", "trial_status", "run_shard", "make_executor", "InlineExecutor", "result_schema",
+           "read_results", "done_shards", "ENGINES"]
+
+ENGINES = ("process", "dask", "serial")
+RUNS_LOG = "runs.jsonl"
+
+
+class InlineExecutor(Executor):
+    """Runs each call at submit time in this process (the ``serial`` engine)."""
+
+    def submit(self, fn, /, *args, **kwargs):
+        f = Future()
+        try:
+            f.set_result(fn(*args, **kwargs))
+        except BaseException as exc:  # noqa: BLE001 - delivered through the future, as any executor does
+            f.set_exception(exc)
+        return f
+
+
+def init_worker() -> None:
+    """One torch (and BLAS/OpenMP) thread per worker process."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("MKL_NUM_THREADS", "1")
+    import torch
+
+    if torch.get_num_threads() != 1:
+        torch.set_num_threads(1)
+
+
+def result_schema():
+    import pyarrow as pa
+
+    from .cases import METRIC_COLUMNS, STRING_COLUMNS
+
+    return pa.schema([("case_index", pa.int64()), ("case_id", pa.string()), ("status", pa.string())]
+                     + [(k, pa.float64()) for k in METRIC_COLUMNS] + [(k, pa.string()) for k in STRING_COLUMNS]
+                     + [("image", pa.string()), ("compute_s", pa.float64()), ("worker", pa.string())])
+
+
+#: Result columns that depend on where/when a case ran (excluded from determinism checks).
+PROVENANCE_COLUMNS = ("compute_s", "worker")
+
+
+def _folders(run: Path, spec: dict) -> tuple[Path, Path]:
+    out = spec["outputs"]
+    parts, images = (run / out["parts"]).resolve(), (run / out["images_dir"]).resolve()
+    for p in (parts, images):
+        if run not in p.parents:
+            raise SkinOpticsError(f"{p}: output folder outside the run folder {run}")
+    return parts, images
+
+
+def _write_png(path: Path, image) -> None:
+    import numpy as np
+    from skimage.io import imsave
+
+    imsave(path, (np.clip(image, 0, 1) * 255 + 0.5).astype(np.uint8), check_contrast=False)
+
+
+def run_shard(run_dir: str, shard: int) -> dict:
+    """Render one shard of a planned run and commit it atomically (the task every engine runs).
+
+    Returns
+    -------
+    dict
+        ``shard``, ``cases``, ``errors``, ``compute_s`` (sum over cases of render + reader time [s]),
+        ``wall_s`` (the whole task, reading and writing included [s]) and ``worker``.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from .cases import METRIC_COLUMNS, STRING_COLUMNS, empty_metrics, render_case
+
+    t_start = time.perf_counter()
+    init_worker()
+    run = Path(run_dir).resolve()
+    meta = read_meta(run)
+    spec = meta["spec"]
+    parts, images = _folders(run, spec)
+    rows = pq.ParquetFile(run / MANIFEST).read_row_group(shard).to_pylist()
+    ctx = dict(imaging_json=json.dumps(spec["imaging"], sort_keys=True),
+               reference_json=json.dumps(spec["reference"], sort_keys=True), metrics=spec["metrics"])
+    save = spec["outputs"]["images"] == "png"
+    tag = uuid.uuid4().hex[:8]
+    tmp_img = images / f".tmp-shard-{shard:05d}-{tag}"
+    final_img = images / f"shard-{shard:05d}"
+    worker = f"{socket.gethostname()}:{os.getpid()}"
+    out_rows, compute, errors = [], 0.0, 0
+    if save:
+        tmp_img.mkdir(parents=True, exist_ok=True)
+    for case in rows:
+        case = dict(case, overrides=json.loads(case["overrides_json"]))
+        t0 = time.perf_counter()
+        try:
+            metrics, image, ref = render_case(case, ctx)
+            status = "ok"
+        except Exception as exc:  # noqa: BLE001 - a per-case error is data, never a dead shard
+            metrics, image, ref = {}, None, None
+            status = f"error: {type(exc).__name__}: {str(exc)[:300]}"
+            errors += 1
+        dt = time.perf_counter() - t0
+        compute += dt
+        rel = ""
+        if save and image is not None:
+            _write_png(tmp_img / f"{case['case_id']}.png", image)
+            rel = f"{spec['outputs']['images_dir']}/shard-{shard:05d}/{case['case_id']}.png"
+            if ref is not None and not (tmp_img / f"reference-{case['patient_id']}.png").exists():
+                _write_png(tmp_img / f"reference-{case['patient_id']}.png", ref)
+        full = dict(empty_metrics(), **metrics)
+        out_rows.append(dict(case_index=case["case_index"], case_id=case["case_id"], status=status,
+                             **{k: float(full[k]) for k in METRIC_COLUMNS},
+                             **{k: str(full[k]) for k in STRING_COLUMNS}, image=rel, compute_s=dt, worker=worker))
+    parts.mkdir(parents=True, exist_ok=True)
+    tmp_part = parts / f".tmp-part-{shard:05d}-{tag}.parquet"
+    pq.write_table(pa.Table.from_pylist(out_rows, schema=result_schema()), tmp_part, compression="zstd")
+    if save:
+        if final_img.exists():  # a previous attempt got this far, then died before its part: same content
+            shutil.rmtree(final_img, ignore_errors=True)
+        os.replace(tmp_img, final_img)
+    os.replace(tmp_part, parts / f"part-{shard:05d}.parquet")  # the commit
+    return dict(shard=shard, cases=len(rows), errors=errors, compute_s=compute,
+                wall_s=time.perf_counter() - t_start, worker=worker)
+
+
+def done_shards(run_dir) -> set[int]:
+    """Shards whose part file exists (committed)."""
+    run = Path(run_dir).resolve()
+    parts, _ = _folders(run, read_meta(run)["spec"])
+    if not parts.is_dir():
+        return set()
+    return {int(p.name[5:10]) for p in parts.glob("part-*.parquet")}
+
+
+def make_executor(engine: str = "process", workers: int = 2, *, address: str | None = None, security=None,
+                  resources: dict | None = None):
+    """An executor for ``engine`` and a function that shuts it (and any local cluster) down.
+
+    Parameters
+    ----------
+    engine : {"process", "dask", "serial"}
+    workers : int
+        Worker processes (process pool; local Dask cluster: processes × 1 thread).
+    address : str, optional
+        Dask scheduler address (``tcp://host:8786`` or ``tls://…``); default: a local cluster on 127.0.0.1.
+    security : distributed.security.Security, optional
+        TLS settings for a remote scheduler.
+    resources : dict, optional
+        Dask resources each shard needs (e.g. ``{"GPU": 1}``).
+    """
+    if engine == "serial":
+        init_worker()
+        return InlineExecutor(), lambda: None
+    if engine == "process":
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=init_worker)
+        return ex, lambda: ex.shutdown(wait=True, cancel_futures=True)
+    if engine == "dask":
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError as exc:
+            raise SkinOpticsError("the dask engine needs the [dask] extra: pip install 'skinoptics[dask]'") from exc
+        cluster = None
+        if address:
+            client = Client(address, security=security, set_as_default=False)
+        else:
+            os.environ.setdefault("OMP_NUM_THREADS", "1")
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                   dashboard_address=None, silence_logs=40, security=security)
+            client = Client(cluster, set_as_default=False)
+        ex = client.get_executor(pure=False, **({"resources": resources} if resources else {}))
+
+        def close():
+            client.close()
+            if cluster is not None:
+                cluster.close()
+
+        ex.client, ex.cluster = client, cluster
+        return ex, close
+    raise SkinOpticsError(f"engine {engine!r}: expected one of {', '.join(ENGINES)}")
+
+
+def _clean_temporaries(run: Path, spec: dict) -> None:
+    for folder in _folders(run, spec):
+        if folder.is_dir():
+            for p in folder.glob(".tmp-*"):
+                shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+
+
+def run_trial(run_dir, *, engine: str = "process", workers: int = 2, address: str | None = None, security=None,
+              resources: dict | None = None, max_in_flight: int | None = None, max_retries: int = 3,
+              progress: bool = True, executor: Executor | None = None, limit_shards: int | None = None) -> dict:
+    """Run (or resume) a planned trial.
+
+    Parameters
+    ----------
+    run_dir : path
+        A folder written by :func:`skinoptics.trials.plan_trial`.
+    engine, workers, address, security, resources
+        See :func:`make_executor`.
+    max_in_flight : int, optional
+        Shards submitted at once (default 2 × workers).
+    max_retries : int
+        Times a shard is resubmitted after its task failed (a lost worker, a broken pool).
+    executor : Executor, optional
+        Use this executor instead of making one (it is not shut down).
+    limit_shards : int, optional
+        Stop after this many shards (a partial run; ``run`` again resumes).
+
+    Returns
+    -------
+    dict
+        ``cases_done``, ``cases_run``, ``errors``, ``failed_shards``, ``wall_s``, ``compute_s``,
+        ``overhead_per_case_s`` and ``overhead_fraction`` (engine time per case over compute time per case).
+    """
+    from concurrent.futures.process import BrokenProcessPool
+
+    from tqdm.auto import tqdm
+
+    run = Path(run_dir).resolve()
+    meta = read_meta(run)
+    spec = meta["spec"]
+    now = software_versions()
+    if meta["versions"] != now:
+        import warnings
+
+        warnings.warn(f"{run}: planned with {meta['versions']}, running with {now}", stacklevel=2)
+    _clean_temporaries(run, spec)
+    done = done_shards(run)
+    shard_size = meta["shard_size"]
+    sizes = {s: min(shard_size, meta["cases"] - s * shard_size) for s in range(meta["shards"])}
+    todo = [s for s in range(meta["shards"]) if s not in done]
+    if limit_shards is not None:
+        todo = todo[:limit_shards]
+    t0 = time.perf_counter()
+    own = executor is None
+    if own and todo:
+        executor, close = make_executor(engine, workers, address=address, security=security, resources=resources)
+    else:
+        close = lambda: None  # noqa: E731
+    n_workers = workers if engine != "serial" else 1
+    cap = max_in_flight or 2 * n_workers
+    bar = tqdm(total=meta["cases"], initial=sum(sizes[s] for s in done), unit="case", desc=meta["name"],
+               disable=not progress, smoothing=0.05)
+    pending, in_flight, tries, failed = list(reversed(todo)), {}, {}, []
+    cases_run = errors = 0
+    compute = task = 0.0
+    try:
+        while pending or in_flight:
+            while pending and len(in_flight) < cap:
+                s = pending.pop()
+                in_flight[executor.submit(run_shard, str(run), s)] = s
+            finished, _ = wait(list(in_flight), return_when=FIRST_COMPLETED)
+            broken = False
+            for f in finished:
+                s = in_flight.pop(f)
+                try:
+                    r = f.result()
+                except BrokenProcessPool:
+                    broken = True
+                    pending.append(s)
+                    tries[s] = tries.get(s, 0) + 1
+                    continue
+                except Exception as exc:  # noqa: BLE001 - a lost worker/task: resubmit, then give up on the shard
+                    tries[s] = tries.get(s, 0) + 1
+                    if tries[s] <= max_retries:
+                        pending.append(s)
+                    else:
+                        failed.append((s, f"{type(exc).__name__}: {exc}"))
+                    continue
+                cases_run += r["cases"]
+                errors += r["errors"]
+                compute += r["compute_s"]
+                task += r["wall_s"]
+                bar.update(r["cases"])
+            if broken and own and engine == "process":
+                # A worker process died: the pool is unusable. Every in-flight shard is requeued on a new pool.
+                pending.extend(in_flight.values())
+                in_flight.clear()
+                if any(t > max_retries for t in tries.values()):
+                    raise SkinOpticsError(f"{run}: the process pool broke {max(tries.values())} times; giving up")
+                close()
+                committed = done_shards(run)  # a shard that finished before the pool broke is not redone
+                for s in [s for s in pending if s in committed]:
+                    pending.remove(s)
+                    bar.update(sizes[s])
+                executor, close = make_executor(engine, workers)
+    finally:
+        bar.close()
+        close()
+    wall = time.perf_counter() - t0
+    if not failed:
+        _clean_temporaries(run, spec)  # left by a worker killed mid-shard (its shard was redone)
+    per_case = (wall * n_workers - compute) / cases_run if cases_run else math.nan
+    compute_case = compute / cases_run if cases_run else math.nan
+    rec = dict(engine=engine, workers=n_workers, address=address, cases_run=cases_run, errors=errors, wall_s=wall,
+               compute_s=compute, overhead_per_case_s=per_case,
+               overhead_fraction=per_case / compute_case if cases_run else math.nan, task_s=task,
+               task_overhead_fraction=(task - compute) / compute if compute else math.nan,
+               failed_shards=failed, load_avg=os.getloadavg(), time=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
+    with open(run / RUNS_LOG, "a") as fh:
+        fh.write(json.dumps(rec) + "\n")
+    status = trial_status(run)
+    rec.update(cases_done=status["cases_done"], cases=status["cases"])
+    if failed:
+        raise SkinOpticsError(f"{run}: {len(failed)} shard(s) failed after {max_retries} retries "
+                              f"(first: shard {failed[0][0]}: {failed[0][1]}); run again to resume")
+    return rec
+
+
+def read_results(run_dir, *, with_manifest: bool = True):
+    """All committed result rows (a :class:`pyarrow.Table`), joined with the manifest's columns."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    run = Path(run_dir).resolve()
+    parts, _ = _folders(run, read_meta(run)["spec"])
+    files = sorted(parts.glob("part-*.parquet")) if parts.is_dir() else []
+    if not files:
+        table = result_schema().empty_table()
+    else:
+        table = pa.concat_tables([pq.read_table(f, schema=result_schema()) for f in files])
+    table = table.sort_by("case_index")
+    if with_manifest:
+        man = pq.read_table(run / MANIFEST).drop_columns(["case_id"])
+        table = table.join(man, "case_index", join_type="left outer").sort_by("case_index")
+    return table
+
+
+def trial_status(run_dir) -> dict:
+    """Counts of a run folder: cases and shards planned/done, case errors."""
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    run = Path(run_dir).resolve()
+    meta = read_meta(run)
+    parts, _ = _folders(run, meta["spec"])
+    done = done_shards(run)
+    n_done = errs = 0
+    for s in done:
+        t = pq.read_table(parts / f"part-{s:05d}.parquet", columns=["status"])
+        n_done += t.num_rows
+        errs += int(pc.sum(pc.not_equal(t["status"], "ok")).as_py() or 0)
+    return dict(name=meta["name"], spec_hash=meta["spec_hash"], cases=meta["cases"], cases_done=n_done,
+                shards=meta["shards"], shards_done=len(done), errors=errs, complete=n_done == meta["cases"])

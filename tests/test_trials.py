@@ -170,8 +170,8 @@ def test_process_pool_matches_serial_and_survives_a_killed_worker(tmp_path, seri
 
     def killer():
         for _ in range(3000):
-            workers = [c for c in psutil.Process().children()
-                       if "spawn_main" in " ".join(c.cmdline()) and "resource_tracker" not in " ".join(c.cmdline())]
+            servers = [c for c in psutil.Process().children() if "forkserver" in " ".join(c.cmdline())]
+            workers = [w for srv in servers for w in srv.children()]  # pool workers fork from the forkserver
             if workers and any((tmp_path / "run/parts").glob("part-*.parquet")):
                 os.kill(workers[0].pid, signal.SIGKILL)
                 killed.append(workers[0].pid)

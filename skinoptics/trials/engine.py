@@ -2,9 +2,9 @@
 
 Engines (all behind the one ``Executor`` interface; no scheduler of our own):
 
-- ``process`` (default): :class:`concurrent.futures.ProcessPoolExecutor` (spawn), one torch thread per worker;
+- ``process`` (default): :class:`concurrent.futures.ProcessPoolExecutor` (forkserver), one torch thread per worker;
 - ``dask``: a ``distributed`` client's executor (``pip install skinoptics[dask]``): a local cluster bound to
-  127.0.0.1 (``workers`` processes × 1 thread, no dashboard), or a remote scheduler (``address="tcp://…"`` or
+  127.0.0.1 (``workers`` processes × 1 thread; its HTTP/dashboard port on 127.0.0.1 too), or a remote scheduler (``address="tcp://…"`` or
   ``"tls://…"`` with a :class:`distributed.security.Security`); Dask ``resources`` (e.g. ``{"GPU": 1}``) pin shards
   to GPU workers. On Slurm/PBS start the cluster with dask-jobqueue and pass its scheduler address;
 - ``serial``: in this process (reference runs and tests).
@@ -38,6 +38,10 @@ __all__ = ["run_trial", "trial_status", "run_shard", "make_executor", "InlineExe
 
 ENGINES = ("process", "dask", "serial")
 RUNS_LOG = "runs.jsonl"
+#: Modules a process-pool worker needs, imported once in the forkserver (colour-science alone takes seconds).
+WORKER_PRELOAD = ["torch", "colour", "skimage.color", "skimage.io", "pyarrow.parquet", "skinoptics.imaging.render",
+                  "skinoptics.imaging.reader", "skinoptics.experiments.sweep", "skinoptics.trials.cases",
+                  "skinoptics.trials.engine"]
 
 
 class InlineExecutor(Executor):
@@ -189,7 +193,11 @@ def make_executor(engine: str = "process", workers: int = 2, *, address: str | N
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=init_worker)
+        # forkserver: a clean server process (no torch thread pools inherited, unlike fork) that imports torch and
+        # the case code once; workers fork from it, so starting (or rebuilding after a lost worker) is cheap.
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(WORKER_PRELOAD)
+        ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_worker)
         return ex, lambda: ex.shutdown(wait=True, cancel_futures=True)
     if engine == "dask":
         try:
@@ -202,7 +210,7 @@ def make_executor(engine: str = "process", workers: int = 2, *, address: str | N
         else:
             os.environ.setdefault("OMP_NUM_THREADS", "1")
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                   dashboard_address=None, silence_logs=40, security=security)
+                                   dashboard_address="127.0.0.1:0", silence_logs=40, security=security)
             client = Client(cluster, set_as_default=False)
         ex = client.get_executor(pure=False, **({"resources": resources} if resources else {}))
 

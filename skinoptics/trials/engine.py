@@ -289,6 +289,7 @@ def run_trial(run_dir, *, engine: str = "process", workers: int = 2, address: st
     pending, in_flight, tries, failed = list(reversed(todo)), {}, {}, []
     cases_run = errors = 0
     compute = task = 0.0
+    first_shard_s = cases_first = None
     try:
         while pending or in_flight:
             while pending and len(in_flight) < cap:
@@ -316,6 +317,8 @@ def run_trial(run_dir, *, engine: str = "process", workers: int = 2, address: st
                 errors += r["errors"]
                 compute += r["compute_s"]
                 task += r["wall_s"]
+                if first_shard_s is None:
+                    first_shard_s, cases_first = time.perf_counter() - t0, r["cases"]
                 bar.update(r["cases"])
             if broken and own and engine == "process":
                 # A worker process died: the pool is unusable. Every in-flight shard is requeued on a new pool.
@@ -341,6 +344,7 @@ def run_trial(run_dir, *, engine: str = "process", workers: int = 2, address: st
                compute_s=compute, overhead_per_case_s=per_case,
                overhead_fraction=per_case / compute_case if cases_run else math.nan, task_s=task,
                task_overhead_fraction=(task - compute) / compute if compute else math.nan,
+               first_shard_s=first_shard_s, cases_after_first=cases_run - (cases_first or 0),
                failed_shards=failed, load_avg=os.getloadavg(), time=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
     with open(run / RUNS_LOG, "a") as fh:
         fh.write(json.dumps(rec) + "\n")

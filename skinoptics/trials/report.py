@@ -215,6 +215,9 @@ def write_report(run_dir, *, out: str | None = None) -> dict:
                                  higher_is_better=higher, n_boot=spec["outputs"]["bootstrap"], seed=meta["seed"])
         (tmp / "best_device.json").write_text(json.dumps(best, indent=1))
         files.append("best_device.json")
+        if best:
+            _best_figure(best, dev_names, metric, tmp / "best_device.png")
+            files.append("best_device.png")
         md = _markdown(meta, spec, status, cols, ok, dev_names, metric, higher, best, files)
         (tmp / "summary.md").write_text(md)
         files.append("summary.md")
@@ -229,13 +232,59 @@ def write_report(run_dir, *, out: str | None = None) -> dict:
     return dict(files=files, best=best, status=status, folder=str(rep))
 
 
+def _sample_patients(cols, ok, rows: int) -> list[str]:
+    """Patients for the contact sheet: skin types in turn, each with the lesion type least shown so far."""
+    first: dict = {}
+    for p, st, lt in zip(cols["patient_id"][ok], cols["skin_type"][ok], cols["lesion_type"][ok]):
+        first.setdefault((st, lt), [])
+        if p not in first[(st, lt)]:
+            first[(st, lt)].append(p)
+    skins, lesions = sorted({k[0] for k in first}), sorted({k[1] for k in first})
+    pick, shown = [], {lt: 0 for lt in lesions}
+    for i in range(rows * len(skins) * len(lesions)):
+        if len(pick) == rows:
+            break
+        st = skins[i % len(skins)]
+        for lt in sorted(lesions, key=lambda x: shown[x]):
+            free = [p for p in first.get((st, lt), []) if p not in pick]
+            if free:
+                pick.append(free[0])
+                shown[lt] += 1
+                break
+    return pick
+
+
+def _best_figure(best, dev_names, metric, path) -> None:
+    """Mean and 95 % bootstrap interval of every device in every subgroup (the trial's result figure)."""
+    import matplotlib.pyplot as plt
+
+    colours = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:grey")
+    labels = [f"{r['group']}" if r["grouping"] != "all" else "all patients" for r in best]
+    fig, ax = plt.subplots(figsize=(7.5, 0.42 * len(best) + 1.4))
+    for j, d in enumerate(dev_names):
+        y = np.arange(len(best)) + (j - (len(dev_names) - 1) / 2) * 0.22
+        m = np.array([r["mean"][d] for r in best])
+        lo = np.array([r["ci"].get(d, [np.nan, np.nan])[0] for r in best])
+        hi = np.array([r["ci"].get(d, [np.nan, np.nan])[1] for r in best])
+        ax.errorbar(m, y, xerr=[m - lo, hi - m], fmt="o", ms=4, capsize=2, color=colours[j % len(colours)], label=d)
+    for i, r in enumerate(best):
+        ax.text(1.01, i, f"best: {r['best']} (P {r['p_best']:.2f})", transform=ax.get_yaxis_transform(), fontsize=6,
+                va="center")
+    ax.set_yticks(range(len(best)), [f"{lab} (n={r['patients']})" for lab, r in zip(labels, best)], fontsize=7)
+    ax.invert_yaxis()
+    ax.set_xlabel(f"{_LABELS[metric]}: mean and 95 % bootstrap CI over patients")
+    ax.grid(alpha=0.3, axis="x")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=len(dev_names))
+    fig.tight_layout()
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+
+
 def _contact_sheet(run, spec, cols, ok, dev_names, n_sheet, path) -> bool:
     import matplotlib.pyplot as plt
     from skimage.io import imread
 
-    pids = sorted(set(cols["patient_id"][ok].tolist()))
-    rows = max(1, min(len(pids), math.ceil(n_sheet / len(dev_names))))
-    pick = [pids[int(i)] for i in np.linspace(0, len(pids) - 1, rows).round().astype(int)] if pids else []
+    pick = _sample_patients(cols, ok, max(1, math.ceil(n_sheet / len(dev_names))))
     _, images = _folders(run, spec)
     fig, axes = plt.subplots(len(pick), len(dev_names) + 1, figsize=(1.6 * (len(dev_names) + 1), 1.75 * len(pick)),
                              squeeze=False)

@@ -208,9 +208,17 @@ def make_executor(engine: str = "process", workers: int = 2, *, address: str | N
         if address:
             client = Client(address, security=security, set_as_default=False)
         else:
+            import dask
+
             os.environ.setdefault("OMP_NUM_THREADS", "1")
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                   dashboard_address="127.0.0.1:0", silence_logs=40, security=security)
+            # the statistical profiler wakes every 10 ms and takes the GIL: on a busy box it slows the cases
+            # and Dask's low MALLOC_TRIM_THRESHOLD_ (64 KiB) returns every freed image buffer to the OS
+            environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
+                       if k != "MALLOC_TRIM_THRESHOLD_"}
+            with dask.config.set({"distributed.worker.profile.enabled": False,
+                                  "distributed.nanny.pre-spawn-environ": environ}):
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                       dashboard_address="127.0.0.1:0", silence_logs=40, security=security)
             client = Client(cluster, set_as_default=False)
         ex = client.get_executor(pure=False, **({"resources": resources} if resources else {}))
 

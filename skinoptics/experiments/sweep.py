@@ -22,20 +22,21 @@ Measurement choices (documented, all parameters of :class:`SweepConfig`):
 
 from __future__ import annotations
 
-import csv
-import json
 import math
 import shutil
 import tempfile
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from .. import solvers
 from ..errors import SkinOpticsError, ValidationError
 from ..tissue import load_phantom
+from .options import float_list, name_list
+from .sweep_report import write_report
 
 __all__ = ["SweepConfig", "run_sweep", "PAPER_TABLE3", "PAPER_TABLE4", "DEFAULT_DEPTHS_MM", "add_parser"]
 
@@ -63,7 +64,7 @@ class SweepConfig:
     illuminant: str = "LED-B3"
     sensitivities: str = "Nikon 5100 (NPL)"
     response: str = "linear"
-    method: str = "km-calibrated"
+    method: str = solvers.DEFAULT_IMAGE_SOLVER
     polarised: bool = False
     lateral: bool = True
     crop_factor: float = 1.25
@@ -89,18 +90,11 @@ class SweepConfig:
         return self
 
 
-def lab_of_linear_srgb(rgb_lin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(…, 3)`` linear sRGB in [0, 1] → (encoded sRGB in [0, 1], CIELAB under D65), via colour-science."""
-    import colour
-
-    enc = colour.cctf_encoding(np.clip(rgb_lin, 0, 1), function="sRGB")
-    return enc, colour.XYZ_to_Lab(colour.sRGB_to_XYZ(enc))
-
-
 def measure_lesion(linear: torch.Tensor, pitch_mm: float, radius_mm: float, crop_factor: float = 1.25) -> dict:
     """Metrics of one ``(1, 3, H, W)`` linear-sRGB image with a centred lesion of ``radius_mm`` (see module doc)."""
-    import colour
     from skimage.color import rgb2gray
+
+    from ..imaging.colour import delta_e2000_array, encode_srgb_array, relative_luminance, srgb_to_lab_array
 
     img = linear[0].detach().clamp(0, 1).permute(1, 2, 0).cpu().numpy()  # (H, W, 3)
     H, W, _ = img.shape
@@ -114,16 +108,16 @@ def measure_lesion(linear: torch.Tensor, pitch_mm: float, radius_mm: float, crop
     core = r_mm < 0.8 * radius_mm
     skin = r_mm > 1.3 * radius_mm
     les_lin, skin_lin = img[core].mean(0), img[skin].mean(0)
-    (les_srgb, les_lab), (skin_srgb, skin_lab) = lab_of_linear_srgb(les_lin), lab_of_linear_srgb(skin_lin)
-    lum = np.array([0.2126, 0.7152, 0.0722])  # linear sRGB → relative luminance Y
+    les_srgb, skin_srgb = encode_srgb_array(les_lin), encode_srgb_array(skin_lin)
+    les_lab, skin_lab = srgb_to_lab_array(les_srgb), srgb_to_lab_array(skin_srgb)
     hue = math.degrees(math.atan2(les_lab[2], les_lab[1])) % 360.0
     return dict(mean_grey=float(crop.mean()), crop_grey_std=float(crop.std()),
                 lesion_srgb=[float(v * 255) for v in les_srgb], skin_srgb=[float(v * 255) for v in skin_srgb],
                 lesion_L=float(les_lab[0]), lesion_a=float(les_lab[1]), lesion_b=float(les_lab[2]),
                 lesion_chroma=float(math.hypot(les_lab[1], les_lab[2])), lesion_hue_deg=hue,
                 skin_L=float(skin_lab[0]), skin_a=float(skin_lab[1]), skin_b=float(skin_lab[2]),
-                contrast=float(1.0 - (les_lin @ lum) / (skin_lin @ lum)),
-                delta_e00_lesion_skin=float(colour.delta_E(les_lab, skin_lab, method="CIE 2000")))
+                contrast=float(1.0 - relative_luminance(les_lin) / relative_luminance(skin_lin)),
+                delta_e00_lesion_skin=float(delta_e2000_array(les_lab, skin_lab)))
 
 
 def _reader_colours(image_srgb: torch.Tensor, mask: torch.Tensor):
@@ -158,7 +152,7 @@ def run_sweep(out_dir, config: SweepConfig | None = None, *, force: bool = False
     from tqdm.auto import tqdm
 
     from ..imaging import Camera, CameraGeometry, disk_mask, srgb_encode
-    from ..imaging.render import Dermatoscope
+    from ..imaging.dermatoscope import Dermatoscope
 
     cfg = (config or SweepConfig()).validate()
     out = Path(out_dir)
@@ -197,7 +191,8 @@ def run_sweep(out_dir, config: SweepConfig | None = None, *, force: bool = False
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=out.name + ".tmp-", dir=out.parent))
     try:
-        files = _write_report(tmp, cfg, rows, summary, tyndall, images, mc_rows, analytic_seconds, seconds)
+        files = write_report(tmp, cfg, rows, summary, tyndall, images, mc_rows, analytic_seconds, seconds,
+                             paper_tables=PAPER, paper_depths_mm=DEFAULT_DEPTHS_MM)
         if out.exists():
             shutil.rmtree(out)
         tmp.rename(out)
@@ -251,159 +246,6 @@ def _mc_overlay(cfg, models, cam, pitch, progress) -> list[dict]:
     return rows
 
 
-def _write_report(folder: Path, cfg, rows, summary, tyndall, images, mc_rows, analytic_seconds, seconds) -> list[str]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from skimage.io import imsave
-
-    files = []
-    (folder / "images").mkdir()
-    for (name, depth), img in images.items():
-        f = f"images/{name}_depth_{depth * 1000:06.1f}um.png"
-        imsave(folder / f, (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8), check_contrast=False)
-        files.append(f)
-    # figure grids (the paper's Figures 3 and 4)
-    for name in cfg.models:
-        ds = [d for (m, d) in images if m == name]
-        cols = min(7, len(ds))
-        nrow = math.ceil(len(ds) / cols)
-        fig, axes = plt.subplots(nrow, cols, figsize=(2.0 * cols, 2.2 * nrow), squeeze=False)
-        for ax in axes.flat:
-            ax.axis("off")
-        for ax, d in zip(axes.flat, ds):
-            ax.imshow(np.clip(images[(name, d)], 0, 1), interpolation="nearest")
-            ax.set_title(f"{d * 1000:.1f} µm", fontsize=9)
-        fig.suptitle(f"{name}: lesion top depth ({cfg.field_of_view_mm:g} mm field; sRGB display of the linear camera)",
-                     fontsize=10)
-        fig.tight_layout()
-        f = f"figure_grid_{name}.png"
-        fig.savefig(folder / f, dpi=110)
-        plt.close(fig)
-        files.append(f)
-    # every metric, one row per image
-    scalar_keys = [k for k in rows[0] if not isinstance(rows[0][k], list) and k != "abcd_colours"]
-    with open(folder / "sweep.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(scalar_keys + ["lesion_srgb", "skin_srgb", "abcd_colours"])
-        for r in rows:
-            w.writerow([r[k] for k in scalar_keys] + [" ".join(f"{v:.2f}" for v in r["lesion_srgb"]),
-                                                       " ".join(f"{v:.2f}" for v in r["skin_srgb"]),
-                                                       " ".join(r["abcd_colours"] or [])])
-    files.append("sweep.csv")
-    # grey vs depth beside the paper
-    default_grid = tuple(cfg.depths_mm) == DEFAULT_DEPTHS_MM
-    heads, csv_head = ["depth [µm]"], ["depth_um"]
-    for m in cfg.models:
-        heads.append(f"{m} (ours)")
-        csv_head.append(f"{m}_ours")
-        if m in PAPER:
-            heads.append(f"{m} (paper {PAPER[m][2]})")
-            csv_head.append(f"{m}_paper")
-    lines = ["| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
-    grey_csv = [csv_head]
-    for i, d in enumerate(cfg.depths_mm):
-        cells, csv_row = [f"{d * 1000:.1f}"], [round(d * 1000, 3)]
-        for m in cfg.models:
-            ours = next(r["mean_grey"] for r in rows if r["model"] == m and r["depth_um"] == round(d * 1000, 3))
-            cells.append(f"{ours:.2f}")
-            csv_row.append(round(ours, 4))
-            if m in PAPER:
-                paper = PAPER[m][0][i] if default_grid else None
-                cells.append(f"{paper:.2f}" if paper is not None else "–")
-                csv_row.append(paper)
-        lines.append("| " + " | ".join(cells) + " |")
-        grey_csv.append(csv_row)
-    std_cells = ["**std over depths**"]
-    for m in cfg.models:
-        std_cells.append(f"**{summary[m]['mean_grey_std']:.2f}**")
-        if m in PAPER:
-            std_cells.append(f"**{PAPER[m][1]:.2f}**")
-    lines.append("| " + " | ".join(std_cells) + " |")
-    grey_md = "\n".join(lines)
-    (folder / "grey_vs_depth.md").write_text(grey_md + "\n")
-    with open(folder / "grey_vs_depth.csv", "w", newline="") as fh:
-        csv.writer(fh).writerows(grey_csv)
-    files += ["grey_vs_depth.md", "grey_vs_depth.csv"]
-    # grey vs depth plot
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    for m, col in zip(cfg.models, ("tab:grey", "tab:brown", "tab:blue", "tab:green", "tab:red", "tab:purple")):
-        rs = [r for r in rows if r["model"] == m]
-        ax.plot([r["depth_um"] for r in rs], [r["mean_grey"] for r in rs], "o-", color=col, label=f"{m} (ours)")
-        if m in PAPER and default_grid:
-            ax.plot([d * 1000 for d in cfg.depths_mm], PAPER[m][0], "s--", color=col, alpha=0.6,
-                    label=f"{m} (paper {PAPER[m][2]})")
-        mc = [r for r in mc_rows if r["model"] == m]
-        if mc:
-            ax.plot([r["depth_um"] for r in mc], [r["mean_grey"] for r in mc], "x", ms=10, mew=2, color=col,
-                    label=f"{m} (Monte Carlo)")
-    ax.set_xlabel("lesion top depth [µm]")
-    ax.set_ylabel("mean grey of the lesion crop [0–255]")
-    ax.set_title("Mean grey vs lesion depth")
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(folder / "grey_vs_depth.png", dpi=120)
-    plt.close(fig)
-    files.append("grey_vs_depth.png")
-    # lightness and hue plot
-    fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(13, 4))
-    for m in cfg.models:
-        rs = [r for r in rows if r["model"] == m]
-        dep = [r["depth_um"] for r in rs]
-        a1.plot(dep, [r["lesion_L"] for r in rs], "o-", label=m)
-        a2.plot(dep, [r["lesion_b"] for r in rs], "o-", label=f"{m}: b*")
-        a2.plot(dep, [r["lesion_a"] for r in rs], "^:", label=f"{m}: a*")
-        a3.plot(dep, [r["lesion_hue_deg"] for r in rs], "o-", label=m)
-    a1.set_ylabel("lesion L*")
-    a2.axhline(0, color="k", lw=0.8)
-    a2.set_ylabel("lesion a*, b*  (b* < 0: bluish)")
-    a3.set_ylabel("lesion hue angle h_ab [°]")
-    for a in (a1, a2, a3):
-        a.set_xlabel("lesion top depth [µm]")
-        a.grid(alpha=0.3)
-        a.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(folder / "hue_lightness_vs_depth.png", dpi=120)
-    plt.close(fig)
-    files.append("hue_lightness_vs_depth.png")
-    # summary
-    cfg_d = asdict(cfg)
-    md = ["# VCT-Derma depth sweep\n",
-          f"Simulation and measurement: {analytic_seconds:.1f} s analytic" +
-          (f", {seconds - analytic_seconds:.1f} s Monte Carlo" if mc_rows else "") + ".\n",
-          f"Configuration: `{json.dumps(cfg_d)}`\n", "## Mean grey of the lesion crop vs depth\n", grey_md, "",
-          "## Lesion colour vs depth\n",
-          "| model | depth [µm] | sRGB | L* | a* | b* | hue [°] | contrast | ΔE00 vs skin | ABCD colours |",
-          "|---|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        md.append(f"| {r['model']} | {r['depth_um']:.1f} | {' '.join(f'{v:.0f}' for v in r['lesion_srgb'])} | "
-                  f"{r['lesion_L']:.1f} | {r['lesion_a']:.1f} | {r['lesion_b']:.1f} | {r['lesion_hue_deg']:.0f} | "
-                  f"{r['contrast']:.3f} | {r['delta_e00_lesion_skin']:.1f} | {', '.join(r['abcd_colours'] or []) or '–'} |")
-    md += ["", "## Tyndall shift (lesion b* and hue from the shallowest to the deepest lesion)\n", "```json",
-           json.dumps(tyndall, indent=1), "```"]
-    if mc_rows:
-        md += ["", "## Monte Carlo overlay\n", "| model | depth [µm] | photons | mean grey (MC) | mean grey (analytic) |",
-               "|---|---|---|---|---|"]
-        for r in mc_rows:
-            ours = next((x["mean_grey"] for x in rows if x["model"] == r["model"] and x["depth_um"] == r["depth_um"]),
-                        float("nan"))
-            md.append(f"| {r['model']} | {r['depth_um']:.1f} | {r['photons']} | {r['mean_grey']:.2f} | {ours:.2f} |")
-    (folder / "summary.md").write_text("\n".join(md) + "\n")
-    (folder / "sweep.json").write_text(json.dumps(dict(config=cfg_d, rows=rows, summary=summary, tyndall=tyndall,
-                                                       mc=mc_rows, seconds=seconds), indent=1))
-    files += ["summary.md", "sweep.json"]
-    return files
-
-
-def _floats(text: str) -> tuple[float, ...]:
-    try:
-        return tuple(float(v) for v in text.split(",") if v.strip())
-    except ValueError as exc:
-        raise SkinOpticsError(f"expected comma-separated numbers, got {text!r}") from exc
-
-
 def add_parser(subparsers) -> None:
     """Register ``skinoptics sweep``."""
     p = subparsers.add_parser(
@@ -414,10 +256,10 @@ def add_parser(subparsers) -> None:
     p.add_argument("--out", default="vct-derma-sweep", help="output folder (default: ./vct-derma-sweep)")
     p.add_argument("--force", action="store_true", help="replace the output folder if it exists")
     p.add_argument("--models", default=",".join(SweepConfig.models), help="comma-separated phantom names or .toml paths")
-    p.add_argument("--depths-um", default=None, help="comma-separated lesion top depths [µm] (default 25.8, 45.8 … 285.8)")
-    p.add_argument("--method", default="km-calibrated", choices=("km-calibrated", "km", "diffusion"),
-                   help="analytic solver (default km-calibrated: Kubelka-Munk with the K, S mapping fitted to "
-                        "adding-doubling; 2.6 %% median Rd error on the external MCML dev stacks)")
+    p.add_argument("--depths-um", type=float_list, default=None, help="comma-separated lesion top depths [µm] (default 25.8, 45.8 … 285.8)")
+    p.add_argument("--method", default=solvers.DEFAULT_IMAGE_SOLVER, choices=solvers.image_solvers(),
+                   help=f"analytic solver (default {solvers.DEFAULT_IMAGE_SOLVER}; 2.6 %% median Rd error on the "
+                        "external MCML dev stacks): " + solvers.describe_solvers(solvers.image_solvers()).replace("%", "%%"))
     p.add_argument("--pixels", type=int, default=128, help="image side [pixels] (default 128)")
     p.add_argument("--fov-mm", type=float, default=10.0, help="field of view [mm] (default 10)")
     p.add_argument("--radius-mm", type=float, default=2.0, help="lesion radius [mm] (default 2)")
@@ -425,19 +267,19 @@ def add_parser(subparsers) -> None:
     p.add_argument("--camera", default="Nikon 5100 (NPL)", help="camera sensitivities (colour-science name or cie1931)")
     p.add_argument("--polarised", action="store_true", help="cross-polarised dermoscopy (default non-polarised)")
     p.add_argument("--no-lateral", action="store_true", help="turn the lateral light spread off (1-D columns only)")
-    p.add_argument("--mc-depths-um", default="", help="also run the Monte Carlo reference at these depths [µm]")
+    p.add_argument("--mc-depths-um", type=float_list, default="", help="also run the Monte Carlo reference at these depths [µm]")
     p.add_argument("--mc-photons", type=int, default=100_000, help="photons per wavelength for --mc-depths-um")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_cli)
 
 
 def _run_cli(args) -> int:
-    cfg = SweepConfig(models=tuple(m.strip() for m in args.models.split(",") if m.strip()),
-                      depths_mm=tuple(d / 1000 for d in _floats(args.depths_um)) if args.depths_um else DEFAULT_DEPTHS_MM,
+    cfg = SweepConfig(models=name_list(args.models),
+                      depths_mm=tuple(d / 1000 for d in args.depths_um) if args.depths_um else DEFAULT_DEPTHS_MM,
                       method=args.method, pixels=args.pixels, field_of_view_mm=args.fov_mm,
                       lesion_radius_mm=args.radius_mm, illuminant=args.illuminant, sensitivities=args.camera,
                       polarised=args.polarised, lateral=not args.no_lateral,
-                      mc_depths_mm=tuple(d / 1000 for d in _floats(args.mc_depths_um)), mc_photons=args.mc_photons)
+                      mc_depths_mm=tuple(d / 1000 for d in args.mc_depths_um), mc_photons=args.mc_photons)
     res = run_sweep(args.out, cfg, force=args.force, progress=not args.quiet)
     print((Path(args.out) / "grey_vs_depth.md").read_text())
     for m, s in res["summary"].items():

@@ -7,9 +7,9 @@ The reader metrics (all from the white-balanced linear camera values, clipped to
   (the sweep's "crop around the lesion"); ``contrast`` = 1 − Y_lesion / Y_skin (Weber, luminance);
 - ``lesion_L/a/b``, ``skin_L/a/b``: CIELAB (D65) of the mean colour of the lesion core (the outline scaled by
   core_factor) and of the skin (outside the outline scaled by skin_factor);
-- ``de00_lesion``, ``de00_skin``: CIEDE2000 (colour-science) of the lesion/skin colour against the same patient
-  rendered by the reference device (ground truth, default colorimetric CIE 1931 → sRGB under D65, no specular,
-  ideal optics); ``de00_lesion_skin``: lesion against skin in this image;
+- ``de00_lesion``, ``de00_skin``: CIEDE2000 (:func:`skinoptics.imaging.colour.delta_e2000_array`) of the
+  lesion/skin colour against the same patient rendered by the reference device (ground truth, default
+  colorimetric CIE 1931 → sRGB under D65, no specular, ideal optics); ``de00_lesion_skin``: lesion against skin in this image;
 - ``abcd_count``, ``abcd_colours``: the virtual reader's ABCD colours of the lesion core
   (:func:`skinoptics.imaging.reader.classify_colours` on the sRGB-encoded image); ``truth_abcd_*`` the same on the
   reference rendering; ``abcd_agree``: 1.0 when the counts agree, else 0.0.
@@ -33,7 +33,7 @@ STRING_COLUMNS = ("abcd_colours", "truth_abcd_colours")
 
 @lru_cache(maxsize=16)
 def make_dermatoscope(device_json: str, imaging_json: str):
-    """A :class:`~skinoptics.imaging.render.Dermatoscope` for a device (JSON of the spec's device table).
+    """A :class:`~skinoptics.imaging.dermatoscope.Dermatoscope` for a device (JSON of the spec's device table).
 
     Cached per process: building the camera (colour-science resampling, colour-correction fit) is done once per
     worker and device.
@@ -41,7 +41,7 @@ def make_dermatoscope(device_json: str, imaging_json: str):
     import torch
 
     from ..imaging import Camera, CameraGeometry, ContactPlate
-    from ..imaging.render import Dermatoscope
+    from ..imaging.dermatoscope import Dermatoscope
 
     d, im = json.loads(device_json), json.loads(imaging_json)
     lo, hi, n = im["wavelengths_nm"]
@@ -78,25 +78,23 @@ def _crop(pixels: int, pitch: float, radius_mm: float, crop_factor: float):
 
 def _measure(linear, core_m, skin_m, crop, metrics: dict) -> dict:
     """Reader metrics of one ``(1, 3, H, W)`` linear image (see the module docstring)."""
-    import colour
     from skimage.color import rgb2gray
 
-    from ..experiments.sweep import lab_of_linear_srgb
     from ..imaging import srgb_encode
+    from ..imaging.colour import delta_e2000_array, linear_srgb_to_lab_array, relative_luminance
     from ..imaging.reader import classify_colours
 
     img = linear[0].detach().clamp(0, 1).permute(1, 2, 0).cpu().numpy()
     core, skin = core_m[0].numpy() > 0.5, skin_m[0].numpy() < 0.5
     les_lin, skin_lin = img[core].mean(0), img[skin].mean(0)
-    (_, les_lab), (_, skin_lab) = lab_of_linear_srgb(les_lin), lab_of_linear_srgb(skin_lin)
-    lum = np.array([0.2126, 0.7152, 0.0722])
+    les_lab, skin_lab = linear_srgb_to_lab_array(les_lin), linear_srgb_to_lab_array(skin_lin)
     out = dict(lesion_L=float(les_lab[0]), lesion_a=float(les_lab[1]), lesion_b=float(les_lab[2]),
                skin_L=float(skin_lab[0]), skin_a=float(skin_lab[1]), skin_b=float(skin_lab[2]),
-               de00_lesion_skin=float(colour.delta_E(les_lab, skin_lab, method="CIE 2000")))
+               de00_lesion_skin=float(delta_e2000_array(les_lab, skin_lab)))
     if metrics["mean_grey"]:
         out["mean_grey"] = float((rgb2gray(img) * 255.0)[crop].mean())
     if metrics["contrast"]:
-        out["contrast"] = float(1.0 - (les_lin @ lum) / (skin_lin @ lum))
+        out["contrast"] = float(1.0 - relative_luminance(les_lin) / relative_luminance(skin_lin))
     if metrics["abcd"]:
         res = classify_colours(srgb_encode(linear.clamp(0, 1)), core_m)
         out["abcd_count"] = float(res.count[0])
@@ -137,9 +135,9 @@ def render_case(case: dict, ctx: dict) -> tuple[dict, np.ndarray | None, np.ndar
     (dict, ndarray or None, ndarray or None)
         Metric columns, the device's displayed image ``(H, W, 3)`` in [0, 1] and the reference image.
     """
-    import colour
     import torch
 
+    from ..imaging.colour import delta_e2000_array
     from .population import build_patient, patient_key
 
     metrics = ctx["metrics"]
@@ -158,8 +156,8 @@ def render_case(case: dict, ctx: dict) -> tuple[dict, np.ndarray | None, np.ndar
         ref, ref_les, ref_skin, ref_image = _reference(pkey, ctx["reference_json"], ctx["imaging_json"],
                                                        json.dumps(metrics, sort_keys=True))
         if metrics["colour"]:
-            out["de00_lesion"] = float(colour.delta_E(les_lab, ref_les, method="CIE 2000"))
-            out["de00_skin"] = float(colour.delta_E(skin_lab, ref_skin, method="CIE 2000"))
+            out["de00_lesion"] = float(delta_e2000_array(les_lab, ref_les))
+            out["de00_skin"] = float(delta_e2000_array(skin_lab, ref_skin))
         if metrics["abcd"]:
             out["truth_abcd_count"] = ref["abcd_count"]
             out["truth_abcd_colours"] = ref["abcd_colours"]

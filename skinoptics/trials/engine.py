@@ -39,8 +39,8 @@ __all__ = ["run_trial", "trial_status", "run_shard", "make_executor", "InlineExe
 ENGINES = ("process", "dask", "serial")
 RUNS_LOG = "runs.jsonl"
 #: Modules a process-pool worker needs, imported once in the forkserver (colour-science alone takes seconds).
-WORKER_PRELOAD = ["torch", "colour", "skimage.color", "skimage.io", "pyarrow.parquet", "skinoptics.imaging.render",
-                  "skinoptics.imaging.reader", "skinoptics.experiments.sweep", "skinoptics.trials.cases",
+WORKER_PRELOAD = ["torch", "colour", "skimage.color", "skimage.io", "pyarrow.parquet", "skinoptics.imaging.dermatoscope",
+                  "skinoptics.imaging.reader", "skinoptics.imaging.colour", "skinoptics.trials.cases",
                   "skinoptics.trials.engine"]
 
 

@@ -13,6 +13,9 @@ Two overheads are reported:
 - ``run``: (wall × workers − Σ case compute) / Σ case compute: everything else too (worker start-up and imports,
   the driver, scheduling, the idle tail when one worker finishes first).
 
+Throughput is given on the whole wall time and "after the first shard" (cases after the first committed shard over
+the time after it), which leaves out the engine's start-up (pool/cluster start, imports), a fixed cost per run.
+
 Usage::
 
     python benchmarks/trial_engines.py --patients 48 --rounds 2     # writes benchmarks/trial_engines.{json,md}
@@ -61,7 +64,8 @@ def main(argv=None) -> int:
                 plan_trial(spec, folder)
                 load0 = os.getloadavg()
                 rec = run_trial(folder, engine=engine, workers=workers, progress=False)
-                rec.update(round=r, load_before=load0, cases_per_s=rec["cases_run"] / rec["wall_s"])
+                rec.update(round=r, load_before=load0, cases_per_s=rec["cases_run"] / rec["wall_s"],
+                           steady_cases_per_s=rec["cases_after_first"] / (rec["wall_s"] - rec["first_shard_s"]))
                 runs.append(rec)
                 print(f"round {r} {engine} × {workers}: {rec['wall_s']:.1f} s, {rec['cases_per_s']:.2f} cases/s, "
                       f"task overhead {100 * rec['task_overhead_fraction']:.2f} %, run overhead "
@@ -74,6 +78,13 @@ def main(argv=None) -> int:
         return statistics.median(x[key] for x in runs if x["engine"] == engine and x["workers"] == workers)
 
     p1, p2, d2 = (med(e, w, "cases_per_s") for e, w in CONFIGS)
+
+    def ratios(key, num, den):
+        return [a[key] / b[key] for a in runs for b in runs
+                if a["round"] == b["round"] and (a["engine"], a["workers"]) == num and (b["engine"], b["workers"]) == den]
+
+    steady_speedup = ratios("steady_cases_per_s", ("process", 2), ("process", 1))
+    steady_dask = ratios("steady_cases_per_s", ("dask", 2), ("process", 2))
     speedups = [a["cases_per_s"] / b["cases_per_s"] for a in runs for b in runs
                 if a["round"] == b["round"] and (a["engine"], a["workers"]) == ("process", 2)
                 and (b["engine"], b["workers"]) == ("process", 1)]
@@ -84,6 +95,9 @@ def main(argv=None) -> int:
         median_cases_per_s={"process×1": p1, "process×2": p2, "dask×2": d2},
         speedup_process2_over_1=dict(median=statistics.median(speedups), per_round=speedups, target=1.7),
         dask_over_process=dict(median=statistics.median(dask_ratio), per_round=dask_ratio, target=0.85),
+        median_steady_cases_per_s={f"{e}×{w}": med(e, w, "steady_cases_per_s") for e, w in CONFIGS},
+        steady_speedup_process2_over_1=dict(median=statistics.median(steady_speedup), per_round=steady_speedup),
+        steady_dask_over_process=dict(median=statistics.median(steady_dask), per_round=steady_dask),
         task_overhead_fraction={f"{e}×{w}": med(e, w, "task_overhead_fraction") for e, w in CONFIGS},
         run_overhead_fraction={f"{e}×{w}": med(e, w, "overhead_fraction") for e, w in CONFIGS},
         compute_s_per_case={f"{e}×{w}": med(e, w, "compute_s") / runs[0]["cases_run"] for e, w in CONFIGS},
@@ -96,16 +110,21 @@ def main(argv=None) -> int:
     md = [f"# Trial engine throughput ({s['cases']} cases: demo trial cut to {args.patients} patients × 3 devices; "
           f"{args.rounds} rounds, engine order rotated)", "",
           f"Recorded {record['time']} on a shared 2-core box (load averages per run below).", "",
-          "| engine | median cases/s | compute per case [s] | task overhead | run overhead (start-up included) |",
-          "|---|---|---|---|---|"]
+          "| engine | median cases/s | after the first shard, cases/s | compute per case [s] | task overhead | "
+          "run overhead (start-up included) |",
+          "|---|---|---|---|---|---|"]
     for e, w in CONFIGS:
         k = f"{e}×{w}"
-        md.append(f"| {k} | {s['median_cases_per_s'][k]:.2f} | {s['compute_s_per_case'][k]:.3f} | "
+        md.append(f"| {k} | {s['median_cases_per_s'][k]:.2f} | {s['median_steady_cases_per_s'][k]:.2f} | "
+                  f"{s['compute_s_per_case'][k]:.3f} | "
                   f"{100 * s['task_overhead_fraction'][k]:.2f} % | {100 * s['run_overhead_fraction'][k]:.1f} % |")
     md += ["", f"- process pool 2 workers / 1 worker: median **{s['speedup_process2_over_1']['median']:.2f}×** "
            f"(per round {', '.join(f'{v:.2f}' for v in speedups)}; target ≥ 1.7)",
            f"- Dask local 2×1 / process pool 2: median **{s['dask_over_process']['median']:.2f}** "
-           f"(per round {', '.join(f'{v:.2f}' for v in dask_ratio)}; target ≥ 0.85)", "",
+           f"(per round {', '.join(f'{v:.2f}' for v in dask_ratio)}; target ≥ 0.85)",
+           f"- after the first shard (start-up excluded): process 2/1 "
+           f"**{s['steady_speedup_process2_over_1']['median']:.2f}×**, Dask/process "
+           f"**{s['steady_dask_over_process']['median']:.2f}**", "",
            "| round | engine | wall [s] | cases/s | Σ compute [s] | first shard at [s] | load (1 min) before |",
            "|---|---|---|---|---|---|---|"]
     for x in runs:

@@ -34,6 +34,7 @@ from ..errors import SkinOpticsError
 from .manifest import MANIFEST, read_meta, software_versions
 
 __all__ = ["run_trial", "trial_status", "run_shard", "make_executor", "InlineExecutor", "result_schema",
+           "quiet_dask_config",
            "read_results", "done_shards", "ENGINES"]
 
 ENGINES = ("process", "dask", "serial")
@@ -215,10 +216,16 @@ def make_executor(engine: str = "process", workers: int = 2, *, address: str | N
             # and Dask's low MALLOC_TRIM_THRESHOLD_ (64 KiB) returns every freed image buffer to the OS
             environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
                        if k != "MALLOC_TRIM_THRESHOLD_"}
-            with dask.config.set({"distributed.worker.profile.enabled": False,
-                                  "distributed.nanny.pre-spawn-environ": environ}):
+            cfg = dict(quiet_dask_config(environ), **{"distributed.worker.multiprocessing-method": "forkserver"})
+            with dask.config.set(cfg):
+                from distributed.utils import get_mp_context
+
+                # workers fork from one forkserver that has imported torch, colour-science and the case code once
+                # (as the process pool does) instead of each spawning and importing them itself
+                get_mp_context().set_forkserver_preload(["distributed", *WORKER_PRELOAD])
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                       dashboard_address="127.0.0.1:0", silence_logs=40, security=security)
+                                       dashboard_address="127.0.0.1:0", silence_logs=40, security=security,
+                                       preload=WORKER_PRELOAD)  # imports before the first shard, as the pool
             client = Client(cluster, set_as_default=False)
         ex = client.get_executor(pure=False, **({"resources": resources} if resources else {}))
 
@@ -230,6 +237,20 @@ def make_executor(engine: str = "process", workers: int = 2, *, address: str | N
         ex.client, ex.cluster = client, cluster
         return ex, close
     raise SkinOpticsError(f"engine {engine!r}: expected one of {', '.join(ENGINES)}")
+
+
+def quiet_dask_config(environ: dict | None = None) -> dict:
+    """Dask settings for CPU-bound, GIL-holding shards on a few cores (pass them to your own cluster too).
+
+    A Dask worker's event loop wakes up every 20 ms (tick), 100 ms (memory monitor), 500 ms (system monitor) and
+    10 ms (statistical profiler); each wake-up takes the GIL from the case being rendered, which costs little on an
+    idle core and a lot on an oversubscribed one. These settings wake it every second and switch the profiler off.
+    """
+    cfg = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
+           "distributed.admin.system-monitor.interval": "1s", "distributed.worker.memory.monitor-interval": "1s"}
+    if environ is not None:
+        cfg["distributed.nanny.pre-spawn-environ"] = environ
+    return cfg
 
 
 def _clean_temporaries(run: Path, spec: dict) -> None:

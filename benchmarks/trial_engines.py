@@ -81,7 +81,8 @@ def main(argv=None) -> int:
 
     def ratios(key, num, den):
         return [a[key] / b[key] for a in runs for b in runs
-                if a["round"] == b["round"] and (a["engine"], a["workers"]) == num and (b["engine"], b["workers"]) == den]
+                if a["round"] == b["round"] and (a["engine"], a["workers"]) == num
+                and (b["engine"], b["workers"]) == den]
 
     steady_speedup = ratios("steady_cases_per_s", ("process", 2), ("process", 1))
     steady_dask = ratios("steady_cases_per_s", ("dask", 2), ("process", 2))
@@ -89,7 +90,8 @@ def main(argv=None) -> int:
                 if a["round"] == b["round"] and (a["engine"], a["workers"]) == ("process", 2)
                 and (b["engine"], b["workers"]) == ("process", 1)]
     dask_ratio = [a["cases_per_s"] / b["cases_per_s"] for a in runs for b in runs
-                  if a["round"] == b["round"] and a["engine"] == "dask" and (b["engine"], b["workers"]) == ("process", 2)]
+                  if a["round"] == b["round"] and a["engine"] == "dask"
+                  and (b["engine"], b["workers"]) == ("process", 2)]
     summary = dict(
         cases=runs[0]["cases_run"], patients=args.patients, rounds=args.rounds,
         median_cases_per_s={"process×1": p1, "process×2": p2, "dask×2": d2},

@@ -43,7 +43,8 @@ def serial_run(tmp_path_factory):
 # ----------------------------------------------------------------------------------------------- manifest
 def test_manifest_is_deterministic_and_seeds_are_hashes(tmp_path):
     p = write_spec(tmp_path, tiny_text())
-    a, b = plan_trial(load_spec(p), tmp_path / "a"), plan_trial(load_spec(p), tmp_path / "b")
+    a = plan_trial(load_spec(p), tmp_path / "a")
+    plan_trial(load_spec(p), tmp_path / "b")
     assert a["cases"] == 8 and a["shards"] == 4
     ta, tb = pq.read_table(tmp_path / "a/manifest.parquet"), pq.read_table(tmp_path / "b/manifest.parquet")
     assert ta.equals(tb)
@@ -293,7 +294,8 @@ def test_sweep_trial_reproduces_sweep(tmp_path):
     res = run_sweep(tmp_path / "sweep", SweepConfig(depths_mm=depths, pixels=64), progress=False)
     assert len(t) == len(res["rows"]) == 4
     for row in res["rows"]:
-        mine = [r for r in t if r["phantom"] == row["model"] and abs(r["lesion_depth_mm"] * 1000 - row["depth_um"]) < 1e-6]
+        mine = [r for r in t
+                if r["phantom"] == row["model"] and abs(r["lesion_depth_mm"] * 1000 - row["depth_um"]) < 1e-6]
         assert len(mine) == 1, row["model"]
         m = mine[0]
         assert m["mean_grey"] == pytest.approx(row["mean_grey"], abs=1e-9)

@@ -9,7 +9,8 @@ The reader metrics (all from the white-balanced linear camera values, clipped to
   core_factor) and of the skin (outside the outline scaled by skin_factor);
 - ``de00_lesion``, ``de00_skin``: CIEDE2000 (:func:`skinoptics.imaging.colour.delta_e2000_array`) of the
   lesion/skin colour against the same patient rendered by the reference device (ground truth, default
-  colorimetric CIE 1931 → sRGB under D65, no specular, ideal optics); ``de00_lesion_skin``: lesion against skin in this image;
+  colorimetric CIE 1931 → sRGB under D65, no specular, ideal optics); ``de00_lesion_skin``: lesion against skin in
+  this image;
 - ``abcd_count``, ``abcd_colours``: the virtual reader's ABCD colours of the lesion core
   (:func:`skinoptics.imaging.reader.classify_colours` on the sRGB-encoded image); ``truth_abcd_*`` the same on the
   reference rendering; ``abcd_agree``: 1.0 when the counts agree, else 0.0.

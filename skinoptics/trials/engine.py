@@ -4,9 +4,10 @@ Engines (all behind the one ``Executor`` interface; no scheduler of our own):
 
 - ``process`` (default): :class:`concurrent.futures.ProcessPoolExecutor` (forkserver), one torch thread per worker;
 - ``dask``: a ``distributed`` client's executor (``pip install skinoptics[dask]``): a local cluster bound to
-  127.0.0.1 (``workers`` processes × 1 thread; its HTTP/dashboard port on 127.0.0.1 too), or a remote scheduler (``address="tcp://…"`` or
-  ``"tls://…"`` with a :class:`distributed.security.Security`); Dask ``resources`` (e.g. ``{"GPU": 1}``) pin shards
-  to GPU workers. On Slurm/PBS start the cluster with dask-jobqueue and pass its scheduler address;
+  127.0.0.1 (``workers`` processes × 1 thread, forked from a preloaded forkserver; its HTTP/dashboard port on
+  127.0.0.1 too), or a remote scheduler (``address="tcp://…"`` or ``"tls://…"`` with a
+  :class:`distributed.security.Security`); Dask ``resources`` (e.g. ``{"GPU": 1}``) pin shards to GPU workers.
+  On Slurm/PBS start the cluster with dask-jobqueue and pass its scheduler address;
 - ``serial``: in this process (reference runs and tests).
 
 A shard is a contiguous block of cases (one manifest row group). A worker renders the shard's cases, writes their
@@ -34,15 +35,15 @@ from ..errors import SkinOpticsError
 from .manifest import MANIFEST, read_meta, software_versions
 
 __all__ = ["run_trial", "trial_status", "run_shard", "make_executor", "InlineExecutor", "result_schema",
-           "quiet_dask_config",
+           "quiet_dask_config", "output_folders", "PROVENANCE_COLUMNS",
            "read_results", "done_shards", "ENGINES"]
 
 ENGINES = ("process", "dask", "serial")
 RUNS_LOG = "runs.jsonl"
 #: Modules a process-pool worker needs, imported once in the forkserver (colour-science alone takes seconds).
-WORKER_PRELOAD = ["torch", "colour", "skimage.color", "skimage.io", "pyarrow.parquet", "skinoptics.imaging.dermatoscope",
-                  "skinoptics.imaging.reader", "skinoptics.imaging.colour", "skinoptics.trials.cases",
-                  "skinoptics.trials.engine"]
+WORKER_PRELOAD = ["torch", "colour", "skimage.color", "skimage.io", "pyarrow.parquet",
+                  "skinoptics.imaging.dermatoscope", "skinoptics.imaging.reader", "skinoptics.imaging.colour",
+                  "skinoptics.trials.cases", "skinoptics.trials.engine"]
 
 
 class InlineExecutor(Executor):
@@ -81,7 +82,8 @@ def result_schema():
 PROVENANCE_COLUMNS = ("compute_s", "worker")
 
 
-def _folders(run: Path, spec: dict) -> tuple[Path, Path]:
+def output_folders(run: Path, spec: dict) -> tuple[Path, Path]:
+    """The run's parts and images folders (resolved; refused when outside the run folder)."""
     out = spec["outputs"]
     parts, images = (run / out["parts"]).resolve(), (run / out["images_dir"]).resolve()
     for p in (parts, images):
@@ -116,7 +118,7 @@ def run_shard(run_dir: str, shard: int) -> dict:
     run = Path(run_dir).resolve()
     meta = read_meta(run)
     spec = meta["spec"]
-    parts, images = _folders(run, spec)
+    parts, images = output_folders(run, spec)
     rows = pq.ParquetFile(run / MANIFEST).read_row_group(shard).to_pylist()
     ctx = dict(imaging_json=json.dumps(spec["imaging"], sort_keys=True),
                reference_json=json.dumps(spec["reference"], sort_keys=True), metrics=spec["metrics"])
@@ -165,7 +167,7 @@ def run_shard(run_dir: str, shard: int) -> dict:
 def done_shards(run_dir) -> set[int]:
     """Shards whose part file exists (committed)."""
     run = Path(run_dir).resolve()
-    parts, _ = _folders(run, read_meta(run)["spec"])
+    parts, _ = output_folders(run, read_meta(run)["spec"])
     if not parts.is_dir():
         return set()
     return {int(p.name[5:10]) for p in parts.glob("part-*.parquet")}
@@ -254,7 +256,7 @@ def quiet_dask_config(environ: dict | None = None) -> dict:
 
 
 def _clean_temporaries(run: Path, spec: dict) -> None:
-    for folder in _folders(run, spec):
+    for folder in output_folders(run, spec):
         if folder.is_dir():
             for p in folder.glob(".tmp-*"):
                 shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
@@ -391,7 +393,7 @@ def read_results(run_dir, *, with_manifest: bool = True):
     import pyarrow.parquet as pq
 
     run = Path(run_dir).resolve()
-    parts, _ = _folders(run, read_meta(run)["spec"])
+    parts, _ = output_folders(run, read_meta(run)["spec"])
     files = sorted(parts.glob("part-*.parquet")) if parts.is_dir() else []
     if not files:
         table = result_schema().empty_table()
@@ -411,7 +413,7 @@ def trial_status(run_dir) -> dict:
 
     run = Path(run_dir).resolve()
     meta = read_meta(run)
-    parts, _ = _folders(run, meta["spec"])
+    parts, _ = output_folders(run, meta["spec"])
     done = done_shards(run)
     n_done = errs = 0
     for s in done:

@@ -33,7 +33,8 @@ import numpy as np
 
 from ..errors import ValidationError
 
-__all__ = ["derive_seed", "sample_patients", "build_patient", "grid_size", "SAMPLERS", "skin_type_label"]
+__all__ = ["derive_seed", "sample_patients", "build_patient", "grid_size", "SAMPLERS", "skin_type_label",
+           "lesion_geometry", "patient_key"]
 
 #: Lesion range keys in the order of the sampling dimensions.
 _RANGE_KEYS = ("depth_mm", "radius_mm", "melanin_scale", "aspect", "angle_deg", "irregularity", "thickness_mm")

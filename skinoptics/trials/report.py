@@ -14,12 +14,13 @@ import math
 import os
 import shutil
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import SkinOpticsError
-from .engine import _folders, read_results, trial_status
+from .engine import output_folders, read_results, trial_status
 from .manifest import read_meta
 from .population import derive_seed
 
@@ -71,8 +72,8 @@ def best_device_table(patients, devices, values, groups, dev_names, *, higher_is
             n = m.shape[0]
             rng = np.random.default_rng(derive_seed(seed, "bootstrap", grouping, g))
             idx = rng.integers(0, n, size=(n_boot, n))
-            with np.errstate(all="ignore"), __import__("warnings").catch_warnings():
-                __import__("warnings").simplefilter("ignore", RuntimeWarning)
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns (a device absent from a group)
                 boot = np.nanmean(m[idx], axis=1)  # (B, D)
                 mean = np.nanmean(m, axis=0)
             score = sign * mean
@@ -84,7 +85,7 @@ def best_device_table(patients, devices, values, groups, dev_names, *, higher_is
                        mean={d: float(mean[i]) for i, d in enumerate(dev_names)},
                        ci={d: [float(np.nanpercentile(boot[:, i], 2.5)), float(np.nanpercentile(boot[:, i], 97.5))]
                            for i, d in enumerate(dev_names) if np.isfinite(boot[:, i]).any()},
-                       p_best=float(np.mean(np.nanargmin(np.where(np.isfinite(boot), sign * boot, np.inf), axis=1) == b)))
+                       p_best=float(np.mean(np.argmin(np.where(np.isfinite(boot), sign * boot, np.inf), axis=1) == b)))
             if len(order) > 1:
                 r = order[1]
                 gap = sign * (boot[:, r] - boot[:, b])
@@ -285,7 +286,7 @@ def _contact_sheet(run, spec, cols, ok, dev_names, n_sheet, path) -> bool:
     from skimage.io import imread
 
     pick = _sample_patients(cols, ok, max(1, math.ceil(n_sheet / len(dev_names))))
-    _, images = _folders(run, spec)
+    _, images = output_folders(run, spec)
     fig, axes = plt.subplots(len(pick), len(dev_names) + 1, figsize=(1.6 * (len(dev_names) + 1), 1.75 * len(pick)),
                              squeeze=False)
     for ax in axes.flat:
@@ -332,7 +333,7 @@ def _markdown(meta, spec, status, cols, ok, dev_names, metric, higher, best, fil
              "|---|---|---|---|---|---|---|"]
     for d in dev_names:
         sel = ok & (cols["device"] == d)
-        f = lambda k: f"{np.nanmean(cols[k][sel]):.2f}" if np.isfinite(cols[k][sel]).any() else "–"  # noqa: E731
+        f = lambda k, sel=sel: f"{np.nanmean(cols[k][sel]):.2f}" if np.isfinite(cols[k][sel]).any() else "–"  # noqa: E731
         lines.append(f"| {d} | {int(sel.sum())} | {f('de00_lesion')} | {f('de00_skin')} | {f('abcd_agree')} | "
                      f"{f('contrast')} | {f('mean_grey')} |")
     word = "highest" if higher else "lowest"

@@ -315,7 +315,8 @@ def spec_from_dict(raw: dict, source: str = "<dict>", *, text: str | None = None
 
     pop = _population(source, raw["population"], base_dir, fov)
     if trial["design"] == "zip" and pop["patients"] < len(devices):
-        raise _err(source, "population.patients", pop["patients"], f"≥ {len(devices)} (one per device) for design 'zip'")
+        raise _err(source, "population.patients", pop["patients"],
+                   f"≥ {len(devices)} (one per device) for design 'zip'")
 
     metrics = raw.get("metrics", {})
     _check_keys(metrics, set(METRIC_DEFAULTS), source, "metrics")

@@ -13,6 +13,10 @@ Two overheads are reported:
 - ``run``: (wall × workers − Σ case compute) / Σ case compute: everything else too (worker start-up and imports,
   the driver, scheduling, the idle tail when one worker finishes first).
 
+The worker's CPU time per case (``time.process_time``) beside its wall time per case tells the engine's cost apart
+from waiting for a core that other programs hold: on a shared box the wall time per case grows with the number of
+workers while the CPU time per case stays put.
+
 Throughput is given on the whole wall time and "after the first shard" (cases after the first committed shard over
 the time after it), which leaves out the engine's start-up (pool/cluster start, imports), a fixed cost per run.
 
@@ -103,6 +107,7 @@ def main(argv=None) -> int:
         task_overhead_fraction={f"{e}×{w}": med(e, w, "task_overhead_fraction") for e, w in CONFIGS},
         run_overhead_fraction={f"{e}×{w}": med(e, w, "overhead_fraction") for e, w in CONFIGS},
         compute_s_per_case={f"{e}×{w}": med(e, w, "compute_s") / runs[0]["cases_run"] for e, w in CONFIGS},
+        cpu_s_per_case={f"{e}×{w}": med(e, w, "cpu_s") / runs[0]["cases_run"] for e, w in CONFIGS},
         first_shard_s={f"{e}×{w}": med(e, w, "first_shard_s") for e, w in CONFIGS},
     )
     record = dict(machine=machine_info(), time=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), summary=summary,
@@ -112,13 +117,13 @@ def main(argv=None) -> int:
     md = [f"# Trial engine throughput ({s['cases']} cases: demo trial cut to {args.patients} patients × 3 devices; "
           f"{args.rounds} rounds, engine order rotated)", "",
           f"Recorded {record['time']} on a shared 2-core box (load averages per run below).", "",
-          "| engine | median cases/s | after the first shard, cases/s | compute per case [s] | task overhead | "
-          "run overhead (start-up included) |",
-          "|---|---|---|---|---|---|"]
+          "| engine | median cases/s | after the first shard, cases/s | wall per case in the worker [s] | "
+          "CPU per case [s] | task overhead | run overhead (start-up included) |",
+          "|---|---|---|---|---|---|---|"]
     for e, w in CONFIGS:
         k = f"{e}×{w}"
         md.append(f"| {k} | {s['median_cases_per_s'][k]:.2f} | {s['median_steady_cases_per_s'][k]:.2f} | "
-                  f"{s['compute_s_per_case'][k]:.3f} | "
+                  f"{s['compute_s_per_case'][k]:.3f} | {s['cpu_s_per_case'][k]:.3f} | "
                   f"{100 * s['task_overhead_fraction'][k]:.2f} % | {100 * s['run_overhead_fraction'][k]:.1f} % |")
     md += ["", f"- process pool 2 workers / 1 worker: median **{s['speedup_process2_over_1']['median']:.2f}×** "
            f"(per round {', '.join(f'{v:.2f}' for v in speedups)}; target ≥ 1.7)",

@@ -75,11 +75,12 @@ def result_schema():
 
     return pa.schema([("case_index", pa.int64()), ("case_id", pa.string()), ("status", pa.string())]
                      + [(k, pa.float64()) for k in METRIC_COLUMNS] + [(k, pa.string()) for k in STRING_COLUMNS]
-                     + [("image", pa.string()), ("compute_s", pa.float64()), ("worker", pa.string())])
+                     + [("image", pa.string()), ("compute_s", pa.float64()), ("cpu_s", pa.float64()),
+                        ("worker", pa.string())])
 
 
 #: Result columns that depend on where/when a case ran (excluded from determinism checks).
-PROVENANCE_COLUMNS = ("compute_s", "worker")
+PROVENANCE_COLUMNS = ("compute_s", "cpu_s", "worker")
 
 
 def output_folders(run: Path, spec: dict) -> tuple[Path, Path]:
@@ -106,7 +107,8 @@ def run_shard(run_dir: str, shard: int) -> dict:
     -------
     dict
         ``shard``, ``cases``, ``errors``, ``compute_s`` (sum over cases of render + reader time [s]),
-        ``wall_s`` (the whole task, reading and writing included [s]) and ``worker``.
+        ``cpu_s`` (the worker's CPU time in the cases [s]), ``wall_s`` (the whole task, reading and writing
+        included [s]) and ``worker``.
     """
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -127,12 +129,12 @@ def run_shard(run_dir: str, shard: int) -> dict:
     tmp_img = images / f".tmp-shard-{shard:05d}-{tag}"
     final_img = images / f"shard-{shard:05d}"
     worker = f"{socket.gethostname()}:{os.getpid()}"
-    out_rows, compute, errors = [], 0.0, 0
+    out_rows, compute, cpu, errors = [], 0.0, 0.0, 0
     if save:
         tmp_img.mkdir(parents=True, exist_ok=True)
     for case in rows:
         case = dict(case, overrides=json.loads(case["overrides_json"]))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             metrics, image, ref = render_case(case, ctx)
             status = "ok"
@@ -140,8 +142,9 @@ def run_shard(run_dir: str, shard: int) -> dict:
             metrics, image, ref = {}, None, None
             status = f"error: {type(exc).__name__}: {str(exc)[:300]}"
             errors += 1
-        dt = time.perf_counter() - t0
+        dt, dc = time.perf_counter() - t0, time.process_time() - c0
         compute += dt
+        cpu += dc
         rel = ""
         if save and image is not None:
             _write_png(tmp_img / f"{case['case_id']}.png", image)
@@ -151,7 +154,8 @@ def run_shard(run_dir: str, shard: int) -> dict:
         full = dict(empty_metrics(), **metrics)
         out_rows.append(dict(case_index=case["case_index"], case_id=case["case_id"], status=status,
                              **{k: float(full[k]) for k in METRIC_COLUMNS},
-                             **{k: str(full[k]) for k in STRING_COLUMNS}, image=rel, compute_s=dt, worker=worker))
+                             **{k: str(full[k]) for k in STRING_COLUMNS}, image=rel, compute_s=dt, cpu_s=dc,
+                             worker=worker))
     parts.mkdir(parents=True, exist_ok=True)
     tmp_part = parts / f".tmp-part-{shard:05d}-{tag}.parquet"
     pq.write_table(pa.Table.from_pylist(out_rows, schema=result_schema()), tmp_part, compression="zstd")
@@ -160,7 +164,7 @@ def run_shard(run_dir: str, shard: int) -> dict:
             shutil.rmtree(final_img, ignore_errors=True)
         os.replace(tmp_img, final_img)
     os.replace(tmp_part, parts / f"part-{shard:05d}.parquet")  # the commit
-    return dict(shard=shard, cases=len(rows), errors=errors, compute_s=compute,
+    return dict(shard=shard, cases=len(rows), errors=errors, compute_s=compute, cpu_s=cpu,
                 wall_s=time.perf_counter() - t_start, worker=worker)
 
 
@@ -319,7 +323,7 @@ def run_trial(run_dir, *, engine: str = "process", workers: int = 2, address: st
                disable=not progress, smoothing=0.05)
     pending, in_flight, tries, failed = list(reversed(todo)), {}, {}, []
     cases_run = errors = 0
-    compute = task = 0.0
+    compute = task = cpu = 0.0
     first_shard_s = cases_first = None
     try:
         while pending or in_flight:
@@ -348,6 +352,7 @@ def run_trial(run_dir, *, engine: str = "process", workers: int = 2, address: st
                 errors += r["errors"]
                 compute += r["compute_s"]
                 task += r["wall_s"]
+                cpu += r["cpu_s"]
                 if first_shard_s is None:
                     first_shard_s, cases_first = time.perf_counter() - t0, r["cases"]
                 bar.update(r["cases"])
@@ -372,7 +377,7 @@ def run_trial(run_dir, *, engine: str = "process", workers: int = 2, address: st
     per_case = (wall * n_workers - compute) / cases_run if cases_run else math.nan
     compute_case = compute / cases_run if cases_run else math.nan
     rec = dict(engine=engine, workers=n_workers, address=address, cases_run=cases_run, errors=errors, wall_s=wall,
-               compute_s=compute, overhead_per_case_s=per_case,
+               compute_s=compute, cpu_s=cpu, overhead_per_case_s=per_case,
                overhead_fraction=per_case / compute_case if cases_run else math.nan, task_s=task,
                task_overhead_fraction=(task - compute) / compute if compute else math.nan,
                first_shard_s=first_shard_s, cases_after_first=cases_run - (cases_first or 0),

@@ -321,3 +321,26 @@ def test_plan_refuses_another_spec_in_the_same_folder(tmp_path):
     raw["trial"]["seed"] = 99
     with pytest.raises(SkinOpticsError, match="another spec"):
         plan_trial(spec_from_dict(raw, "other.toml"), tmp_path / "run")
+
+
+def test_cli_plan_run_status_report_on_a_partial_run(tmp_path, capsys):
+    """The four commands; a report of a partly run trial; a run folder planned from another spec is refused."""
+    import json
+
+    from skinoptics.cli import main
+
+    p = write_spec(tmp_path, tiny_text(patients=3))
+    run = tmp_path / "run"
+    assert main(["trial", "plan", str(p), "--run", str(run)]) == 0
+    assert main(["trial", "run", str(p), "--run", str(run), "--engine", "serial", "--quiet", "--limit-shards", "1"]) == 0
+    capsys.readouterr()
+    assert main(["trial", "status", str(run), "--json"]) == 0
+    st = json.loads(capsys.readouterr().out)
+    assert (st["cases"], st["cases_done"], st["complete"]) == (6, 2, False)
+    assert main(["trial", "report", str(run)]) == 0
+    assert "cases done 2 / 6" in (run / "report" / "summary.md").read_text()
+    other = write_spec(tmp_path, tiny_text(patients=4), "other.toml")
+    assert main(["trial", "run", str(other), "--run", str(run), "--engine", "serial", "--quiet"]) == 2
+    assert "another spec" in capsys.readouterr().err
+    assert main(["trial", "run", "--run", str(run), "--engine", "serial", "--quiet"]) == 0  # resume, no spec given
+    assert trial_status(run)["complete"]

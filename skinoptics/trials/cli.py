@@ -38,9 +38,10 @@ def _run(args) -> int:
     from . import load_spec, plan_trial, run_trial
     from .manifest import META
 
-    run = args.run or _default_run(args.spec)
-    if not (Path(run) / META).is_file():
-        plan_trial(load_spec(args.spec), run)
+    spec = args.spec or DEFAULT_SPEC
+    run = args.run or _default_run(spec)
+    if args.spec or not (Path(run) / META).is_file():
+        plan_trial(load_spec(spec), run)  # a folder planned from another spec is refused, never mixed
     resources = dict(kv.split("=", 1) for kv in args.resources.split(",")) if args.resources else None
     if resources:
         resources = {k: float(v) for k, v in resources.items()}
@@ -86,7 +87,8 @@ def add_parser(subparsers) -> None:
     pl.add_argument("--force", action="store_true", help="replace a run folder that holds another spec")
     pl.set_defaults(func=_plan)
     r = sub.add_parser("run", help="run or resume the cases (plans first when needed)")
-    r.add_argument("spec", nargs="?", default=DEFAULT_SPEC, help="spec, used when the run folder is not planned yet")
+    r.add_argument("spec", nargs="?", default=None,
+                   help="spec (default demo); checked against the run folder's plan when both exist")
     r.add_argument("--run", default=None, help="run folder (default ./trial-SPEC)")
     r.add_argument("--engine", choices=("process", "dask", "serial"), default="process",
                    help="process pool (default), Dask (local 127.0.0.1 cluster or --address) or serial")

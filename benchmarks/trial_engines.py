@@ -41,6 +41,25 @@ HERE = Path(__file__).resolve().parent
 CONFIGS = (("process", 1), ("process", 2), ("dask", 2))
 
 
+def _burn(_):
+    """A fixed pure-Python CPU load [s wall, s CPU]: the control for what the box gives two processes."""
+    t, c, s = time.perf_counter(), time.process_time(), 0
+    for i in range(6_000_000):
+        s += i * i
+    return time.perf_counter() - t, time.process_time() - c
+
+
+def box_scaling() -> dict:
+    """Throughput of 2 processes over 1 on the same fixed CPU load (2.0 on two free cores; no skinoptics code)."""
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(2) as pool:
+        pool.map(_burn, [0, 1])  # warm both
+        one = [pool.map(_burn, [0])[0][0] for _ in range(2)]
+        two = [max(w for w, _ in pool.map(_burn, [0, 1])) for _ in range(2)]
+    return dict(one_s=one, two_s=two, scaling=2 * statistics.median(one) / statistics.median(two))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--patients", type=int, default=48)
@@ -59,9 +78,12 @@ def main(argv=None) -> int:
     raw["population"]["patients"] = args.patients
     spec = spec_from_dict(raw, "demo.toml (patients cut)")
     root = Path(tempfile.mkdtemp(prefix="trial-bench-"))
-    runs = []
+    runs, controls = [], []
     try:
         for r in range(args.rounds):
+            controls.append(box_scaling())
+            print(f"round {r} control: 2 processes / 1 on a fixed CPU load = {controls[-1]['scaling']:.2f}×",
+                  flush=True)
             order = CONFIGS[r % len(CONFIGS):] + CONFIGS[:r % len(CONFIGS)]
             for engine, workers in order:
                 folder = root / f"{engine}-{workers}-{r}"
@@ -98,6 +120,8 @@ def main(argv=None) -> int:
                   and (b["engine"], b["workers"]) == ("process", 2)]
     summary = dict(
         cases=runs[0]["cases_run"], patients=args.patients, rounds=args.rounds,
+        box_scaling=dict(median=statistics.median(c["scaling"] for c in controls),
+                         per_round=[c["scaling"] for c in controls]),
         median_cases_per_s={"process×1": p1, "process×2": p2, "dask×2": d2},
         speedup_process2_over_1=dict(median=statistics.median(speedups), per_round=speedups, target=1.7),
         dask_over_process=dict(median=statistics.median(dask_ratio), per_round=dask_ratio, target=0.85),
@@ -110,7 +134,8 @@ def main(argv=None) -> int:
         cpu_s_per_case={f"{e}×{w}": med(e, w, "cpu_s") / runs[0]["cases_run"] for e, w in CONFIGS},
         first_shard_s={f"{e}×{w}": med(e, w, "first_shard_s") for e, w in CONFIGS},
     )
-    record = dict(machine=machine_info(), time=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), summary=summary,
+    record = dict(controls=controls, machine=machine_info(),
+                  time=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), summary=summary,
                   runs=runs)
     Path(args.out + ".json").write_text(json.dumps(record, indent=1))
     s = summary
@@ -125,7 +150,10 @@ def main(argv=None) -> int:
         md.append(f"| {k} | {s['median_cases_per_s'][k]:.2f} | {s['median_steady_cases_per_s'][k]:.2f} | "
                   f"{s['compute_s_per_case'][k]:.3f} | {s['cpu_s_per_case'][k]:.3f} | "
                   f"{100 * s['task_overhead_fraction'][k]:.2f} % | {100 * s['run_overhead_fraction'][k]:.1f} % |")
-    md += ["", f"- process pool 2 workers / 1 worker: median **{s['speedup_process2_over_1']['median']:.2f}×** "
+    md += ["", f"- control (no skinoptics code): 2 processes / 1 on a fixed pure-Python CPU load: median "
+           f"**{s['box_scaling']['median']:.2f}×** (per round "
+           f"{', '.join(f'{v:.2f}' for v in s['box_scaling']['per_round'])}; 2.0 on two free cores)",
+           f"- process pool 2 workers / 1 worker: median **{s['speedup_process2_over_1']['median']:.2f}×** "
            f"(per round {', '.join(f'{v:.2f}' for v in speedups)}; target ≥ 1.7)",
            f"- Dask local 2×1 / process pool 2: median **{s['dask_over_process']['median']:.2f}** "
            f"(per round {', '.join(f'{v:.2f}' for v in dask_ratio)}; target ≥ 0.85)",

@@ -332,7 +332,8 @@ def test_cli_plan_run_status_report_on_a_partial_run(tmp_path, capsys):
     p = write_spec(tmp_path, tiny_text(patients=3))
     run = tmp_path / "run"
     assert main(["trial", "plan", str(p), "--run", str(run)]) == 0
-    assert main(["trial", "run", str(p), "--run", str(run), "--engine", "serial", "--quiet", "--limit-shards", "1"]) == 0
+    assert main(["trial", "run", str(p), "--run", str(run), "--engine", "serial", "--quiet",
+                 "--limit-shards", "1"]) == 0
     capsys.readouterr()
     assert main(["trial", "status", str(run), "--json"]) == 0
     st = json.loads(capsys.readouterr().out)

@@ -16,17 +16,14 @@ from .errors import SkinOpticsError
 #: Modules that add sub-commands (each exposes ``add_parser(subparsers)``).
 COMMAND_MODULES = ("skinoptics.experiments.sweep", "skinoptics.experiments.lesion_image",
                    "skinoptics.experiments.validate", "skinoptics.experiments.compare", "skinoptics.experiments.fit",
-                   "skinoptics.experiments.bench", "skinoptics.trials.cli")
+                   "skinoptics.experiments.bench", "skinoptics.experiments.gallery", "skinoptics.trials.cli")
 
 
 def _cmd_phantoms(args) -> int:
+    from .experiments.options import print_listing
     from .tissue import list_phantoms
 
-    items = list_phantoms()
-    width = max(len(k) for k in items)
-    for name, desc in items.items():
-        print(f"{name:<{width}}  {desc}")
-    return 0
+    return print_listing(list_phantoms())
 
 
 def format_table(rows: list[dict], fmt: str = "text") -> str:

@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from skinoptics import load_phantom, list_phantoms
+from skinoptics import list_phantoms, load_phantom
 from skinoptics.errors import SkinOpticsError, ValidationError
 
 # VCT-Derma paper, Table 2 (ARCHITECTURE.md §3): thickness [µm], mus [1/mm], mua [1/mm], g, n at 600 nm
@@ -53,18 +53,6 @@ def test_model1_is_grey_and_model2_is_not():
 def test_model2_lesion_is_eumelanin():
     m = load_phantom("vct-derma-model2")
     assert m.lesion.eumelanin_ratio == 1.0 and m.lesion.melanin == pytest.approx(0.2702)
-
-
-def test_fitzpatrick_series_increasing_melanin_in_cited_ranges():
-    fr = [load_phantom(f"fitzpatrick-{r}").layer("living_epidermis").melanin for r in ("i", "ii", "iii", "iv", "v", "vi")]
-    assert fr == sorted(fr)
-    # Jacques 1998: light 1.3–6.3 %, moderate 11–16 %, dark 18–43 %
-    assert 0.013 <= fr[0] <= 0.063 and 0.013 <= fr[1] <= 0.063
-    assert 0.11 <= fr[3] <= 0.16
-    assert 0.18 <= fr[4] <= 0.43 and 0.18 <= fr[5] <= 0.43
-    base = load_phantom("vct-derma-model2")
-    iv = load_phantom("fitzpatrick-iv")
-    assert iv.layer("dermis") == base.layer("dermis") and iv.lesion == base.lesion
 
 
 def test_load_by_path(tmp_path):

@@ -32,10 +32,8 @@ from .camera import (
     white_balance_gains,
 )
 from .colour import delta_e2000, safe_sqrt, srgb_to_lab
-from .io import read_png, to_uint8, write_linear_image, write_png
-from .reader import ReaderResult, classify_colours
 from .dermatoscope import Dermatoscope, DermoscopyResult, camera_band
-from .scene import SkipRules, SpectralImage, reflectance_image
+from .io import read_png, to_uint8, write_linear_image, write_png
 from .lateral import apply_lateral_spread, lesion_kernel
 from .lesions import (
     border_radius,
@@ -45,6 +43,8 @@ from .lesions import (
     irregular_mask,
     pixel_coordinates,
 )
+from .reader import ReaderResult, classify_colours
+from .scene import SkipRules, SpectralImage, reflectance_image
 
 __all__ = [
     "Dermatoscope", "DermoscopyResult", "camera_band", "SkipRules", "SpectralImage", "reflectance_image",

@@ -29,7 +29,11 @@ if TYPE_CHECKING:
     from ._common import ReflectanceResult
 
 __all__ = ["reflectance", "radial_profile", "ReflectanceResult", "METHODS", "SOLVERS", "Solver", "get_solver",
-           "image_solvers", "reference_solvers", "describe_solvers", "DEFAULT_IMAGE_SOLVER"]
+           "image_solvers", "reference_solvers", "describe_solvers", "DEFAULT_IMAGE_SOLVER", "CHUNK_ELEMENTS"]
+
+#: Default chunk of :func:`reflectance`: stacks × wavelengths × layers solved at once (≈ 0.5 MB per float32
+#: temporary; :mod:`skinoptics.solvers.chunking`). ``skinoptics bench --suite speed`` measures the choice.
+CHUNK_ELEMENTS = 2 ** 17
 
 
 @dataclass(frozen=True)
@@ -163,7 +167,8 @@ def describe_solvers(names=None) -> str:
                      for n in names)
 
 
-def reflectance(props, method: str = "km", illumination: str = "collimated", **options) -> "ReflectanceResult":
+def reflectance(props, method: str = "km", illumination: str = "collimated", *, chunk_elements: int | None = None,
+                **options) -> "ReflectanceResult":
     """Reflectance, transmittance and absorption of a layered slab stack.
 
     Parameters
@@ -180,24 +185,47 @@ def reflectance(props, method: str = "km", illumination: str = "collimated", **o
         (collimated light only; the indices must not vary over batch and wavelength).
     illumination : {"collimated", "diffuse"}
         Normally incident beam (dermatoscope LEDs) or Lambertian illumination (ambient light).
+    chunk_elements : int, optional
+        The image solvers (all but the comparison-only references) solve the flattened batch in chunks of about
+        this many stack × wavelength × layer elements (default :data:`CHUNK_ELEMENTS`; 0: everything at once;
+        :mod:`skinoptics.solvers.chunking`). Results equal the unchunked solve to rounding; under autograd each
+        chunk is checkpointed, so memory stays that of one chunk's graph.
     **options
         Passed to the method (e.g. ``mapping="calibrated"`` for ``"km"``: the K, S mapping fitted to
-        adding-doubling, see :mod:`skinoptics.solvers.kubelka_munk`; the default stays ``"star"``).
+        adding-doubling, see :mod:`skinoptics.solvers.kubelka_munk`; the default stays ``"star"``; ``full=True``
+        for the KM methods solves every output eagerly instead of Rd first).
 
     Returns
     -------
     ReflectanceResult
         ``diffuse``, ``specular``, ``transmittance`` ``(*batch, L)`` and ``absorbed`` ``(*batch, L, N)``
-        [dimensionless]. All methods conserve energy: the four add up to 1 to rounding.
+        [dimensionless]. All methods conserve energy: the four add up to 1 to rounding. The KM methods compute
+        ``diffuse`` and ``specular`` by one adding sweep and solve ``transmittance`` and ``absorbed`` only when one
+        of them is read (:class:`ReflectanceResult`).
 
     Raises
     ------
     ValidationError
-        Unknown method, or an illumination the method does not support.
+        Unknown method, an illumination the method does not support, or a chunk size < 0.
     ShapeError
         Inconsistent tensor shapes.
     """
-    return get_solver(method)(props, illumination=illumination, **options)
+    solver = get_solver(method)
+    chunk_elements = CHUNK_ELEMENTS if chunk_elements is None else chunk_elements
+    if not (isinstance(chunk_elements, int) and chunk_elements >= 0):
+        raise ValidationError("chunk_elements", chunk_elements, "an integer ≥ 0", source="solvers.reflectance")
+    shape = getattr(getattr(props, "mua", None), "shape", None)
+    if solver.comparison_only or chunk_elements == 0 or shape is None or len(shape) < 2:
+        return solver(props, illumination=illumination, **options)
+    n_stacks = 1
+    for s in shape[:-2]:
+        n_stacks *= s
+    step = max(1, chunk_elements // (shape[-1] * shape[-2]))
+    if n_stacks <= step:
+        return solver(props, illumination=illumination, **options)
+    from .chunking import solve_chunked
+
+    return solve_chunked(lambda p: solver(p, illumination=illumination, **options), props, step)
 
 
 def radial_profile(props, rho_mm, method: str = "diffusion", **options):

@@ -21,11 +21,13 @@ mix = {{ "fitzpatrick-ii" = 1, "fitzpatrick-v" = 1 }}
 epidermal_melanin = [0.8, 1.25]
 
 [population.lesions.junctional]
+library = "junctional-nevus-light"
 shape = "disk"
 depth_mm = [0.02, 0.08]
 radius_mm = [1.5, 2.0]
 
 [population.lesions.dermal]
+library = "dermal-nevus"
 shape = "irregular"
 depth_mm = [0.15, 0.25]
 radius_mm = [1.5, 2.0]

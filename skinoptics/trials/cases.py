@@ -104,17 +104,42 @@ def _measure(linear, core_m, skin_m, crop, metrics: dict) -> dict:
 
 
 @lru_cache(maxsize=8)
+def _composed(pkey: str, pixels: int, pitch: float, core: float, skin: float):
+    """The lesion-library type composed into the patient (cached per worker: shared by the reference and devices)."""
+    from ..tissue.lesion_types import compose_lesion
+    from .population import build_patient
+
+    row = json.loads(pkey)
+    mask = _geometry(pkey, pixels, pitch, core, skin)[0]
+    model = build_patient(row["phantom"], row["overrides"])
+    return compose_lesion(model, row["lesion_library"], mask, pixel_pitch_mm=pitch,
+                          seed=int(row["lesion_shape_seed"]) % (2 ** 31))
+
+
+def _render(scope, row: dict, pkey: str, pixels: int, metrics: dict, generator=None):
+    """Render a patient: the phantom's own lesion at ``lesion_depth_mm``, or a library type composed in."""
+    from .population import build_patient
+
+    pitch = scope.camera.pixel_pitch_mm
+    geo = (pkey, pixels, pitch, metrics["core_factor"], metrics["skin_factor"])
+    if row.get("lesion_library"):
+        comp = _composed(*geo)
+        return scope.render(comp.model, comp.maps, generator=generator)
+    mask = _geometry(*geo)[0]
+    model = build_patient(row["phantom"], row["overrides"])
+    return scope.render(model, {"lesion_mask": mask}, lesion_depth_mm=row["lesion_depth_mm"], generator=generator)
+
+
+@lru_cache(maxsize=8)
 def _reference(pkey: str, ref_json: str, imaging_json: str, metrics_json: str):
     """Ground-truth rendering of a patient (cached per worker: every device of a patient shares it)."""
     from ..imaging import srgb_encode
-    from .population import build_patient
 
     row, im, metrics = json.loads(pkey), json.loads(imaging_json), json.loads(metrics_json)
     scope = make_dermatoscope(ref_json, imaging_json)
     pitch = scope.camera.pixel_pitch_mm
-    mask, core_m, skin_m = _geometry(pkey, im["pixels"], pitch, metrics["core_factor"], metrics["skin_factor"])
-    model = build_patient(row["phantom"], row["overrides"])
-    res = scope.render(model, {"lesion_mask": mask}, lesion_depth_mm=row["lesion_depth_mm"])
+    _, core_m, skin_m = _geometry(pkey, im["pixels"], pitch, metrics["core_factor"], metrics["skin_factor"])
+    res = _render(scope, row, pkey, im["pixels"], metrics)
     crop = _crop(im["pixels"], pitch, row["lesion_radius_mm"], metrics["crop_factor"])
     meas, les_lab, skin_lab = _measure(res.linear, core_m, skin_m, crop, metrics)
     image = srgb_encode(res.linear.clamp(0, 1))[0].permute(1, 2, 0).numpy()
@@ -139,17 +164,16 @@ def render_case(case: dict, ctx: dict) -> tuple[dict, np.ndarray | None, np.ndar
     import torch
 
     from ..imaging.colour import delta_e2000_array
-    from .population import build_patient, patient_key
+    from .population import patient_key
 
     metrics = ctx["metrics"]
     pkey = patient_key(case)
     scope = make_dermatoscope(case["device_json"], ctx["imaging_json"])
     pitch = scope.camera.pixel_pitch_mm
     pixels = json.loads(ctx["imaging_json"])["pixels"]
-    mask, core_m, skin_m = _geometry(pkey, pixels, pitch, metrics["core_factor"], metrics["skin_factor"])
-    model = build_patient(case["phantom"], case["overrides"])
+    _, core_m, skin_m = _geometry(pkey, pixels, pitch, metrics["core_factor"], metrics["skin_factor"])
     gen = torch.Generator().manual_seed(int(case["seed"]))
-    res = scope.render(model, {"lesion_mask": mask}, lesion_depth_mm=case["lesion_depth_mm"], generator=gen)
+    res = _render(scope, case, pkey, pixels, metrics, generator=gen)
     crop = _crop(pixels, pitch, case["lesion_radius_mm"], metrics["crop_factor"])
     out, les_lab, skin_lab = _measure(res.linear, core_m, skin_m, crop, metrics)
     ref_image = None

@@ -47,7 +47,7 @@ def manifest_schema():
     f64, i64, s = pa.float64(), pa.int64(), pa.string()
     return pa.schema([
         ("case_index", i64), ("case_id", s), ("shard", i64), ("patient_index", i64), ("patient_id", s),
-        ("device", s), ("seed", i64), ("skin_type", s), ("phantom", s), ("lesion_type", s), ("lesion_shape", s),
+        ("device", s), ("seed", i64), ("skin_type", s), ("phantom", s), ("lesion_type", s), ("lesion_library", s), ("lesion_shape", s),
         ("lesion_depth_mm", f64), ("lesion_radius_mm", f64), ("lesion_melanin_scale", f64), ("lesion_aspect", f64),
         ("lesion_angle_deg", f64), ("lesion_irregularity", f64), ("lesion_shape_seed", i64),
         ("overrides_json", s), ("jitter_json", s), ("device_json", s), ("spec_hash", s), ("versions_json", s),
@@ -71,6 +71,7 @@ def _cases(spec: TrialSpec):
             yield dict(case_index=k, case_id=case_id, shard=k // shard_size, patient_index=p["patient_index"],
                        patient_id=p["patient_id"], device=d["name"], seed=derive_seed(seed, "case", case_id),
                        skin_type=p["skin_type"], phantom=p["phantom"], lesion_type=p["lesion_type"],
+                       lesion_library=p["lesion_library"],
                        lesion_shape=p["lesion_shape"], lesion_depth_mm=p["lesion_depth_mm"],
                        lesion_radius_mm=p["lesion_radius_mm"], lesion_melanin_scale=p["lesion_melanin_scale"],
                        lesion_aspect=p["lesion_aspect"], lesion_angle_deg=p["lesion_angle_deg"],

@@ -10,7 +10,8 @@ The row contract (what any sampler must return, one dict per patient)::
     skin_type     label used by the report's subgroups (e.g. "fitzpatrick-iii", an ISSA group)
     phantom       base phantom (built-in name or absolute .toml path)
     overrides     {"layer.field" or "lesion.field": absolute value} applied on the base phantom
-    lesion_*      lesion_type, lesion_shape, lesion_depth_mm, lesion_radius_mm, lesion_aspect, lesion_angle_deg,
+    lesion_*      lesion_type, lesion_library (a models/lesions type composed into the phantom, or "" for the
+                  phantom's own [lesion] table), lesion_shape, lesion_depth_mm, lesion_radius_mm, lesion_aspect, lesion_angle_deg,
                   lesion_irregularity, lesion_shape_seed
 
 Plugging in other samplers (one place): add an entry to :data:`SAMPLERS` (the spec's ``population.sampler``, and
@@ -137,9 +138,9 @@ def _phantom_mix(pop: dict, n: int, seed: int) -> list[dict]:
         model = _phantom(ph)
         overrides = {}
         for alias in jit:
-            for target in model.map_aliases[alias]:
-                layer, fld = target.split(".", 1)
-                overrides[target] = float(getattr(model.layer(layer), fld)) * vals[alias]
+            for layer, fld, _factor in model.map_targets(alias):
+                base = model.lesion if layer == "lesion" else model.layer(layer)
+                overrides[f"{layer}.{fld}"] = float(getattr(base, fld)) * vals[alias]
         if model.lesion is not None:
             if vals.get("melanin_scale", 1.0) != 1.0:
                 overrides["lesion.melanin"] = float(model.lesion.melanin) * vals["melanin_scale"]
@@ -147,6 +148,7 @@ def _phantom_mix(pop: dict, n: int, seed: int) -> list[dict]:
                 overrides["lesion.thickness_mm"] = float(vals["thickness_mm"])
         rows.append(dict(
             skin_type=skin_type_label(ph), phantom=ph, overrides=overrides, lesion_type=lname,
+            lesion_library=les["library"] or "",
             lesion_shape=les["shape"], lesion_depth_mm=float(vals["depth_mm"]),
             lesion_radius_mm=float(vals["radius_mm"]), lesion_melanin_scale=float(vals.get("melanin_scale", 1.0)),
             lesion_aspect=float(vals.get("aspect", 1.0)), lesion_angle_deg=float(vals.get("angle_deg", 0.0)),
@@ -222,7 +224,7 @@ def lesion_geometry(row: dict, pixels: int, pitch_mm: float, scale: float = 1.0,
 
 def patient_key(row: dict) -> str:
     """Canonical JSON of a patient's parameters (cache key; identical patients render identically)."""
-    keys = ("phantom", "overrides", "lesion_shape", "lesion_depth_mm", "lesion_radius_mm", "lesion_aspect",
+    keys = ("phantom", "overrides", "lesion_library", "lesion_shape", "lesion_depth_mm", "lesion_radius_mm", "lesion_aspect",
             "lesion_angle_deg", "lesion_irregularity", "lesion_shape_seed")
     return json.dumps({k: row[k] for k in keys}, sort_keys=True)
 

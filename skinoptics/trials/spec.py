@@ -68,7 +68,7 @@ METRIC_DEFAULTS = dict(colour=True, abcd=True, contrast=True, mean_grey=True, in
                        core_factor=0.8, skin_factor=1.3, metric="de00_lesion")
 OUTPUT_DEFAULTS = dict(images="png", shard_size=16, contact_sheet=24, bootstrap=1000, parts="parts",
                        images_dir="images", report="report")
-LESION_DEFAULTS = dict(weight=1.0, shape="disk", depth_mm=0.05, radius_mm=1.5, melanin_scale=1.0, aspect=1.0,
+LESION_DEFAULTS = dict(weight=1.0, library=None, shape="disk", depth_mm=0.05, radius_mm=1.5, melanin_scale=1.0, aspect=1.0,
                        angle_deg=0.0, irregularity=0.25, thickness_mm=None, structures=[])
 #: Lesion keys that may be a [lo, hi] range (sampled per patient).
 LESION_RANGES = ("depth_mm", "radius_mm", "melanin_scale", "aspect", "angle_deg", "irregularity", "thickness_mm")
@@ -389,6 +389,19 @@ def _population(source, raw, base_dir, fov):
         les = dict(LESION_DEFAULTS, **lraw)
         _num(source, f"{pre}.weight", les["weight"], 0.0, None, "a weight > 0", lo_open=True)
         _choice(source, f"{pre}.shape", les["shape"], LESION_SHAPES)
+        if les["library"] is not None:
+            from ..tissue.lesion_types import list_lesion_types, load_lesion_type
+
+            try:
+                load_lesion_type(les["library"])
+            except (SkinOpticsError, OSError) as exc:
+                raise _err(source, f"{pre}.library", les["library"], "a lesion type of the library: " +
+                           ", ".join(list_lesion_types()), hint=str(exc)[:200]) from exc
+        else:
+            bare = [p for p in resolved_mix if load_phantom(p).lesion is None]
+            if bare:
+                raise _err(source, f"{pre}.library", None, "a lesion type of the library (models/lesions/*.toml)",
+                           hint=f"phantom {bare[0]!r} has no [lesion] table of its own")
         st = les["structures"]
         if not isinstance(st, list) or any(s not in STRUCTURES for s in st):
             raise _err(source, f"{pre}.structures", st, "a list of " + (", ".join(STRUCTURES) or

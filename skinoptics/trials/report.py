@@ -307,8 +307,9 @@ def _contact_sheet(run, spec, cols, ok, dev_names, n_sheet, path) -> bool:
             if ref.is_file():
                 axes[i, 0].imshow(imread(ref), interpolation="nearest")
                 k = sel[0]
-                axes[i, 0].set_title(f"truth {p}\n{cols['skin_type'][k].replace('fitzpatrick-', 'FP ')}, "
-                                     f"{cols['lesion_type'][k]} {cols['lesion_depth_mm'][k] * 1000:.0f} µm",
+                lib = cols["lesion_library"][k]
+                what = lib if lib else f"{cols['lesion_type'][k]} {cols['lesion_depth_mm'][k] * 1000:.0f} µm"
+                axes[i, 0].set_title(f"truth {p}\n{cols['skin_type'][k].replace('fitzpatrick-', 'FP ')}, {what}",
                                      fontsize=6)
     fig.suptitle("Contact sheet: ground truth (left) and each device", fontsize=9)
     fig.tight_layout()

@@ -47,7 +47,8 @@ def manifest_schema():
     f64, i64, s = pa.float64(), pa.int64(), pa.string()
     return pa.schema([
         ("case_index", i64), ("case_id", s), ("shard", i64), ("patient_index", i64), ("patient_id", s),
-        ("device", s), ("seed", i64), ("skin_type", s), ("phantom", s), ("lesion_type", s), ("lesion_library", s), ("lesion_shape", s),
+        ("device", s), ("seed", i64), ("skin_type", s), ("phantom", s), ("lesion_type", s), ("lesion_library", s),
+        ("lesion_shape", s),
         ("lesion_depth_mm", f64), ("lesion_radius_mm", f64), ("lesion_melanin_scale", f64), ("lesion_aspect", f64),
         ("lesion_angle_deg", f64), ("lesion_irregularity", f64), ("lesion_shape_seed", i64),
         ("overrides_json", s), ("jitter_json", s), ("device_json", s), ("spec_hash", s), ("versions_json", s),

@@ -11,8 +11,8 @@ The row contract (what any sampler must return, one dict per patient)::
     phantom       base phantom (built-in name or absolute .toml path)
     overrides     {"layer.field" or "lesion.field": absolute value} applied on the base phantom
     lesion_*      lesion_type, lesion_library (a models/lesions type composed into the phantom, or "" for the
-                  phantom's own [lesion] table), lesion_shape, lesion_depth_mm, lesion_radius_mm, lesion_aspect, lesion_angle_deg,
-                  lesion_irregularity, lesion_shape_seed
+                  phantom's own [lesion] table), lesion_shape, lesion_depth_mm, lesion_radius_mm, lesion_aspect,
+                  lesion_angle_deg, lesion_irregularity, lesion_shape_seed
 
 Plugging in other samplers (one place): add an entry to :data:`SAMPLERS` (the spec's ``population.sampler``, and
 ``spec.SAMPLERS`` for validation) that returns rows of this form. The skin engineer's
@@ -224,7 +224,8 @@ def lesion_geometry(row: dict, pixels: int, pitch_mm: float, scale: float = 1.0,
 
 def patient_key(row: dict) -> str:
     """Canonical JSON of a patient's parameters (cache key; identical patients render identically)."""
-    keys = ("phantom", "overrides", "lesion_library", "lesion_shape", "lesion_depth_mm", "lesion_radius_mm", "lesion_aspect",
+    keys = ("phantom", "overrides", "lesion_library", "lesion_shape", "lesion_depth_mm", "lesion_radius_mm",
+            "lesion_aspect",
             "lesion_angle_deg", "lesion_irregularity", "lesion_shape_seed")
     return json.dumps({k: row[k] for k in keys}, sort_keys=True)
 

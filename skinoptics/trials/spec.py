@@ -68,7 +68,8 @@ METRIC_DEFAULTS = dict(colour=True, abcd=True, contrast=True, mean_grey=True, in
                        core_factor=0.8, skin_factor=1.3, metric="de00_lesion")
 OUTPUT_DEFAULTS = dict(images="png", shard_size=16, contact_sheet=24, bootstrap=1000, parts="parts",
                        images_dir="images", report="report")
-LESION_DEFAULTS = dict(weight=1.0, library=None, shape="disk", depth_mm=0.05, radius_mm=1.5, melanin_scale=1.0, aspect=1.0,
+LESION_DEFAULTS = dict(weight=1.0, library=None, shape="disk", depth_mm=0.05, radius_mm=1.5, melanin_scale=1.0,
+                       aspect=1.0,
                        angle_deg=0.0, irregularity=0.25, thickness_mm=None, structures=[])
 #: Lesion keys that may be a [lo, hi] range (sampled per patient).
 LESION_RANGES = ("depth_mm", "radius_mm", "melanin_scale", "aspect", "angle_deg", "irregularity", "thickness_mm")

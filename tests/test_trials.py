@@ -345,3 +345,23 @@ def test_cli_plan_run_status_report_on_a_partial_run(tmp_path, capsys):
     assert "another spec" in capsys.readouterr().err
     assert main(["trial", "run", "--run", str(run), "--engine", "serial", "--quiet"]) == 0  # resume, no spec given
     assert trial_status(run)["complete"]
+
+
+def test_issa_sampler_builds_the_skin_samplers_patients():
+    """sampler = "issa": each patient equals skinoptics.tissue.population.patient_model of its draw."""
+    from skinoptics.tissue.population import patient_model
+    from skinoptics.tissue.population import sample_patients as draw
+    from skinoptics.trials.population import build_patient, derive_seed, sample_patients
+
+    raw = tiny_raw()
+    raw["population"] = dict(sampler="issa", sampling="random", patients=4, groups={"caucasian": 1},
+                             lesions=raw["population"]["lesions"])
+    spec = spec_from_dict(raw, "issa.toml")
+    rows = sample_patients(spec.population, 4, 11)
+    ref = draw("caucasian", 4, derive_seed(11, "issa", "caucasian") >> 1)
+    for row, params in zip(rows, ref):
+        assert row["skin_type"] == "caucasian"
+        assert build_patient(row["phantom"], row["overrides"]).layers == patient_model(params).layers
+    raw["population"]["groups"] = {"martian": 1}
+    with pytest.raises(SpecError, match="population.groups.martian"):
+        spec_from_dict(raw, "issa.toml")

@@ -158,8 +158,39 @@ def _phantom_mix(pop: dict, n: int, seed: int) -> list[dict]:
     return rows
 
 
+def _issa(pop: dict, n: int, seed: int) -> list[dict]:
+    """Rows of ISSA-calibrated patients (:func:`skinoptics.tissue.population.sample_patients`), groups by weight.
+
+    Each patient's skin parameters come from its group's calibrated distribution; they become ``overrides`` of the
+    group's base phantom (the map aliases folded in with their factors, as
+    :func:`~skinoptics.tissue.population.patient_model` does). ``skin_type`` is the group. The lesion part is the
+    phantom-mix one (same sampling dimensions); the jitter multiplies the drawn values.
+    """
+    from ..tissue.population import load_population
+    from ..tissue.population import sample_patients as draw
+
+    u = _uniform(pop, n, seed)
+    groups = [_pick(pop["groups"], row[0]) for row in u]
+    draws = {g: iter(draw(g, groups.count(g), derive_seed(seed, "issa", g) >> 1)) for g in set(groups)}
+    base_pop = dict(pop, mix={load_population(g).base_phantom: 1.0 for g in pop["groups"]})
+    rows = _phantom_mix(base_pop, n, seed)
+    for row, g in zip(rows, groups):
+        params = next(draws[g])
+        model = _phantom(params["base_phantom"])
+        overrides = {}
+        for alias, value in params.items():
+            if alias in ("population", "base_phantom"):
+                continue
+            factor_j = row["jitter"].get(alias, 1.0)
+            for layer, fld, factor in model.map_targets(alias):
+                overrides[f"{layer}.{fld}"] = float(value) * factor * factor_j
+        overrides.update({k: v for k, v in row["overrides"].items() if k.startswith("lesion.")})
+        row.update(skin_type=params["population"], phantom=params["base_phantom"], overrides=overrides)
+    return rows
+
+
 #: population.sampler → function(population dict, n, seed) → patient rows (see the module docstring).
-SAMPLERS = {"phantom-mix": _phantom_mix}
+SAMPLERS = {"phantom-mix": _phantom_mix, "issa": _issa}
 
 
 def sample_patients(population: dict, n: int, seed: int) -> list[dict]:

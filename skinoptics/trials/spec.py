@@ -46,7 +46,7 @@ __all__ = ["TrialSpec", "load_spec", "spec_from_dict", "builtin_spec_path", "lis
 
 SAMPLINGS = ("random", "sobol", "grid", "table")
 DESIGNS = ("paired", "zip")
-SAMPLERS = ("phantom-mix",)
+SAMPLERS = ("phantom-mix", "issa")
 LESION_SHAPES = ("disk", "ellipse", "irregular")
 #: Lesion structures the lesion library will provide (pigment network, dots, …); none is implemented yet.
 STRUCTURES: tuple[str, ...] = ()
@@ -356,11 +356,34 @@ def spec_from_dict(raw: dict, source: str = "<dict>", *, text: str | None = None
 
 
 def _population(source, raw, base_dir, fov):
-    allowed = {"sampler", "patients", "sampling", "mix", "jitter", "lesions", "cases", "grid_levels"}
+    allowed = {"sampler", "patients", "sampling", "mix", "groups", "jitter", "lesions", "cases", "grid_levels"}
     _check_keys(raw, allowed, source, "population")
     pop = dict(dict(sampler="phantom-mix", sampling="random", jitter={}, grid_levels={}), **raw)
     _choice(source, "population.sampler", pop["sampler"], SAMPLERS)
     _choice(source, "population.sampling", pop["sampling"], SAMPLINGS)
+    if pop["sampler"] == "issa":
+        from ..tissue.population import list_populations, load_population
+
+        groups = pop.get("groups")
+        if not isinstance(groups, dict) or not groups:
+            raise _err(source, "population.groups", groups, "a table population = weight (" +
+                       ", ".join(list_populations()) + ")")
+        bases = set()
+        for g, w in groups.items():
+            _num(source, f"population.groups.{g}", w, 0.0, None, "a weight > 0", lo_open=True)
+            try:
+                bases.add(load_population(g).base_phantom)
+            except (SkinOpticsError, OSError) as exc:
+                raise _err(source, f"population.groups.{g}", g, "a calibrated population: " +
+                           ", ".join(list_populations()), hint=str(exc)[:200]) from exc
+        if "mix" in raw:
+            raise _err(source, "population.mix", raw["mix"], "absent for sampler 'issa' (the groups' base phantom)")
+        if pop["sampling"] not in ("random", "sobol"):
+            raise _err(source, "population.sampling", pop["sampling"], "'random' or 'sobol' for sampler 'issa'")
+        pop["groups"] = {g: float(w) for g, w in groups.items()}
+        pop["mix"] = {b: 1.0 for b in sorted(bases)}
+    elif "groups" in raw:
+        raise _err(source, "population.groups", raw["groups"], "absent unless sampler = 'issa'")
     mix = pop.get("mix")
     if not isinstance(mix, dict) or not mix:
         raise _err(source, "population.mix", mix, "a table phantom = weight with at least one phantom")

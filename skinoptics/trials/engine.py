@@ -50,6 +50,7 @@ class InlineExecutor(Executor):
     """Runs each call at submit time in this process (the ``serial`` engine)."""
 
     def submit(self, fn, /, *args, **kwargs):
+        """Run ``fn(*args, **kwargs)`` now, in this process, and return its finished ``Future``."""
         f = Future()
         try:
             f.set_result(fn(*args, **kwargs))

@@ -331,3 +331,57 @@ def test_mcml_table_6_1_slab_high_precision():
     assert ok, msg
     ok, msg = within(r.transmittance[0], 0.66096, r.transmittance_se[0])
     assert ok, msg
+
+
+# ------------------------------------------------------------------ backends (numba packet-serial vs torch vectorised)
+needs_numba = pytest.mark.skipif(not __import__("skinoptics.montecarlo.scalar", fromlist=["x"]).HAVE_NUMBA,
+                                 reason="numba is not installed (extra 'mc')")
+
+
+@needs_numba
+def test_numba_and_torch_backends_agree_with_inclusion_image_and_radial():
+    # two independent implementations of the same transport (different random streams) agree within k·σ on
+    # every tally, with an inclusion whose sides and faces are both hit
+    host = slab([0.05, 0.1], [30.0, 15.0], [0.9, 0.8], [1.4, 1.37], [0.1, 1.0], n_below=1.33)
+    cyl = Cylinder(radius_mm=0.4, top_mm=0.05, thickness_mm=0.3, mua=3.0, mus=25.0, g=0.8, n=1.6)
+    kw = dict(source="wide", inclusion=cyl, image=ImageGrid(fov_mm=2.0, pixels=2), footprint_mm=2.0,
+              radial_bins_mm=torch.tensor([0.0, 0.5, 1.0, 2.0]), progress=False)
+    a = simulate(host, 20_000, seed=3, backend="numba", **kw)
+    b = simulate(host, 20_000, seed=4, backend="torch", **kw)
+    assert a.extra["backend"] == "numba" and b.extra["backend"] == "torch"
+    pairs = [(a.diffuse_reflectance, b.diffuse_reflectance, a.diffuse_reflectance_se, b.diffuse_reflectance_se),
+             (a.transmittance, b.transmittance, a.transmittance_se, b.transmittance_se)]
+    for va, vb, sa, sb in pairs:
+        ok, msg = within(va[0], float(vb[0]), sa[0], sb[0])
+        assert ok, msg
+    for va, vb, sa, sb in ((a.image, b.image, a.image_se, b.image_se),
+                           (a.radial_reflectance, b.radial_reflectance, a.radial_reflectance_se, b.radial_reflectance_se)):
+        for xa, xb, ea, eb in zip(va.reshape(-1), vb.reshape(-1), sa.reshape(-1), sb.reshape(-1)):
+            ok, msg = within(xa, float(xb), ea, eb)
+            assert ok, msg
+    # absorbed fractions (no per-batch SE: binomial bound 1/sqrt(n) is far too loose, use 0.01 absolute)
+    assert torch.allclose(a.absorbed, b.absorbed, atol=0.01)
+    assert abs(float(a.absorbed_inclusion[0]) - float(b.absorbed_inclusion[0])) < 0.01
+    assert float(a.absorbed_inclusion[0]) > 0.05
+    for r in (a, b):
+        assert abs(float(r.energy_balance[0]) - 1.0) < 1e-10
+
+
+@needs_numba
+def test_numba_backend_is_default_on_cpu_and_independent_of_batching():
+    p = slab([0.1, 0.5], [30.0, 10.0], [0.9, 0.8], [1.4, 1.33], [0.2, 1.0])
+    a = simulate(p, 3000, seed=5, progress=False, radial_bins_mm=0.1)
+    b = simulate(p, 3000, seed=5, progress=False, radial_bins_mm=0.1, batch_size=700)
+    assert a.extra["backend"] == "numba"
+    # every packet has its own random stream: the tallies do not depend on how packets are batched
+    assert torch.equal(a.diffuse_reflectance, b.diffuse_reflectance)
+    assert torch.equal(a.radial_reflectance, b.radial_reflectance)
+    assert a.extra["packet_steps"] == b.extra["packet_steps"] > 3000
+
+
+@pytest.mark.parametrize("kwargs", [dict(backend="cuda-magic"), dict(backend="numba", compile=True)])
+def test_raise_exception_bad_backend(kwargs):
+    if kwargs.get("backend") == "numba" and not __import__("skinoptics.montecarlo.scalar", fromlist=["x"]).HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    with pytest.raises(ValidationError, match="backend"):
+        simulate(slab([0.1], [10.0], [0.8], [1.4], [1.0]), 10, progress=False, **kwargs)

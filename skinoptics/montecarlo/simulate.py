@@ -20,11 +20,13 @@ from torch import Tensor
 from ..errors import ShapeError, ValidationError
 from ..fresnel import normal_incidence, unpolarised
 from . import _kernel as K
+from . import scalar
 from .inclusion import Cylinder
 
-__all__ = ["simulate", "MCResult", "ImageGrid", "SOURCES"]
+__all__ = ["simulate", "MCResult", "ImageGrid", "SOURCES", "BACKENDS", "resolve_backend"]
 
 SOURCES = ("pencil", "wide", "diffuse")
+BACKENDS = ("auto", "numba", "torch")
 
 
 @dataclass(frozen=True)
@@ -266,6 +268,110 @@ def _step(state, u, geo):
     return [x, y, z, ux, uy, uz, w, s, med, wl, bid], (bl, dA_idx, dA, wR, wT, wX, gain)
 
 
+def _trace_torch(geo, compile, launch, total_packets, batch_size, rand, L, bar, tallies, radial, img):
+    """Vectorised torch transport: every packet in flight advances one step per iteration; dead packets are
+    compacted away and new ones launched. Returns (elapsed [s], iterations, packet-steps)."""
+    t_A, t_G, t_T, t_X, t_R = tallies
+    state = launch(0, min(batch_size, total_packets))
+    launched = state[0].numel()
+    done_reported = 0
+    t0 = time.perf_counter()
+    it = 0
+    packet_steps = 0
+    step_fn = _compiled_step() if compile else _step
+    while True:
+        P = state[0].numel()
+        if P == 0:
+            break
+        it += 1
+        packet_steps += P
+        u = rand(5 * P).reshape(5, P)
+        state, dep = step_fn(state, u, geo)
+        x, y, z, ux, uy, uz, w, s, med, wl, bid = state
+        bl, dA_idx, dA, wR, wT, wX, gain = dep
+        _accumulate(t_A, dA_idx, dA)
+        _accumulate(t_G, bl, gain)
+        _accumulate(t_T, bl, wT)
+        _accumulate(t_X, bl, wX)
+        _accumulate(t_R, bl, wR)
+        if radial is not None or img is not None:
+            # an escaping packet leaves at its current (x, y): bin the escapes by radius and by pixel
+            ei = torch.nonzero(wR > 0).squeeze(1)
+            ex_, ey_, ew, eb = x[ei], y[ei], wR[ei], bl[ei]
+            if radial is not None:
+                t_rad, edges = radial
+                n_bins = edges.numel() - 1
+                rho = torch.sqrt(ex_ * ex_ + ey_ * ey_)
+                ib = torch.bucketize(rho, edges, right=True) - 1
+                ok = (ib >= 0) & (ib < n_bins)
+                _accumulate(t_rad, eb[ok] * n_bins + ib[ok], ew[ok])
+            if img is not None:
+                t_img, x_lo, y_lo, nx, ny, pdx, pdy = img
+                ix = torch.floor((ex_ - x_lo) / pdx).long()
+                iy = torch.floor((ey_ - y_lo) / pdy).long()
+                ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+                _accumulate(t_img, (eb[ok] * ny + iy[ok]) * nx + ix[ok], ew[ok])
+
+        # -------- compaction and refill
+        alive = w > 0
+        n_alive = int(alive.sum())
+        need_refill = launched < total_packets and n_alive < 0.8 * batch_size
+        if need_refill or n_alive < 0.75 * P:
+            keep = torch.nonzero(alive).squeeze(1)
+            state = [t[keep] for t in state]
+            if bar is not None:
+                done_photons = (launched - n_alive) // L
+                bar.update(done_photons - done_reported)
+                done_reported = done_photons
+            if need_refill:
+                count = min(batch_size - n_alive, total_packets - launched)
+                new = launch(launched, count)
+                launched += count
+                state = [torch.cat([a, b]) for a, b in zip(state, new)]
+    return time.perf_counter() - t0, it, packet_steps
+
+
+def _np(t: Tensor, dtype):
+    """A contiguous CPU numpy array of t (a view where the dtype already matches)."""
+    return t.detach().to("cpu", dtype).contiguous().numpy()
+
+
+def _trace_numba(tab, geo_ints, cyl, seed, launch, total_packets, batch_size, tallies, bar, L):
+    """Packet-serial numba transport (:func:`skinoptics.montecarlo.scalar.trace_packets`), launched in chunks of
+    ``batch_size`` packets. The float64 CPU tallies are updated in place. Returns (packet-steps, JIT [s]): the
+    time spent compiling or loading the cached kernel, measured on an empty call, so it can be excluded from
+    the transport rate."""
+    import numpy as np
+
+    f64, i64 = torch.float64, torch.int64
+    t_R, t_T, t_G, t_X, t_A, edges, t_rad, img_geom, t_img = tallies
+    empty = np.zeros(0, dtype=np.float64)
+    tabs = (_np(tab.mut, f64), _np(tab.absorb_frac, f64), _np(tab.g, f64), _np(tab.ztop, f64),
+            _np(tab.zbot, f64), _np(tab.n_ext, f64), _np(tab.up, i64), _np(tab.dn, i64),
+            _np(tab.first_layer, i64), _np(tab.last_layer, i64), _np(tab.zbot_layers, f64))
+    cyl_a = np.array(cyl if cyl is not None else (0.0, 0.0, 0.0, 0.0, 0.0), dtype=np.float64)
+    outs = (t_R.numpy(), t_T.numpy(), t_G.numpy(), t_X.numpy(), t_A.numpy(),
+            _np(edges, f64) if edges is not None else empty, t_rad.numpy() if t_rad is not None else empty,
+            np.array(img_geom if img_geom is not None else (0.0, 0.0, 0.0, 0.0, 1.0, 1.0), dtype=np.float64),
+            t_img.numpy() if t_img is not None else empty)
+    t0 = time.perf_counter()
+    ef, ei = np.zeros(0, dtype=np.float64), np.zeros(0, dtype=np.int64)
+    scalar.trace_packets(ef, ef, ef, ef, ef, ef, ef, ei, ei, ei, 0, 0, *tabs, *geo_ints, cyl_a, *outs)
+    jit_s = time.perf_counter() - t0
+    steps = 0
+    launched = 0
+    while launched < total_packets:
+        count = min(batch_size, total_packets - launched)
+        x, y, z, ux, uy, uz, w, _s, med, wl, bid = launch(launched, count)
+        steps += scalar.trace_packets(_np(x, f64), _np(y, f64), _np(z, f64), _np(ux, f64), _np(uy, f64),
+                                      _np(uz, f64), _np(w, f64), _np(med, i64), _np(wl, i64), _np(bid, i64),
+                                      launched, int(seed), *tabs, *geo_ints, cyl_a, *outs)
+        launched += count
+        if bar is not None:
+            bar.update((launched // L) - ((launched - count) // L))
+    return steps, jit_s
+
+
 _COMPILED = None
 
 
@@ -293,7 +399,7 @@ def _check_inputs(props, n_photons, source, n_batches):
 def simulate(props, n_photons: int, *, seed: int = 0, source: str = "pencil", inclusion: Cylinder | None = None,
              radial_bins_mm=None, image: ImageGrid | tuple | None = None, footprint_mm=None, n_batches: int = 10,
              batch_size: int = 1 << 16, progress: bool = True, device=None, num_threads: int | None = 1,
-             compile: bool = False) -> MCResult:
+             compile: bool = False, backend: str = "auto") -> MCResult:
     """Trace photon packets through a layered stack (optionally with a cylindrical inclusion), MCML-style.
 
     Parameters
@@ -332,9 +438,15 @@ def simulate(props, n_photons: int, *, seed: int = 0, source: str = "pencil", in
         small element-wise ops, and intra-op threading gains little on them but collapses when the cores are
         shared with other processes (measured 20× slower). ``None`` keeps torch's current setting.
     compile : bool
-        Fuse the per-step kernel with ``torch.compile`` (dynamic shapes): about 2.5× more photons/s on CPU
-        (see ``benchmarks/montecarlo_speed.md``) after a one-off compilation of 30-60 s per process (cached on
-        disk by inductor). Reproducible per mode, but not bit-identical between eager and compiled runs.
+        Torch backend only: fuse its per-step kernel with ``torch.compile`` (dynamic shapes), after a one-off
+        compilation per process. Reproducible per mode, but not bit-identical between eager and compiled runs.
+    backend : {"auto", "numba", "torch"}
+        ``numba``: the packet-serial compiled kernel of :mod:`skinoptics.montecarlo.scalar` (CPU only, float64
+        arithmetic; needs the optional ``numba`` package, extra ``mc``; compiled once per machine and cached on
+        disk). ``torch``: the vectorised kernel (any device; float32 or float64 as the props). ``auto`` (default):
+        numba on CPU when it is installed and ``compile`` is off, else torch. Speeds of each are in
+        ``benchmarks/montecarlo_speed.md``. The two backends draw different random numbers: same seed and
+        backend → bit-identical tallies; across backends they agree within the standard errors.
 
     Returns
     -------
@@ -352,6 +464,7 @@ def simulate(props, n_photons: int, *, seed: int = 0, source: str = "pencil", in
     Wang, Jacques & Zheng (1995), Comput. Methods Programs Biomed. 47:131 (MCML).
     """
     _check_inputs(props, n_photons, source, n_batches)
+    backend = resolve_backend(backend, device if device is not None else props.device, compile)
     if num_threads is not None and (device is None or torch.device(device).type == "cpu") and props.device.type == "cpu":
         old_threads = torch.get_num_threads()
         torch.set_num_threads(int(num_threads))
@@ -359,16 +472,39 @@ def simulate(props, n_photons: int, *, seed: int = 0, source: str = "pencil", in
             return _simulate(props, n_photons, seed=seed, source=source, inclusion=inclusion,
                              radial_bins_mm=radial_bins_mm, image=image, footprint_mm=footprint_mm,
                              n_batches=n_batches, batch_size=batch_size, progress=progress, device=device,
-                             compile=compile)
+                             compile=compile, backend=backend)
         finally:
             torch.set_num_threads(old_threads)
     return _simulate(props, n_photons, seed=seed, source=source, inclusion=inclusion, radial_bins_mm=radial_bins_mm,
                      image=image, footprint_mm=footprint_mm, n_batches=n_batches, batch_size=batch_size,
-                     progress=progress, device=device, compile=compile)
+                     progress=progress, device=device, compile=compile, backend=backend)
+
+
+def resolve_backend(backend: str, device, compile: bool = False) -> str:
+    """The transport kernel :func:`simulate` uses: ``"numba"`` or ``"torch"`` (see its ``backend`` argument).
+
+    Raises
+    ------
+    ValidationError
+        On an unknown backend, numba on a non-CPU device, numba with ``compile=True``, or numba not installed.
+    """
+    if backend not in BACKENDS:
+        raise ValidationError("backend", backend, f"one of {BACKENDS}", source="simulate")
+    cpu = torch.device(device).type == "cpu"
+    if backend == "auto":
+        return "numba" if (scalar.HAVE_NUMBA and cpu and not compile) else "torch"
+    if backend == "numba":
+        if not scalar.HAVE_NUMBA:
+            raise ValidationError("backend", backend, "'torch' or 'auto' (numba is not installed: pip install "
+                                  "'skinoptics[mc]')", source="simulate")
+        if not cpu or compile:
+            raise ValidationError("backend", backend, "'torch' for a non-CPU device or compile=True",
+                                  source="simulate")
+    return backend
 
 
 def _simulate(props, n_photons, *, seed, source, inclusion, radial_bins_mm, image, footprint_mm, n_batches,
-              batch_size, progress, device, compile=False) -> MCResult:
+              batch_size, progress, device, compile=False, backend="torch") -> MCResult:
     if n_batches > n_photons:
         n_batches = max(2, min(n_batches, n_photons))
     dev = torch.device(device) if device is not None else props.device
@@ -479,69 +615,29 @@ def _simulate(props, n_photons, *, seed, source, inclusion, radial_bins_mm, imag
         s = zeros.clone()
         return [x, y, z, ux, uy, uz, w, s, med, wl, bid]
 
-    state = launch(0, min(batch_size, total_packets))
-    launched = state[0].numel()
     bar = None
     if progress and total_packets >= 200_000:
         from tqdm.auto import tqdm
         bar = tqdm(total=n_photons, unit="photon", desc="MC", leave=False)
-    done_reported = 0
-
-    t0 = time.perf_counter()
-    it = 0
-    packet_steps = 0
-    geo = (tab, M, MX, INCL, ABOVE, BELOW, cyl)
-    step_fn = _compiled_step() if compile else _step
-    while True:
-        P = state[0].numel()
-        if P == 0:
-            break
-        it += 1
-        packet_steps += P
-        u = rand(5 * P).reshape(5, P)
-        state, dep = step_fn(state, u, geo)
-        x, y, z, ux, uy, uz, w, s, med, wl, bid = state
-        bl, dA_idx, dA, wR, wT, wX, gain = dep
-        _accumulate(t_A, dA_idx, dA)
-        _accumulate(t_G, bl, gain)
-        _accumulate(t_T, bl, wT)
-        _accumulate(t_X, bl, wX)
-        _accumulate(t_R, bl, wR)
-        if edges is not None or image is not None:
-            # an escaping packet leaves at its current (x, y): bin the escapes by radius and by pixel
-            ei = torch.nonzero(wR > 0).squeeze(1)
-            ex_, ey_, ew, eb = x[ei], y[ei], wR[ei], bl[ei]
-            if edges is not None:
-                rho = torch.sqrt(ex_ * ex_ + ey_ * ey_)
-                ib = torch.bucketize(rho, edges, right=True) - 1
-                ok = (ib >= 0) & (ib < n_bins)
-                _accumulate(t_rad, eb[ok] * n_bins + ib[ok], ew[ok])
-            if image is not None:
-                ix = torch.floor((ex_ - x_lo) / (fx / nx)).long()
-                iy = torch.floor((ey_ - y_lo) / (fy / ny)).long()
-                ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-                _accumulate(t_img, (eb[ok] * ny + iy[ok]) * nx + ix[ok], ew[ok])
-
-        # -------- compaction and refill
-        alive = w > 0
-        n_alive = int(alive.sum())
-        need_refill = launched < total_packets and n_alive < 0.8 * batch_size
-        if need_refill or n_alive < 0.75 * P:
-            keep = torch.nonzero(alive).squeeze(1)
-            state = [t[keep] for t in state]
-            if bar is not None:
-                done_photons = (launched - n_alive) // L
-                bar.update(done_photons - done_reported)
-                done_reported = done_photons
-            if need_refill:
-                count = min(batch_size - n_alive, total_packets - launched)
-                new = launch(launched, count)
-                launched += count
-                state = [torch.cat([a, b]) for a, b in zip(state, new)]
-    elapsed = time.perf_counter() - t0
-    if bar is not None:
-        bar.update(n_photons - done_reported)
-        bar.close()
+    if backend == "numba":
+        tallies = (t_R, t_T, t_G, t_X, t_A, edges, t_rad if edges is not None else None,
+                   (x_lo, y_lo, nx, ny, fx / nx, fy / ny) if image is not None else None,
+                   t_img if image is not None else None)
+        t0 = time.perf_counter()
+        packet_steps, jit_s = _trace_numba(tab, (L, M, MX, INCL, ABOVE, BELOW), cyl, seed, launch, total_packets,
+                                           batch_size, tallies, bar, L)
+        elapsed = time.perf_counter() - t0 - jit_s
+        it = 0
+        if bar is not None:
+            bar.close()
+    else:
+        jit_s = 0.0
+        elapsed, it, packet_steps = _trace_torch(
+            (tab, M, MX, INCL, ABOVE, BELOW, cyl), compile, launch, total_packets, batch_size, rand, L, bar,
+            (t_A, t_G, t_T, t_X, t_R), (t_rad, edges) if edges is not None else None,
+            (t_img, x_lo, y_lo, nx, ny, fx / nx, fy / ny) if image is not None else None)
+        if bar is not None:
+            bar.close()
 
     # ---------------------------------------------------------------- results
     def mean_se(t, extra_shape=()):
@@ -573,4 +669,5 @@ def _simulate(props, n_photons, *, seed, source, inclusion, radial_bins_mm, imag
         roulette_gain=gain, lost=lostw, radial_edges_mm=edges, radial_reflectance=rad, radial_reflectance_se=rad_se,
         image=img, image_se=img_se, n_photons=n_photons, elapsed_s=elapsed, wavelengths=p.wavelengths,
         source=source, n_batches=n_batches, extra={"iterations": it, "batch_size": batch_size,
-                                                      "packet_steps": packet_steps})
+                                                      "packet_steps": packet_steps, "backend": backend,
+                                                      "jit_s": jit_s})

@@ -385,3 +385,33 @@ def test_raise_exception_bad_backend(kwargs):
         pytest.skip("numba is not installed")
     with pytest.raises(ValidationError, match="backend"):
         simulate(slab([0.1], [10.0], [0.8], [1.4], [1.0]), 10, progress=False, **kwargs)
+
+
+def test_focused_launch_is_unbiased_and_less_noisy_in_the_focus():
+    # importance-sampled launch position (80 % of photons in the central 4 mm of an 8 mm footprint): every pixel
+    # agrees with the uniform launch within k·σ, and the central pixels are less noisy
+    host = slab([0.05, 0.1], [30.0, 15.0], [0.9, 0.8], [1.4, 1.37], [0.1, 1.0])
+    cyl = Cylinder(radius_mm=0.5, top_mm=0.05, thickness_mm=0.3, mua=3.0, mus=25.0, g=0.8, n=1.6)
+    kw = dict(source="wide", inclusion=cyl, image=ImageGrid(fov_mm=4.0, pixels=4), footprint_mm=8.0, n_batches=20,
+              progress=False)
+    a = simulate(host, 30_000, seed=1, **kw)
+    b = simulate(host, 30_000, seed=2, focus_mm=4.0, focus_fraction=0.8, **kw)
+    for xa, xb, ea, eb in zip(a.image.reshape(-1), b.image.reshape(-1), a.image_se.reshape(-1), b.image_se.reshape(-1)):
+        ok, msg = within(xa, float(xb), ea, eb)
+        assert ok, msg
+    ok, msg = within(a.diffuse_reflectance[0], float(b.diffuse_reflectance[0]), a.diffuse_reflectance_se[0],
+                     b.diffuse_reflectance_se[0])
+    assert ok, msg
+    # photon density in the focus: (1 − q) + q·A_fp/A_focus = 0.2 + 0.8·4 = 3.4× → SE ≥ 1/√3.4 = 0.54× for the
+    # centre (measured 0.65-0.78 over seeds: it also sees the sparse, heavy photons launched outside the focus,
+    # which make the edge pixels noisier, the trade-off of this choice)
+    assert float(b.image_se[0, 1:3, 1:3].mean()) < 0.9 * float(a.image_se[0, 1:3, 1:3].mean())
+
+
+@pytest.mark.parametrize("kwargs", [dict(focus_mm=7.0), dict(focus_mm=2.0, focus_fraction=1.0),
+                                    dict(focus_mm=2.0, source="pencil", footprint_mm=None)])
+def test_raise_exception_bad_focus(kwargs):
+    kw = dict(source="wide", footprint_mm=6.0)
+    kw.update(kwargs)
+    with pytest.raises(ValidationError, match="focus"):
+        simulate(slab([0.1], [10.0], [0.8], [1.4], [1.0]), 10, progress=False, **kw)

@@ -399,7 +399,7 @@ def _check_inputs(props, n_photons, source, n_batches):
 def simulate(props, n_photons: int, *, seed: int = 0, source: str = "pencil", inclusion: Cylinder | None = None,
              radial_bins_mm=None, image: ImageGrid | tuple | None = None, footprint_mm=None, n_batches: int = 10,
              batch_size: int = 1 << 16, progress: bool = True, device=None, num_threads: int | None = 1,
-             compile: bool = False, backend: str = "auto") -> MCResult:
+             compile: bool = False, backend: str = "auto", focus_mm=None, focus_fraction: float = 0.8) -> MCResult:
     """Trace photon packets through a layered stack (optionally with a cylindrical inclusion), MCML-style.
 
     Parameters
@@ -425,6 +425,16 @@ def simulate(props, n_photons: int, *, seed: int = 0, source: str = "pencil", in
     footprint_mm : float or (float, float), optional
         Size of the uniformly illuminated area (x, y) [mm] for ``wide``/``diffuse`` sources, centred on the
         image centre (or the origin).
+    focus_mm : float or (float, float), optional
+        Importance sampling of the launch position for an extended source (variance reduction): a fraction
+        ``focus_fraction`` of the photons is launched uniformly in a centred rectangle of this size [mm] (e.g. the
+        image field of view), the rest uniformly over the whole footprint, and every photon's weight is
+        multiplied by (uniform density)/(mixture density), so every tally stays unbiased: inside the focus the
+        photons are (1 − q) + q·A_footprint/A_focus times denser with proportionally smaller weights (lower
+        noise), outside sparser and heavier. ``specular + Rd + Tt + ΣA`` then equals 1 in expectation (to the
+        noise), not per run.
+    focus_fraction : float
+        q in (0, 1), the share of photons launched in the focus rectangle.
     n_batches : int
         Number of sub-runs for the standard errors (photons are split into equal contiguous sub-runs).
     batch_size : int
@@ -465,19 +475,17 @@ def simulate(props, n_photons: int, *, seed: int = 0, source: str = "pencil", in
     """
     _check_inputs(props, n_photons, source, n_batches)
     backend = resolve_backend(backend, device if device is not None else props.device, compile)
+    kw = dict(seed=seed, source=source, inclusion=inclusion, radial_bins_mm=radial_bins_mm, image=image,
+              footprint_mm=footprint_mm, n_batches=n_batches, batch_size=batch_size, progress=progress,
+              device=device, compile=compile, backend=backend, focus_mm=focus_mm, focus_fraction=focus_fraction)
     if num_threads is not None and (device is None or torch.device(device).type == "cpu") and props.device.type == "cpu":
         old_threads = torch.get_num_threads()
         torch.set_num_threads(int(num_threads))
         try:
-            return _simulate(props, n_photons, seed=seed, source=source, inclusion=inclusion,
-                             radial_bins_mm=radial_bins_mm, image=image, footprint_mm=footprint_mm,
-                             n_batches=n_batches, batch_size=batch_size, progress=progress, device=device,
-                             compile=compile, backend=backend)
+            return _simulate(props, n_photons, **kw)
         finally:
             torch.set_num_threads(old_threads)
-    return _simulate(props, n_photons, seed=seed, source=source, inclusion=inclusion, radial_bins_mm=radial_bins_mm,
-                     image=image, footprint_mm=footprint_mm, n_batches=n_batches, batch_size=batch_size,
-                     progress=progress, device=device, compile=compile, backend=backend)
+    return _simulate(props, n_photons, **kw)
 
 
 def resolve_backend(backend: str, device, compile: bool = False) -> str:
@@ -504,7 +512,8 @@ def resolve_backend(backend: str, device, compile: bool = False) -> str:
 
 
 def _simulate(props, n_photons, *, seed, source, inclusion, radial_bins_mm, image, footprint_mm, n_batches,
-              batch_size, progress, device, compile=False, backend="torch") -> MCResult:
+              batch_size, progress, device, compile=False, backend="torch", focus_mm=None,
+              focus_fraction=0.8) -> MCResult:
     if n_batches > n_photons:
         n_batches = max(2, min(n_batches, n_photons))
     dev = torch.device(device) if device is not None else props.device
@@ -541,6 +550,20 @@ def _simulate(props, n_photons, *, seed, source, inclusion, radial_bins_mm, imag
             else (float(footprint_mm[0]), float(footprint_mm[1]))
         if not (fp[0] > 0 and fp[1] > 0):
             raise ValidationError("footprint_mm", footprint_mm, "(0, inf) mm", source="simulate")
+    focus = None
+    if focus_mm is not None:
+        if not extended:
+            raise ValidationError("focus_mm", focus_mm, "None unless the source is extended (a footprint)",
+                                  source="simulate")
+        focus = (float(focus_mm), float(focus_mm)) if not isinstance(focus_mm, (tuple, list)) \
+            else (float(focus_mm[0]), float(focus_mm[1]))
+        if not (0 < focus[0] <= fp[0] and 0 < focus[1] <= fp[1]):
+            raise ValidationError("focus_mm", focus_mm, f"(0, footprint {fp}] mm", source="simulate")
+        if not (0.0 < float(focus_fraction) < 1.0):
+            raise ValidationError("focus_fraction", focus_fraction, "(0, 1)", source="simulate")
+        q = float(focus_fraction)
+        a_fp, a_fo = fp[0] * fp[1], focus[0] * focus[1]
+        focus_weight = (1.0 / ((1.0 - q) + q * a_fp / a_fo), 1.0 / (1.0 - q))  # inside, outside the focus
 
     # ---------------------------------------------------------------- tallies (float64, flat)
     td = torch.float64 if dev.type in ("cpu", "cuda") else dt
@@ -586,9 +609,16 @@ def _simulate(props, n_photons, *, seed, source, inclusion, radial_bins_mm, imag
         wl = k - photon * L
         bid = torch.div(photon * n_batches, n_photons, rounding_mode="floor")
         zeros = torch.zeros(count, dtype=dt, device=dev)
+        ws = None
         if extended:
             x = center[0] + (rand(count) - 0.5) * fp[0]
             y = center[1] + (rand(count) - 0.5) * fp[1]
+            if focus is not None:  # mixture: q in the focus rectangle, 1 − q over the footprint
+                pick = rand(count) < q
+                x = torch.where(pick, center[0] + (rand(count) - 0.5) * focus[0], x)
+                y = torch.where(pick, center[1] + (rand(count) - 0.5) * focus[1], y)
+                in_f = ((x - center[0]).abs() <= focus[0] / 2) & ((y - center[1]).abs() <= focus[1] / 2)
+                ws = torch.where(in_f, focus_weight[0], focus_weight[1]).to(dt)
         else:
             x, y = zeros.clone(), zeros.clone()
         z = zeros.clone()
@@ -611,6 +641,8 @@ def _simulate(props, n_photons, *, seed, source, inclusion, radial_bins_mm, imag
             r_sp = normal_incidence(n1, n2)
             ux, uy, uz = zeros.clone(), zeros.clone(), torch.ones_like(zeros)
         w = 1.0 - r_sp
+        if ws is not None:
+            r_sp, w = r_sp * ws, w * ws
         _accumulate(t_S, bid * L + wl, r_sp)
         s = zeros.clone()
         return [x, y, z, ux, uy, uz, w, s, med, wl, bid]

@@ -16,8 +16,9 @@ Model and assumptions
 2. **Pencil-beam fluence at depth z** = the transport-unscattered part e^{−μt′ z} (a δ at ρ = 0; μt′ = μa + μs′)
    plus the diffuse part (1 − e^{−μt′ z})·φ(ρ, z)/Σφ, with φ the standard dipole (Farrell, Patterson & Wilson 1992):
    an isotropic source at z0 = 1/μt′ and its negative image at −(z0 + 2 z_b), z_b = 2AD, D = 1/(3 μt′),
-   μ_eff = √(3 μa μt′), and A = (1 + r_d)/(1 − r_d) from the Fresnel-integrated internal reflectivity r_d
-   (:func:`skinoptics.fresnel.diffuse_reflectivity`) of the top layer against the medium above.
+   μ_eff = √(3 μa μt′), and the boundary factor A = (1 + R_eff)/(1 − R_eff) of the top layer against the medium
+   above from the Fresnel integrals (Haskell et al. 1994; :func:`skinoptics.solvers.diffusion.boundary_factor`,
+   the same one the diffusion solver and its dipole use).
 3. **Absorbing lesions (slab model).** Where the lesion absorbs diffuse light (its μa ≥ μs′; the VCT-Derma lesion
    has μa 6–26 /mm against μs′ 4–8 /mm) photons cannot travel under it, so the detected light that senses it
    lives in the slab of tissue above its top. The diffuse part is then the flux into an absorbing plane at depth
@@ -50,8 +51,8 @@ import math
 import torch
 from torch import Tensor
 
-from .. import fresnel
 from ..errors import ShapeError, ValidationError
+from ..solvers.diffusion import boundary_factor
 from ..tissue import OpticalProperties
 from .camera.blur import psf_blur
 
@@ -130,8 +131,7 @@ def lesion_kernel(background: OpticalProperties, depth_mm: float, pixel_pitch_mm
     z0 = 1.0 / mut
     D = 1.0 / (3.0 * mut)
     mueff = torch.sqrt(3.0 * mua * mut)
-    rd = fresnel.diffuse_reflectivity(n_top, n_above)
-    A = (1.0 + rd) / (1.0 - rd)
+    _, A = boundary_factor(n_top, n_above)
     zb = 2.0 * A * D
     scale = float((depth_mm + z0 + 2 * zb).max())
     tail = float((1.0 / mueff.clamp_min(1e-6)).min())

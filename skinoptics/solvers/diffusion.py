@@ -66,7 +66,7 @@ from ._common import (BIG_THICKNESS_MM, ReflectanceResult, _diffuse_reflectivity
                       pair_values, stack_indices)
 from .kubelka_munk import km_layer, km_layer_collimated, solve_stack
 
-__all__ = ["reflection_moment_j", "boundary_factor", "dipole_total_reflectance", "dipole_radial_profile",
+__all__ = ["reflection_moment_j", "boundary_factor", "dipole_parameters", "dipole_total_reflectance", "dipole_radial_profile",
            "dp1_coefficients", "diffusion_reflectance", "diffusion_radial_profile", "diffusion_radial_binned",
            "hankel_grid"]
 
@@ -107,6 +107,36 @@ def boundary_factor(n_inside, n_outside) -> tuple[Tensor, Tensor]:
 
 
 # --------------------------------------------------------------------------- the dipole (Farrell 1992)
+def dipole_parameters(mua: Tensor, musp: Tensor, n_rel, n_outside=1.0) -> dict:
+    """The extrapolated-boundary dipole of a semi-infinite medium (Farrell, Patterson & Wilson 1992).
+
+    The one dipole of the package: :func:`dipole_total_reflectance`, :func:`dipole_radial_profile` and the lateral
+    kernel (:mod:`skinoptics.imaging.lateral`, which takes :func:`boundary_factor` from here) use these terms.
+
+    Parameters
+    ----------
+    mua, musp : Tensor
+        Absorption and reduced scattering [1/mm] (μa + μs' > 0), any shape.
+    n_rel : Tensor or float
+        Refractive index of the medium (relative to ``n_outside``).
+    n_outside : Tensor or float
+        Refractive index of the medium above (default 1).
+
+    Returns
+    -------
+    dict
+        ``albedo`` a' = μs'/(μa + μs'), ``D`` = 1/(3(μa + μs')) [mm], ``mueff`` = √(μa/D) [1/mm],
+        ``z0`` = 1/(μa + μs') [mm] (depth of the isotropic source), ``A`` (:func:`boundary_factor`),
+        ``zb`` = 2AD [mm] (extrapolated boundary; the image source sits at −(z0 + 2 zb)).
+    """
+    n_rel = torch.as_tensor(n_rel, dtype=mua.dtype, device=mua.device)
+    n_out = torch.as_tensor(n_outside, dtype=mua.dtype, device=mua.device)
+    _, A = boundary_factor(n_rel, n_out * torch.ones_like(n_rel))
+    mutp = mua + musp
+    D = 1.0 / (3.0 * mutp)
+    return dict(albedo=musp / mutp, D=D, mueff=torch.sqrt(mua / D), z0=1.0 / mutp, A=A, zb=2.0 * A * D)
+
+
 def dipole_total_reflectance(mua: Tensor, musp: Tensor, n_rel) -> Tensor:
     """Total diffuse reflectance of a semi-infinite medium, Farrell, Patterson & Wilson (1992) eq. (25).
 
@@ -120,29 +150,21 @@ def dipole_total_reflectance(mua: Tensor, musp: Tensor, n_rel) -> Tensor:
     n_rel : Tensor or float
         Refractive index of the medium relative to the outside.
     """
-    n_rel = torch.as_tensor(n_rel, dtype=mua.dtype, device=mua.device)
-    _, A = boundary_factor(n_rel, torch.ones_like(n_rel))
-    a = musp / (mua + musp)
+    dp = dipole_parameters(mua, musp, n_rel)
+    a = dp["albedo"]
     root = torch.sqrt(3.0 * (1.0 - a))
-    return 0.5 * a * torch.exp(-root) * (1.0 + torch.exp(-4.0 / 3.0 * A * root))
+    return 0.5 * a * torch.exp(-root) * (1.0 + torch.exp(-4.0 / 3.0 * dp["A"] * root))
 
 
 def dipole_radial_profile(mua: Tensor, musp: Tensor, n_rel, rho_mm: Tensor) -> Tensor:
     """Radial diffuse reflectance [1/mm²] of a semi-infinite medium, Farrell et al. (1992) eq. (21).
 
     R(ρ) = (a'/4π) [z0 (μeff + 1/r1) e^{−μeff r1}/r1² + (z0 + 2zb)(μeff + 1/r2) e^{−μeff r2}/r2²], with
-    z0 = 1/(μa + μs'), zb = 2AD, D = 1/(3(μa + μs')), r1,2 the distances to the source and its image.
+    the terms of :func:`dipole_parameters` and r1,2 the distances [mm] to the source and its image.
     ``mua``, ``musp`` broadcast against ``rho_mm[..., None]``-style trailing radial axis.
     """
-    n_rel = torch.as_tensor(n_rel, dtype=mua.dtype, device=mua.device)
-    _, A = boundary_factor(n_rel, torch.ones_like(n_rel))
-    mutp = mua + musp
-    a = musp / mutp
-    D = 1.0 / (3.0 * mutp)
-    mueff = torch.sqrt(mua / D)
-    z0 = 1.0 / mutp
-    zb = 2.0 * A * D
-    mua_, mueff_, z0_, zb_, a_ = (x.unsqueeze(-1) for x in (mua, mueff, z0, zb, a))
+    dp = dipole_parameters(mua, musp, n_rel)
+    mueff_, z0_, zb_, a_ = (dp[k].unsqueeze(-1) for k in ("mueff", "z0", "zb", "albedo"))
     r1 = torch.sqrt(z0_**2 + rho_mm**2)
     r2 = torch.sqrt((z0_ + 2 * zb_) ** 2 + rho_mm**2)
     t1 = z0_ * (mueff_ + 1 / r1) * torch.exp(-mueff_ * r1) / r1**2

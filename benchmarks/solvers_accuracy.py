@@ -23,6 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from skinoptics.solvers import reflectance  # noqa: E402
+from skinoptics.solvers.labels import DIFFUSION_BAR, FAST_BAR, SOLVER_LABELS  # noqa: E402
 from skinoptics.solvers.diffusion import diffusion_radial_binned, dipole_total_reflectance  # noqa: E402
 from skinoptics.tissue.properties import OpticalProperties  # noqa: E402
 
@@ -50,6 +51,13 @@ PUBLISHED = [
                                                           (0.2, 1.0, 0.7, 1.37, 2.0)],
          n_above=1.0, n_below=1.0, Rd=0.2375, Rd_se=None, Tt=0.0965, Tt_se=None),
 ]
+
+
+def label_key(method, opt):
+    """The user-selectable solver name a MODELS row is (None for a non-default option)."""
+    if method == "km" and opt == {"mapping": "calibrated"}:
+        return "km-calibrated"
+    return method if not opt else None
 
 
 def stack(layers, n_above, n_below):
@@ -152,17 +160,24 @@ def main():
         dev = dev_results(cases)
         lines += ["", "## The 20 layered dev stacks (MCML 1.2.2, per-layer n, air above and below)", "",
                   f"Source: `../shared/data/reference/mcml_layered_dev.json`. MC standard error of Rd: median "
-                  f"{np.median(se / mc):.2%} relative. Targets: diffusion ≤ 3 % median, ≤ 8 % p95; KM ≤ 5 % median, ≤ 10 % p95.",
-                  "", "| model | median abs. rel. err Rd | p95 | max | mean signed | meets target |", "|---|---|---|---|---|---|"]
+                  f"{np.median(se / mc):.2%} relative. Bars (issue 14): diffusion ≤ {DIFFUSION_BAR[0]:.0%} median, "
+                  f"≤ {DIFFUSION_BAR[1]:.0%} p95; fast modes and the reference ≤ {FAST_BAR[0]:.0%} / {FAST_BAR[1]:.0%}. "
+                  "A solver that misses its bar is labelled *comparison only* in the CLI help "
+                  "(`skinoptics.solvers.labels`), except km-calibrated, the best fast mode and default (*below bar*).",
+                  "", "| model | median abs. rel. err Rd | p95 | max | mean signed | meets bar | label |",
+                  "|---|---|---|---|---|---|---|"]
         summary = {}
+        methods = {label: label_key(m, o) for label, m, o in MODELS}
         for label, rd in dev.items():
             e = rd / mc - 1
             a = np.abs(e)
             med, p95 = float(np.median(a)), float(np.percentile(a, 95))
-            tgt = (0.05, 0.10) if label.startswith("KM") else (0.03, 0.08)
+            key = methods[label]
+            tgt = DIFFUSION_BAR if label.startswith("δ-P1") else FAST_BAR
             ok = "yes" if (med <= tgt[0] and p95 <= tgt[1]) else "**no**"
-            summary[label] = dict(median=med, p95=p95, max=float(a.max()), mean=float(e.mean()))
-            lines.append(f"| {label} | {med:.1%} | {p95:.1%} | {a.max():.1%} | {e.mean():+.1%} | {ok} |")
+            tag = SOLVER_LABELS[key].status if key in SOLVER_LABELS else "option (comparison only)"
+            summary[label] = dict(median=med, p95=p95, max=float(a.max()), mean=float(e.mean()), method=key)
+            lines.append(f"| {label} | {med:.1%} | {p95:.1%} | {a.max():.1%} | {e.mean():+.1%} | {ok} | {tag} |")
         lines += ["", "Per stack (relative error of Rd):", "",
                   "| stack | MC Rd | " + " | ".join(l for l, _, _ in MODELS) + " |",
                   "|---|---|" + "---|" * len(MODELS)]

@@ -65,7 +65,9 @@ def add_parser(subparsers):
     p.add_argument("--free", default=None, metavar="A,B,...",
                    help="free parameters (default: epidermal_melanin,blood for images; "
                         "epidermal_melanin,blood,so2 for spectra)")
-    p.add_argument("--solver", choices=("km", "diffusion"), default="km")
+    from ..solvers.labels import solver_help  # the solvers' accuracy labels (issue 14)
+
+    p.add_argument("--solver", choices=("km", "diffusion"), default="km", help=solver_help(("km", "diffusion")))
     p.add_argument("--illumination", choices=("collimated", "diffuse"), default="collimated")
     p.add_argument("--specular", default=None,
                    help="excluded | included | polarised | weight in [0,1] (default: polarised for images, "

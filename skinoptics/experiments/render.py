@@ -269,9 +269,11 @@ def add_parser(subparsers):
     x.add_argument("--fov-mm", type=float, metavar="MM", help="imaged width [mm] (default 10)")
     g.add_argument("--working-distance-mm", type=float, default=6.0, metavar="MM", help="default 6")
     g = p.add_argument_group("optics and camera")
+    from ..solvers.labels import solver_help  # the solvers' accuracy labels (issue 14)
+
     g.add_argument("--solver", choices=("km", "km-calibrated", "diffusion"), default="km-calibrated",
                    help="analytic solver (default km-calibrated, the most accurate against Monte Carlo; km is the "
-                        "classic Star mapping)")
+                        "classic Star mapping). " + solver_help(("km-calibrated", "km", "diffusion")))
     g.add_argument("--camera", metavar="NAME", help="camera sensitivities (colour-science name, e.g. "
                    "'Nikon 5100 (NPL)', the default) or 'cie1931' (XYZ -> sRGB)")
     g.add_argument("--illuminant", metavar="NAME", help="illuminant (colour-science name; default LED-B3, or D65 …)")

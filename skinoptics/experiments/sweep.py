@@ -260,6 +260,8 @@ def _floats(text: str) -> tuple[float, ...]:
 
 def add_parser(subparsers) -> None:
     """Register ``skinoptics sweep``."""
+    from ..solvers.labels import solver_help  # the solvers' accuracy labels (issue 14)
+
     p = subparsers.add_parser(
         "sweep", help="the VCT-Derma lesion-depth sweep (Model 1 vs Model 2): images, tables, plots",
         description="Lower a 1 mm melanin lesion from 25.8 to 285.8 µm in 20 µm steps under a virtual dermatoscope "
@@ -271,7 +273,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--depths-um", default=None, help="comma-separated lesion top depths [µm] (default 25.8, 45.8 … 285.8)")
     p.add_argument("--method", default="km-calibrated", choices=("km-calibrated", "km", "diffusion"),
                    help="analytic solver (default km-calibrated: Kubelka-Munk with the K, S mapping fitted to "
-                        "adding-doubling; 2.6 %% median Rd error on the external MCML dev stacks)")
+                        "adding-doubling). " + solver_help(("km-calibrated", "km", "diffusion")))
     p.add_argument("--pixels", type=int, default=128, help="image side [pixels] (default 128)")
     p.add_argument("--fov-mm", type=float, default=10.0, help="field of view [mm] (default 10)")
     p.add_argument("--radius-mm", type=float, default=2.0, help="lesion radius [mm] (default 2)")

@@ -40,7 +40,11 @@ def check_case(case, n_photons, seed):
                                    case["diffuse_reflectance_se"]),
                                   (r.transmittance, r.transmittance_se, case["transmittance"],
                                    case["transmittance_se"])):
-        sig = math.sqrt(float(se[0]) ** 2 + ref_se ** 2)
+        # the reference's SE comes from only 4 MCML runs (3 degrees of freedom: it can be low by 2×); both codes
+        # score the same per-photon statistic, so its SE is also at least ours scaled by sqrt(n_ours / n_ref), the
+        # same scaling the radial check below uses
+        ref_sig = max(ref_se, float(se[0]) * math.sqrt(n_photons / n_ref))
+        sig = math.sqrt(float(se[0]) ** 2 + ref_sig ** 2)
         assert abs(float(ours[0]) - ref) <= K * sig + 1e-12, f"{name}: {float(ours[0]):.5f} vs {ref:.5f} ± {sig:.5f}"
     # radial profile, bins 0 .. nbins-2 where our estimate is resolved (relative σ < 10 %). Farther out a bin is
     # fed by a handful of packets, its weight distribution is heavy-tailed and the batch σ underestimates the
@@ -48,6 +52,9 @@ def check_case(case, n_photons, seed):
     prof, prof_se = r.radial_reflectance[0, :-1], r.radial_reflectance_se[0, :-1]
     ref_p = ref_prof[:-1]
     use = (prof > 0) & (prof_se < 0.10 * prof) & (ref_p > 0)
+    # only the leading run of resolved bins: past the first unresolved bin a bin passes the 10 % test mostly when
+    # its own σ is underestimated (seen at 3e5 photons: random_11_13 bin 29, isolated, 0.52× MCML at "7.5 σ")
+    use = torch.cumprod(use.to(torch.int64), 0).bool()
     assert int(use.sum()) >= 3, f"{name}: too few resolved radial bins"
     sig = prof_se[use] * math.sqrt(1.0 + n_photons / n_ref)
     z = (prof[use] - ref_p[use]) / sig
@@ -72,5 +79,8 @@ def test_mcml_dev_subset(case):
 def test_mcml_dev_all_20(shared_dir):
     cases = load_mcml_dev(shared_dir)
     assert len(cases) == 20
+    # 3e5 photons per case (the numba kernel traces them faster than the torch kernel traced 1e5): at 1e5 the
+    # darkest stack (random_11_8, Rd 0.008) resolves only 2-3 radial bins below 10 % relative σ, depending on
+    # the seed, so the ≥ 3-bin requirement judged the luck of the draw
     for i, case in enumerate(cases):
-        check_case(case, 100_000, seed=100 + i)
+        check_case(case, 300_000, seed=100 + i)

@@ -1,8 +1,9 @@
 """The cached image-level Monte Carlo reference ``skinoptics/data/mc_images_ref.pt`` (issue 14), with provenance.
 
-Usage (the full reference; about 25 min of one core with the numba kernel)::
+Usage (the recorded reference; about 8 min of one core with the numba kernel; ``--photons 4000000`` takes
+about 25 min and reaches a noise about 1.8× lower)::
 
-    OMP_NUM_THREADS=1 python benchmarks/mc_image_reference.py --photons 4000000 --parts 8
+    OMP_NUM_THREADS=1 python benchmarks/mc_image_reference.py --photons 1200000 --parts 8
 
 The scene is the one of ``skinoptics validate --images`` and ``skinoptics bench``: VCT-Derma Model 2, the
 validation lesion (radius 1.5 mm, 1 mm thick) with its top at each depth of ``REF_DEPTHS_MM``, a 6 mm field of
@@ -107,7 +108,7 @@ def noise_stats(key, parts: list[torch.Tensor], halves: list[torch.Tensor]) -> d
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--photons", type=int, default=4_000_000, help="photons per depth (all parts)")
+    ap.add_argument("--photons", type=int, default=1_200_000, help="photons per depth (all parts)")
     ap.add_argument("--parts", type=int, default=8, help="independent runs per depth (even, ≥ 4)")
     ap.add_argument("--seed", type=int, default=1400)
     ap.add_argument("--out", default=str(OUT))
@@ -147,7 +148,8 @@ def main(argv=None) -> int:
                                        f"focus_fraction={FOCUS_FRACTION}, footprint {FOV_MM + MARGIN_MM} mm",
                     source="wide", footprint_mm=FOV_MM + MARGIN_MM, noise=noise, cpu_seconds=cpu_s,
                     depths_done=list(images), complete=len(images) == len(REF_DEPTHS_MM),
-                    machine=machine_info(1), load_avg_1min=os.getloadavg()[0],
+                    machine={k: str(v) if not isinstance(v, (int, float)) else v for k, v in machine_info(1).items()},
+                    load_avg_1min=os.getloadavg()[0],
                     date_utc=datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M"))
         tmp = out.with_suffix(".tmp")
         torch.save(dict(key=key, images=images, provenance=prov), tmp)

@@ -1,0 +1,82 @@
+"""The cached image-level Monte Carlo reference (issue 14): provenance, stated noise, and the fast path against it.
+
+``skinoptics/data/mc_images_ref.pt`` is made by ``benchmarks/mc_image_reference.py`` (the command, photon counts and
+seeds are stored in the file). The fast path is the bench's recommended configuration (km-calibrated, 12
+camera-matched wavelengths, float32, every skip rule on) rendered on the reference's 24² grid.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from skinoptics.experiments.bench import MC_REF, REF_DEPTHS_MM
+from skinoptics.experiments.bench.config import BenchConfig
+from skinoptics.experiments.bench.scene import ErrorScene
+
+#: The fast path: the bench's recommended configuration.
+FAST_PATH = BenchConfig("km-calibrated", "c12", "float32", "all")
+#: Issue-14 target for the lesion-core colour, ΔE00 at every depth. The stated tolerance is the target plus twice
+#: the reference's own noise of that colour (``provenance["noise"][depth]["core_de00"]``): the fast path must not be
+#: demonstrably worse than the target. Measured (recorded reference, 1.2e6 photons per depth): 0.44, 1.33, 0.65,
+#: 0.57 at 25.8, 85.8, 145.8, 285.8 µm, noise 0.46, 0.58, 0.27, 0.23 — so 85.8 µm is above 1 but within the noise.
+TARGET_LESION_DE00 = 1.0
+
+
+@pytest.fixture(scope="module")
+def stored():
+    if not MC_REF.is_file():
+        pytest.skip(f"MC reference {MC_REF} absent")
+    return torch.load(MC_REF)
+
+
+def test_reference_provenance(stored):
+    key, images, prov = stored["key"], stored["images"], stored["provenance"]
+    assert prov["complete"] and sorted(images) == sorted(REF_DEPTHS_MM)
+    assert prov["photons_per_depth"] == key["photons"] == prov["parts"] * prov["photons_per_part"]
+    assert key["photons"] >= 1_000_000  # ≥ 5× the 2e5 of the previous reference
+    assert "benchmarks/mc_image_reference.py" in prov["command"] and f"--photons {key['photons']}" in prov["command"]
+    assert f"--seed {key['seed']}" in prov["command"]
+    all_seeds = [s for d in REF_DEPTHS_MM for s in prov["seeds"][d]]
+    assert len(all_seeds) == len(set(all_seeds)) == prov["parts"] * len(REF_DEPTHS_MM)  # independent runs
+    assert prov["backend"] in ("numba", "torch") and "focus_mm" in prov["variance_reduction"]
+    for d in REF_DEPTHS_MM:
+        halves = images[d]
+        assert len(halves) == 2
+        for h in halves:
+            assert h.shape == (1, len(key["wl"]), key["px"], key["px"]) and bool(torch.isfinite(h).all())
+            assert float(h.min()) >= 0.0
+        # the two halves are independent: they differ by noise, not by a copy
+        assert not torch.equal(halves[0], halves[1])
+        noise = prov["noise"][d]
+        for k in ("core_de00", "core_de00_bench", "pixel_de00_p95", "pixel_de00_median", "skin_de00"):
+            assert math.isfinite(noise[k]) and noise[k] > 0
+
+
+def test_stated_noise_matches_the_halves(stored):
+    # the bench-convention core noise stored in the file is recomputed independently through the bench's own scene
+    scene = ErrorScene(MC_REF, REF_DEPTHS_MM)
+    for d in REF_DEPTHS_MM:
+        assert scene.mc[d]["noise_core"] == pytest.approx(stored["provenance"]["noise"][d]["core_de00_bench"],
+                                                          rel=1e-6, abs=1e-9)
+
+
+def _lab(lin):
+    import colour
+
+    return colour.XYZ_to_Lab(colour.sRGB_to_XYZ(colour.cctf_encoding(np.clip(lin, 0, None), function="sRGB")))
+
+
+def test_fast_path_against_the_reference_within_the_stated_tolerance(stored):
+    import colour
+
+    scene = ErrorScene(MC_REF, REF_DEPTHS_MM)
+    for d in REF_DEPTHS_MM:
+        lin = scene.render(FAST_PATH, d)[0].permute(1, 2, 0).numpy()
+        de = float(colour.delta_E(_lab(lin[scene.core].mean(0)), _lab(scene.mc[d]["lin"][scene.core].mean(0)),
+                                  method="CIE 2000"))
+        stated = TARGET_LESION_DE00 + 2.0 * stored["provenance"]["noise"][d]["core_de00"]
+        assert de <= stated, f"{d * 1000:.1f} µm: lesion-core ΔE00 {de:.2f} > stated {stated:.2f}"

@@ -12,7 +12,7 @@ import pytest
 from helpers import load_mcml_dev, mcml_case_props
 
 from skinoptics.solvers import METHODS, reflectance
-from skinoptics.solvers.labels import BELOW, COMPARISON, MEETS, SOLVER_LABELS, comparison_only, label_text, solver_help
+from skinoptics.solvers.labels import BELOW, COMPARISON, MEETS, SOLVER_LABELS, comparison_only, label_text
 
 FAST = ("km", "km-calibrated")
 
@@ -62,15 +62,19 @@ def test_diffusion_and_star_km_are_comparison_only_and_say_so():
     assert comparison_only("diffusion") and comparison_only("km")
     assert not comparison_only("km-calibrated") and not comparison_only("adding-doubling")
     assert "comparison only" in label_text("diffusion")
-    assert "%%" in solver_help(["diffusion"])  # argparse-safe
+    assert "%" not in label_text("diffusion")  # safe in argparse help
 
 
-@pytest.mark.parametrize("command", ["render", "sweep"])
+@pytest.mark.parametrize("command", ["render", "sweep", "fit"])
 def test_cli_help_labels_the_solvers(command, capsys):
     from skinoptics.cli import build_parser
+    from skinoptics.solvers import image_solvers
 
     with pytest.raises(SystemExit):
         build_parser().parse_args([command, "--help"])
     out = " ".join(capsys.readouterr().out.split())
-    assert "diffusion: comparison only" in out and "km: comparison only" in out
-    assert "calibrated: below bar" in out  # argparse may hyphen-wrap "km-calibrated"
+    # every solver the command offers carries its label with the recorded numbers
+    for m in image_solvers():
+        status = SOLVER_LABELS[m].status
+        assert f"[{status} (MCML dev-set Rd error" in out, (command, m)
+    assert out.count("[comparison only (MCML dev-set") == sum(comparison_only(m) for m in image_solvers())

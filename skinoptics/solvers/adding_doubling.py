@@ -39,6 +39,7 @@ from torch import Tensor
 
 from .. import fresnel
 from ..errors import ValidationError
+from ..numerics import gauss_legendre
 from ._common import BIG_THICKNESS_MM, ReflectanceResult, check_props, stack_indices
 
 __all__ = ["adding_doubling_reflectance"]
@@ -46,7 +47,7 @@ __all__ = ["adding_doubling_reflectance"]
 
 def _grid(breaks: list[float], per_segment: int):
     """Bins in s = n sin θ: nodes s, t, Gauss weights in t, and the segment's upper breakpoint."""
-    x, w = np.polynomial.legendre.leggauss(per_segment)
+    x, w = gauss_legendre(per_segment)
     s_all, t_all, tw_all, top = [], [], [], []
     lo = 0.0
     for b in breaks:
@@ -73,7 +74,7 @@ def _by_empty_layers(props, per_segment: int, thin: float) -> ReflectanceResult:
     layers on its own (the direction grid depends on which interfaces exist) and put the results back in order."""
     from dataclasses import replace
 
-    batch, L, N = props.mua.shape[:-2], props.n_wavelengths, props.n_layers
+    batch = props.mua.shape[:-2]
     flat = props.reshape_batch(-1)
     full = flat.thickness.expand(flat.mua.shape) > 0  # (B, L, N)
     if not bool((full == full[:, :1]).all()):

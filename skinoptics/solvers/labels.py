@@ -14,15 +14,16 @@ numbers below are those recorded by ``python benchmarks/solvers_accuracy.py`` (`
 ``benchmarks/solvers_accuracy.json``); ``tests/test_solvers_labels.py`` recomputes them from the dev set and
 checks that each label follows from its bar.
 
-This mapping is the small stand-in for the solver registry (a ``comparison_only`` flag per solver) that the code
-structure work plans in ``solvers/__init__.py``; it can move there unchanged.
+The registry in ``solvers/__init__.py`` (:data:`skinoptics.solvers.SOLVERS`) keeps its own ``comparison_only``
+flag for the *slow reference* (adding-doubling: never offered for images); this module adds the accuracy label,
+which :func:`skinoptics.solvers.describe_solvers` shows in every CLI help that lists solvers.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["SolverLabel", "SOLVER_LABELS", "comparison_only", "label_text", "solver_help"]
+__all__ = ["SolverLabel", "SOLVER_LABELS", "comparison_only", "label_text", "accuracy_tag"]
 
 MEETS, BELOW, COMPARISON = "meets bar", "below bar", "comparison only"
 
@@ -70,12 +71,13 @@ def comparison_only(method: str) -> bool:
 
 
 def label_text(method: str) -> str:
-    """One-line label, e.g. ``"diffusion: comparison only (MCML dev-set Rd error 10.6 %/53.2 % median/p95; bar 5 %/15 %)"``."""
+    """One-line label, e.g. ``"diffusion: comparison only (MCML dev-set Rd error 10.6/53.2 per cent median/p95;
+    bar 5/15)"`` (no ``%`` sign, so it is safe in argparse help)."""
     lab = SOLVER_LABELS[method]
-    return (f"{method}: {lab.status} (MCML dev-set Rd error {100 * lab.dev_median:.1f} %/{100 * lab.dev_p95:.1f} % "
-            f"median/p95; bar {100 * lab.bar_median:g} %/{100 * lab.bar_p95:g} %)")
+    return (f"{method}: {lab.status} (MCML dev-set Rd error {100 * lab.dev_median:.1f}/{100 * lab.dev_p95:.1f} per "
+            f"cent median/p95; bar {100 * lab.bar_median:g}/{100 * lab.bar_p95:g})")
 
 
-def solver_help(methods) -> str:
-    """CLI help fragment labelling each of ``methods`` (argparse-safe: ``%`` doubled)."""
-    return "; ".join(label_text(m) for m in methods if m in SOLVER_LABELS).replace("%", "%%")
+def accuracy_tag(method: str) -> str:
+    """``" [<label text>]"`` for :func:`skinoptics.solvers.describe_solvers` (empty for an unlabelled name)."""
+    return f" [{label_text(method).split(': ', 1)[1]}]" if method in SOLVER_LABELS else ""

@@ -1,4 +1,7 @@
-"""The cached image-level Monte Carlo reference ``skinoptics/data/mc_images_ref.pt`` (issue 14), with provenance.
+"""The image-level Monte Carlo reference ``skinoptics/data/mc_images_ref_v2.pt`` (issue 14), with provenance.
+
+Same format as the bench's cached ``mc_images_ref.pt`` (2e5 photons, which the recorded bench tables and the README
+still use); ``skinoptics bench`` and ``validate --images`` can read this one in its place (``--mc-ref``).
 
 Usage (the recorded reference; about 8 min of one core with the numba kernel; ``--photons 4000000`` takes
 about 25 min and reaches a noise about 1.8× lower)::
@@ -48,7 +51,7 @@ from skinoptics.montecarlo import Cylinder, ImageGrid, simulate
 from skinoptics.tissue import load_phantom
 
 ROOT = Path(__file__).resolve().parents[1]
-OUT = ROOT / "skinoptics" / "data" / "mc_images_ref.pt"
+OUT = ROOT / "skinoptics" / "data" / "mc_images_ref_v2.pt"
 WAVELENGTHS = tuple(float(x) for x in np.linspace(400, 700, 8))
 FOV_MM, PIXELS, RADIUS_MM, MARGIN_MM = 6.0, 24, 1.5, 4.0
 FOCUS_FRACTION = 0.8

@@ -1,6 +1,6 @@
-"""The cached image-level Monte Carlo reference (issue 14): provenance, stated noise, and the fast path against it.
+"""The image-level Monte Carlo reference (issue 14): provenance, stated noise, and the fast path against it.
 
-``skinoptics/data/mc_images_ref.pt`` is made by ``benchmarks/mc_image_reference.py`` (the command, photon counts and
+``skinoptics/data/mc_images_ref_v2.pt`` is made by ``benchmarks/mc_image_reference.py`` (the command, photon counts and
 seeds are stored in the file). The fast path is the bench's recommended configuration (km-calibrated, 12
 camera-matched wavelengths, float32, every skip rule on) rendered on the reference's 24² grid.
 """
@@ -13,10 +13,12 @@ import numpy as np
 import pytest
 import torch
 
-from skinoptics.experiments.bench import MC_REF, REF_DEPTHS_MM
+from skinoptics.experiments.bench import MC_REF as BENCH_REF
+from skinoptics.experiments.bench import REF_DEPTHS_MM
 from skinoptics.experiments.bench.config import BenchConfig
 from skinoptics.experiments.bench.scene import ErrorScene
 
+MC_REF = BENCH_REF.with_name("mc_images_ref_v2.pt")
 #: The fast path: the bench's recommended configuration.
 FAST_PATH = BenchConfig("km-calibrated", "c12", "float32", "all")
 #: Issue-14 target for the lesion-core colour, ΔE00 at every depth. The stated tolerance is the target plus twice

@@ -36,8 +36,7 @@ import torch
 
 from skinoptics import OpticalProperties
 from skinoptics.experiments.bench import machine_info
-from skinoptics.montecarlo import simulate
-from skinoptics.montecarlo import scalar
+from skinoptics.montecarlo import scalar, simulate
 
 # Table 2 of the VCT-Derma paper at 600 nm: thickness [mm], mus [1/mm], mua [1/mm], g, n
 TABLE2 = [

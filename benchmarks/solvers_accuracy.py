@@ -23,8 +23,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from skinoptics.solvers import reflectance  # noqa: E402
-from skinoptics.solvers.labels import DIFFUSION_BAR, FAST_BAR, SOLVER_LABELS  # noqa: E402
 from skinoptics.solvers.diffusion import diffusion_radial_binned, dipole_total_reflectance  # noqa: E402
+from skinoptics.solvers.labels import DIFFUSION_BAR, FAST_BAR, SOLVER_LABELS  # noqa: E402
 from skinoptics.tissue.properties import OpticalProperties  # noqa: E402
 
 F64 = torch.float64

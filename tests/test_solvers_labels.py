@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import load_mcml_dev, mcml_case_props
 
 from skinoptics.solvers import METHODS, reflectance
 from skinoptics.solvers.labels import BELOW, COMPARISON, MEETS, SOLVER_LABELS, comparison_only, label_text
+
+from helpers import load_mcml_dev, mcml_case_props
 
 FAST = ("km", "km-calibrated")
 

@@ -3,10 +3,9 @@
 Same format as the bench's cached ``mc_images_ref.pt`` (2e5 photons, which the recorded bench tables and the README
 still use); ``skinoptics bench`` and ``validate --images`` can read this one in its place (``--mc-ref``).
 
-Usage (the recorded reference; about 8 min of one core with the numba kernel; ``--photons 4000000`` takes
-about 25 min and reaches a noise about 1.8× lower)::
+Usage (the recorded reference: about 14 min of one core with the numba kernel)::
 
-    OMP_NUM_THREADS=1 python benchmarks/mc_image_reference.py --photons 1200000 --parts 8
+    OMP_NUM_THREADS=1 python benchmarks/mc_image_reference.py --photons 2400000 --parts 8
 
 The scene is the one of ``skinoptics validate --images`` and ``skinoptics bench``: VCT-Derma Model 2, the
 validation lesion (radius 1.5 mm, 1 mm thick) with its top at each depth of ``REF_DEPTHS_MM``, a 6 mm field of
@@ -111,7 +110,7 @@ def noise_stats(key, parts: list[torch.Tensor], halves: list[torch.Tensor]) -> d
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--photons", type=int, default=1_200_000, help="photons per depth (all parts)")
+    ap.add_argument("--photons", type=int, default=2_400_000, help="photons per depth (all parts)")
     ap.add_argument("--parts", type=int, default=8, help="independent runs per depth (even, ≥ 4)")
     ap.add_argument("--seed", type=int, default=1400)
     ap.add_argument("--out", default=str(OUT))

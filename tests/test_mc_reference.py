@@ -23,8 +23,8 @@ MC_REF = BENCH_REF.with_name("mc_images_ref_v2.pt")
 FAST_PATH = BenchConfig("km-calibrated", "c12", "float32", "all")
 #: Issue-14 target for the lesion-core colour, ΔE00 at every depth. The stated tolerance is the target plus twice
 #: the reference's own noise of that colour (``provenance["noise"][depth]["core_de00"]``): the fast path must not be
-#: demonstrably worse than the target. Measured (recorded reference, 1.2e6 photons per depth): 0.44, 1.33, 0.65,
-#: 0.57 at 25.8, 85.8, 145.8, 285.8 µm, noise 0.46, 0.58, 0.27, 0.23 — so 85.8 µm is above 1 but within the noise.
+#: demonstrably worse than the target. Measured (recorded reference, 2.4e6 photons per depth): 0.47, 1.41, 0.70,
+#: 0.54 at 25.8, 85.8, 145.8, 285.8 µm, noise 0.29, 0.28, 0.24, 0.10 — 85.8 µm misses the target of 1 by 1.5 σ.
 TARGET_LESION_DE00 = 1.0
 
 
@@ -39,7 +39,7 @@ def test_reference_provenance(stored):
     key, images, prov = stored["key"], stored["images"], stored["provenance"]
     assert prov["complete"] and sorted(images) == sorted(REF_DEPTHS_MM)
     assert prov["photons_per_depth"] == key["photons"] == prov["parts"] * prov["photons_per_part"]
-    assert key["photons"] >= 1_000_000  # ≥ 5× the 2e5 of the previous reference
+    assert key["photons"] >= 2_000_000  # ≥ 10× the 2e5 of the bench's mc_images_ref.pt
     assert "benchmarks/mc_image_reference.py" in prov["command"] and f"--photons {key['photons']}" in prov["command"]
     assert f"--seed {key['seed']}" in prov["command"]
     all_seeds = [s for d in REF_DEPTHS_MM for s in prov["seeds"][d]]

@@ -221,13 +221,10 @@ def realistic_sweep(phantom: str = "fitzpatrick-ii", *, depths_mm=None, camera=N
         pixels, no lateral spread), ``grey`` (Rec. 709 luma of the linear image × 255, as the paper's grey value, of the
         lesion core), ``skin_grey``, ``lab``, ``hue_deg``, ``chroma``, ``reader`` (white judged against the skin).
     """
-    from ..tissue import load_phantom
-    from ..tissue.lesion_types import lesion_type_from_dict
-    from .sweep import DEFAULT_DEPTHS_MM
-
     from ..imaging import disk_mask
-    from ..tissue.lesion_types import compose_lesion
-    from .sweep import measure_lesion
+    from ..tissue import load_phantom
+    from ..tissue.lesion_types import compose_lesion, lesion_type_from_dict
+    from .sweep import DEFAULT_DEPTHS_MM, measure_lesion
 
     depths = DEFAULT_DEPTHS_MM if depths_mm is None else tuple(depths_mm)
     spec = dict(SWEEP_LESION if lesion is None else lesion)
@@ -370,7 +367,7 @@ def run_gallery(out_dir, *, phantoms=GALLERY_PHANTOMS, lesion_types=None, pixels
         a2.text(k / len(sweep), 0.38, f"{r['depth_um']:.0f}", fontsize=6)
         a2.text(k / len(sweep), 0.3 - 0.08 * (k % 2), _short([r["reader"]]) if r["reader"] != "unclassified" else "?",
                 fontsize=6)
-    a2.set_title(f"core colour vs depth (reader: LB/DB/BG/K), nest 0.1 mm, 5 % melanosomes", fontsize=8)
+    a2.set_title("core colour vs depth (reader: LB/DB/BG/K), nest 0.1 mm, 5 % melanosomes", fontsize=8)
     fig.tight_layout()
     _atomic_write(out / "realistic_sweep.png", lambda p: fig.savefig(p, dpi=110, format="png"))
     plt.close(fig)

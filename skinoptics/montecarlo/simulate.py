@@ -452,8 +452,8 @@ def simulate(props, n_photons: int, *, seed: int = 0, source: str = "pencil", in
         compilation per process. Reproducible per mode, but not bit-identical between eager and compiled runs.
     backend : {"auto", "numba", "torch"}
         ``numba``: the packet-serial compiled kernel of :mod:`skinoptics.montecarlo.scalar` (CPU only, float64
-        arithmetic; needs the optional ``numba`` package, extra ``mc``; compiled once per machine and cached on
-        disk). ``torch``: the vectorised kernel (any device; float32 or float64 as the props). ``auto`` (default):
+        arithmetic; ``numba`` is a dependency, and where it cannot be installed ``auto`` falls back to torch;
+        compiled once per machine and cached on disk). ``torch``: the vectorised kernel (any device; float32 or float64 as the props). ``auto`` (default):
         numba on CPU when it is installed and ``compile`` is off, else torch. Speeds of each are in
         ``benchmarks/montecarlo_speed.md``. The two backends draw different random numbers: same seed and
         backend → bit-identical tallies; across backends they agree within the standard errors.
@@ -503,8 +503,8 @@ def resolve_backend(backend: str, device, compile: bool = False) -> str:
         return "numba" if (scalar.HAVE_NUMBA and cpu and not compile) else "torch"
     if backend == "numba":
         if not scalar.HAVE_NUMBA:
-            raise ValidationError("backend", backend, "'torch' or 'auto' (numba is not installed: pip install "
-                                  "'skinoptics[mc]')", source="simulate")
+            raise ValidationError("backend", backend, "'torch' or 'auto' (numba, a dependency of skinoptics, is not "
+                                  "installed here: pip install numba)", source="simulate")
         if not cpu or compile:
             raise ValidationError("backend", backend, "'torch' for a non-CPU device or compile=True",
                                   source="simulate")

@@ -8,6 +8,7 @@ double-``where`` idiom (the argument of a risky branch is replaced inside the br
 from __future__ import annotations
 
 import math
+
 import torch
 from torch import Tensor
 

@@ -51,7 +51,6 @@ import torch
 from torch import Tensor
 
 from ..errors import SkinOpticsError, ValidationError
-from ..spectra import ScatteringLaw
 from .layers import Layer
 from .model import SkinModel
 

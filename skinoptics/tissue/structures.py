@@ -329,7 +329,8 @@ def vessels(image_size, pixel_pitch_mm, *, kind="dotted", spacing_mm=0.25, radiu
         segs_a, segs_b, widths = [], [], []
         step = max(2 * p, ln / 16)
 
-        def walk(x0, th0, length, width, levels):
+        def walk(x0, th0, length, width, levels, step=step, tort=tort, segs_a=segs_a, segs_b=segs_b, widths=widths):
+            # called within this iteration only; the defaults bind this vessel's state (ruff B023)
             pos, th = x0, th0
             for _ in range(max(1, int(length / step))):
                 th = th + tort * (float(_uniform(gen, 1, dtype=dtype)) - 0.5) * 1.5

@@ -30,7 +30,6 @@ suite takes about 5 minutes on a quiet 2-core box (13 minutes at a load average 
 from __future__ import annotations
 
 import json
-import math
 import os
 import subprocess
 import sys
@@ -225,7 +224,7 @@ def _fmt(rows):
             "de00_p95", "max_abs_dR", "note"]
     out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
-        def f(k):
+        def f(k, r=r):
             v = r.get(k, "")
             return f"{v:.3g}" if isinstance(v, float) else str(v)
         out.append("| " + " | ".join(f(k) for k in cols) + " |")

@@ -49,9 +49,11 @@ def test_transfer_matches_transformed_direct_kernel(depth_mm, with_lesion, radiu
 
 @pytest.mark.parametrize("depth_mm", [0.06, 0.15])
 def test_frequency_domain_image_matches_real_space_kernel(depth_mm):
-    """apply_lateral_spread through the transfer function (FFT grid padded by the tail radius) against the
-    real-space kernel path (kernel truncated at half the image, 8 slab images) on a disc lesion."""
+    """apply_lateral_spread through the transfer function (FFT window padded by the tail radius) against the
+    real-space convolution with the converged direct kernel (64 slab image pairs, truncated at half the image) on
+    a disc lesion. (The default real-space path, 8 pairs, is itself 1.2e-4 off this reference at 0.06 mm.)"""
     from skinoptics.imaging import disk_mask
+    from skinoptics.imaging.lateral import spread
 
     model = load_phantom("vct-derma-model2")
     bg_props, les_props = model.optical_properties(WL), model.lesion_properties(WL)
@@ -59,10 +61,11 @@ def test_frequency_domain_image_matches_real_space_kernel(depth_mm):
     mask = disk_mask((n, n), pitch, 0.3, edge_width_px=0.0)[:, 0].to(torch.float64)
     bg = torch.full((1, len(WL), n, n), 0.4, dtype=torch.float64) + 0.05 * torch.linspace(0, 1, n, dtype=torch.float64)
     les = bg - 0.3 * mask[:, None]
-    kw = dict(lesion_props=les_props, lesion_mask=mask)
-    st_new, st_old = {}, {}
-    new = apply_lateral_spread(les, bg, bg_props, depth_mm, pitch, stats=st_new, **kw)
-    old = apply_lateral_spread(les, bg, bg_props, depth_mm, pitch, stats=st_old, frequency_domain=False, **kw)
-    assert st_new["lateral_bins"][0]["path"] == "transfer" and "path" not in st_old["lateral_bins"][0]
-    assert float((old - les).abs().max()) > 0.01  # the spread does something here
-    assert float((new - old).abs().max()) < 1e-4  # Rd, with a lesion contrast of 0.3
+    stats = {}
+    new = apply_lateral_spread(les, bg, bg_props, depth_mm, pitch, stats=stats, lesion_props=les_props,
+                               lesion_mask=mask)
+    kernel = lesion_kernel(bg_props, depth_mm, pitch, max_radius_px=(n - 1) // 2, lesion=les_props, images=64)
+    ref = bg + spread(les - bg, kernel)
+    assert stats["lateral_bins"][0]["path"] == "transfer"
+    assert float((ref - les).abs().max()) > 0.01  # the spread does something here
+    assert float((new - ref).abs().max()) < 1e-4  # Rd, with a lesion contrast of 0.3

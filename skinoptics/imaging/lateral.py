@@ -16,8 +16,9 @@ Model and assumptions
 2. **Pencil-beam fluence at depth z** = the transport-unscattered part e^{−μt′ z} (a δ at ρ = 0; μt′ = μa + μs′)
    plus the diffuse part (1 − e^{−μt′ z})·φ(ρ, z)/Σφ, with φ the standard dipole (Farrell, Patterson & Wilson 1992):
    an isotropic source at z0 = 1/μt′ and its negative image at −(z0 + 2 z_b), z_b = 2AD, D = 1/(3 μt′),
-   μ_eff = √(3 μa μt′), and A = (1 + r_d)/(1 − r_d) from the Fresnel-integrated internal reflectivity r_d
-   (:func:`skinoptics.fresnel.diffuse_reflectivity`) of the top layer against the medium above.
+   μ_eff = √(3 μa μt′), and the boundary factor A = (1 + R_eff)/(1 − R_eff) of the top layer against the medium
+   above from the Fresnel integrals (Haskell et al. 1994; :func:`skinoptics.solvers.diffusion.boundary_factor`,
+   the same one the diffusion solver and its dipole use).
 3. **Absorbing lesions (slab model).** Where the lesion absorbs diffuse light (its μa ≥ μs′; the VCT-Derma lesion
    has μa 6–26 /mm against μs′ 4–8 /mm) photons cannot travel under it, so the detected light that senses it
    lives in the slab of tissue above its top. The diffuse part is then the flux into an absorbing plane at depth
@@ -54,8 +55,8 @@ import math
 import torch
 from torch import Tensor
 
-from .. import fresnel
 from ..errors import ShapeError, ValidationError
+from ..solvers.diffusion import boundary_factor
 from ..tissue import OpticalProperties
 from .camera.blur import psf_blur
 
@@ -210,8 +211,7 @@ def kernel_model(background: OpticalProperties, depth_mm: float, pixel_pitch_mm:
         s_mua, s_musp, _, _ = homogenised_optics(background, max(depth_mm, 1e-4), margin_mm=0.0)
         mua = torch.where(absorbing, s_mua, mua)
         musp = torch.where(absorbing, s_musp, musp)
-    rd = fresnel.diffuse_reflectivity(n_top, n_above)
-    A = (1.0 + rd) / (1.0 - rd)
+    _, A = boundary_factor(n_top, n_above)  # Haskell 1994, the one implementation in solvers.diffusion
     zb = 2.0 * A / (3.0 * (mua + musp))
     return KernelModel(depth_mm, pixel_pitch_mm, mua, musp, zb, absorbing, images)
 

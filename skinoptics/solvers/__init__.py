@@ -161,10 +161,16 @@ def reference_solvers() -> tuple[str, ...]:
 
 
 def describe_solvers(names=None) -> str:
-    """``"name: description; ..."`` for CLI help (default: every solver; references marked)."""
+    """``"name: description [accuracy label]; ..."`` for CLI help (default: every solver; references marked).
+
+    The accuracy label (issue 14, :mod:`skinoptics.solvers.labels`) says whether the solver meets its bar on the
+    MCML dev set or is *comparison only*, with the recorded numbers.
+    """
+    from .labels import accuracy_tag
+
     names = METHODS if names is None else names
-    return "; ".join(f"{n}: {SOLVERS[n].description}" + (" [comparison only]" if SOLVERS[n].comparison_only else "")
-                     for n in names)
+    return "; ".join(f"{n}: {SOLVERS[n].description}" + (" [slow reference]" if SOLVERS[n].comparison_only else "")
+                     + accuracy_tag(n) for n in names)
 
 
 def reflectance(props, method: str = "km", illumination: str = "collimated", *, chunk_elements: int | None = None,

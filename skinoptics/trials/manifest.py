@@ -9,13 +9,11 @@ same spec gives bit-identical manifests on any machine and any engine; nothing d
 from __future__ import annotations
 
 import json
-import os
 import platform
-import shutil
-import tempfile
 from pathlib import Path
 
 from ..errors import SkinOpticsError
+from .files import staged_folder
 from .population import derive_seed, sample_patients
 from .spec import TrialSpec
 
@@ -115,8 +113,7 @@ def plan_trial(spec: TrialSpec, run_dir, *, force: bool = False) -> dict:
     elif run.exists() and any(run.iterdir()) and not force:
         raise SkinOpticsError(f"{run}: exists and is not a trial run folder; choose another folder or pass --force")
     run.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{run.name}.plan-", dir=run.parent))
-    try:
+    with staged_folder(run, prefix=f".{run.name}.plan-") as tmp:
         schema = manifest_schema()
         shard_size = spec.data["outputs"]["shard_size"]
         n = 0
@@ -137,10 +134,4 @@ def plan_trial(spec: TrialSpec, run_dir, *, force: bool = False) -> dict:
                     versions=software_versions(), spec=spec.data)
         (tmp / SPEC_COPY).write_text(spec.text, encoding="utf-8")
         (tmp / META).write_text(json.dumps(meta, indent=1, sort_keys=True))
-        if run.exists():
-            shutil.rmtree(run)
-        os.replace(tmp, run)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return meta

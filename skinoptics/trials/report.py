@@ -11,9 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
-import tempfile
 import warnings
 from pathlib import Path
 
@@ -21,6 +18,7 @@ import numpy as np
 
 from ..errors import SkinOpticsError
 from .engine import output_folders, read_results, trial_status
+from .files import staged_folder
 from .manifest import read_meta
 from .population import derive_seed
 
@@ -163,9 +161,8 @@ def write_report(run_dir, *, out: str | None = None) -> dict:
     dev_names = [d["name"] for d in spec["devices"]]
     metric = spec["metrics"]["metric"]
     higher = HIGHER_IS_BETTER[metric]
-    tmp = Path(tempfile.mkdtemp(prefix=".report-", dir=run))
     files = []
-    try:
+    with staged_folder(rep, prefix=".report-") as tmp:
         # metric distributions by device
         shown = [m for m in ("de00_lesion", "de00_skin", "contrast", "mean_grey") if np.isfinite(cols[m]).any()]
         fig, axes = plt.subplots(1, len(shown), figsize=(3.3 * len(shown), 3.4), squeeze=False)
@@ -224,12 +221,6 @@ def write_report(run_dir, *, out: str | None = None) -> dict:
         files.append("summary.md")
         _write_csv(tmp / "results.csv", cols)
         files.append("results.csv")
-        if rep.exists():
-            shutil.rmtree(rep)
-        os.replace(tmp, rep)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return dict(files=files, best=best, status=status, folder=str(rep))
 
 

@@ -190,6 +190,24 @@ def _resolve_phantom(source, key, name, base_dir):
     return resolved
 
 
+
+def _switch_table(source, key: str, value, fields: dict):
+    """A device option that is ``false`` (off), ``true`` (on with defaults) or a table of some of ``fields``
+    (name → (default, lo, hi, lo_open, allowed text)); returns False or the checked table of floats."""
+    if value is False:
+        return False
+    if value is True:
+        value = {}
+    if not isinstance(value, dict):
+        raise _err(source, key, value, "false, true or {" + ", ".join(fields) + "}")
+    _check_keys(value, set(fields), source, key)
+    out = {}
+    for name, (default, lo, hi, lo_open, allowed) in fields.items():
+        v = value.get(name, default)
+        _num(source, f"{key}.{name}", v, lo, hi, allowed, lo_open=lo_open)
+        out[name] = float(v)
+    return out
+
 def _device(source, prefix, raw, defaults, fov_mm):
     allowed = set(DEVICE_DEFAULTS) | {"name"}
     _check_keys(raw, allowed, source, prefix)
@@ -207,29 +225,12 @@ def _device(source, prefix, raw, defaults, fov_mm):
     _num(source, f"{prefix}.gamma", d["gamma"], 0.0, 10.0, "(0, 10]", lo_open=True)
     _num(source, f"{prefix}.extinction_ratio", d["extinction_ratio"], 0.0, 1.0, "[0, 1]")
     _choice(source, f"{prefix}.response", d["response"], RESPONSES)
-    cp = d["contact_plate"]
-    if cp is True:
-        cp = {}
-    if isinstance(cp, dict):
-        _check_keys(cp, {"plate_index", "fluid_index"}, source, f"{prefix}.contact_plate")
-        cp = dict(dict(plate_index=1.52, fluid_index=1.33), **cp)
-        for k, v in cp.items():
-            _num(source, f"{prefix}.contact_plate.{k}", v, 1.0, 3.0, "[1, 3]")
-        d["contact_plate"] = {k: float(v) for k, v in cp.items()}
-    elif cp is not False:
-        raise _err(source, f"{prefix}.contact_plate", cp, "false, true or {plate_index, fluid_index}")
-    nz = d["noise"]
-    if nz is True:
-        nz = {}
-    if isinstance(nz, dict):
-        _check_keys(nz, {"full_well_electrons", "read_noise_electrons"}, source, f"{prefix}.noise")
-        nz = dict(dict(full_well_electrons=10000.0, read_noise_electrons=5.0), **nz)
-        _num(source, f"{prefix}.noise.full_well_electrons", nz["full_well_electrons"], 0.0, None, "(0, inf) e-",
-             lo_open=True)
-        _num(source, f"{prefix}.noise.read_noise_electrons", nz["read_noise_electrons"], 0.0, None, "[0, inf) e-")
-        d["noise"] = {k: float(v) for k, v in nz.items()}
-    elif nz is not False:
-        raise _err(source, f"{prefix}.noise", nz, "false, true or {full_well_electrons, read_noise_electrons}")
+    d["contact_plate"] = _switch_table(source, f"{prefix}.contact_plate", d["contact_plate"],
+                                       dict(plate_index=(1.52, 1.0, 3.0, False, "[1, 3]"),
+                                            fluid_index=(1.33, 1.0, 3.0, False, "[1, 3]")))
+    d["noise"] = _switch_table(source, f"{prefix}.noise", d["noise"],
+                               dict(full_well_electrons=(10000.0, 0.0, None, True, "(0, inf) e-"),
+                                    read_noise_electrons=(5.0, 0.0, None, False, "[0, inf) e-")))
     if d["colour_correction"] and d["camera"].lower().startswith("cie"):
         raise _err(source, f"{prefix}.colour_correction", True, "false for a CIE observer (already sRGB)")
     for k in ("blur_sigma_mm", "exposure", "gamma", "extinction_ratio"):

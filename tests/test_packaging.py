@@ -10,6 +10,7 @@ from importlib import resources
 from pathlib import Path
 
 import pytest
+from trial_helpers import tiny_text
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -68,3 +69,13 @@ def test_installed_wheel_runs_phantoms(wheel, tmp_path):
     where, ref = r.stdout.split()
     assert where.startswith(site) and not where.startswith(str(REPO)), where  # the wheel's copy, not the source tree
     assert ref == "True"
+    # the README's main job runs the installed package from the source checkout: the process pool's workers (forked
+    # from Python's forkserver, which puts the current directory first) must import the installed copy, not the
+    # checkout's skinoptics/ (which has no skinoptics.models); every case used to fail there
+    spec = tmp_path / "tiny.toml"
+    spec.write_text(tiny_text(patients=2, pixels=16, wavelengths=5))
+    r = subprocess.run([str(script), "--threads", "1", "trial", "run", str(spec), "--run", str(tmp_path / "run"),
+                        "--workers", "1", "--quiet"], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "0 errors" in r.stdout, r.stdout + r.stderr
+

@@ -365,3 +365,4 @@ def test_issa_sampler_builds_the_skin_samplers_patients():
     raw["population"]["groups"] = {"martian": 1}
     with pytest.raises(SpecError, match="population.groups.martian"):
         spec_from_dict(raw, "issa.toml")
+

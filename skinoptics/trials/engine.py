@@ -46,6 +46,35 @@ WORKER_PRELOAD = ["torch", "colour", "skimage.color", "skimage.io", "pyarrow.par
                   "skinoptics.trials.cases", "skinoptics.trials.engine"]
 
 
+
+def start_forkserver(ctx, preload) -> None:
+    """Start multiprocessing's forkserver with ``preload`` imported, resolving ``skinoptics`` as this process does.
+
+    Python's forkserver (3.11–3.12) imports its preload modules with the *current directory* first on ``sys.path``
+    and ignores the parent's path. Run from a source checkout with a non-editable install, the workers would then
+    import the checkout's ``skinoptics/`` (which lacks the ``skinoptics.models`` data) instead of the installed
+    package. The server is started here with this process's package location first and the current directory
+    left out (``PYTHONSAFEPATH``); the environment is restored afterwards.
+    """
+    import multiprocessing.forkserver as fs
+
+    import skinoptics
+
+    root = str(Path(skinoptics.__file__).resolve().parents[1])
+    saved = {k: os.environ.get(k) for k in ("PYTHONPATH", "PYTHONSAFEPATH")}
+    rest = [p for p in (saved["PYTHONPATH"] or "").split(os.pathsep) if p and p != root]
+    os.environ["PYTHONPATH"] = os.pathsep.join([root, *rest])
+    os.environ["PYTHONSAFEPATH"] = "1"
+    try:
+        ctx.set_forkserver_preload(list(preload))
+        fs.ensure_running()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
 class InlineExecutor(Executor):
     """Runs each call at submit time in this process (the ``serial`` engine)."""
 
@@ -204,7 +233,7 @@ def make_executor(engine: str = "process", workers: int = 2, *, address: str | N
         # forkserver: a clean server process (no torch thread pools inherited, unlike fork) that imports torch and
         # the case code once; workers fork from it, so starting (or rebuilding after a lost worker) is cheap.
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(WORKER_PRELOAD)
+        start_forkserver(ctx, WORKER_PRELOAD)
         ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_worker)
         return ex, lambda: ex.shutdown(wait=True, cancel_futures=True)
     if engine == "dask":
@@ -229,7 +258,7 @@ def make_executor(engine: str = "process", workers: int = 2, *, address: str | N
 
                 # workers fork from one forkserver that has imported torch, colour-science and the case code once
                 # (as the process pool does) instead of each spawning and importing them itself
-                get_mp_context().set_forkserver_preload(["distributed", *WORKER_PRELOAD])
+                start_forkserver(get_mp_context(), ["distributed", *WORKER_PRELOAD])
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                                        dashboard_address="127.0.0.1:0", silence_logs=40, security=security,
                                        preload=WORKER_PRELOAD)  # imports before the first shard, as the pool

@@ -259,6 +259,22 @@ def test_report_files(serial_run, tmp_path):
     assert lo <= b["mean"][b["best"]] <= hi and b["patients"] == 6
 
 
+
+def test_report_of_a_run_whose_cases_all_failed_says_so(tmp_path, monkeypatch):
+    import skinoptics.trials.cases as cases
+    from skinoptics.errors import SkinOpticsError
+    from skinoptics.trials import write_report
+
+    def broken(case, ctx):
+        raise RuntimeError("simulated solver failure")
+
+    monkeypatch.setattr(cases, "render_case", broken)
+    plan_trial(load_spec(write_spec(tmp_path, tiny_text(patients=2))), tmp_path / "run")
+    run_trial(tmp_path / "run", engine="serial", progress=False)
+    with pytest.raises(SkinOpticsError, match="every one of the 4 finished cases failed.*simulated solver failure"):
+        write_report(tmp_path / "run")
+    assert not (tmp_path / "run" / "report").exists()
+
 def test_best_device_bootstrap_on_known_data():
     """Device B is better by 1.0 on every patient: it wins with P(best) = 1 and a gap CI of exactly [1, 1]."""
     from skinoptics.trials.report import best_device_table

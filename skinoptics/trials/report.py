@@ -158,6 +158,10 @@ def write_report(run_dir, *, out: str | None = None) -> dict:
         raise SkinOpticsError(f"{rep}: report folder outside the run folder {run}")
     cols = _columns(read_results(run))
     ok = cols["status"] == "ok"
+    if not ok.any():
+        first = next(iter(cols["status"]), "")
+        raise SkinOpticsError(f"{run}: every one of the {len(ok)} finished cases failed, nothing to report; the first "
+                              f"case's status: {first[:300]}")
     dev_names = [d["name"] for d in spec["devices"]]
     metric = spec["metrics"]["metric"]
     higher = HIGHER_IS_BETTER[metric]

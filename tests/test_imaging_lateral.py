@@ -69,3 +69,26 @@ def test_frequency_domain_image_matches_real_space_kernel(depth_mm):
     assert stats["lateral_bins"][0]["path"] == "transfer"
     assert float((ref - les).abs().max()) > 0.01  # the spread does something here
     assert float((new - ref).abs().max()) < 1e-4  # Rd, with a lesion contrast of 0.3
+
+
+@pytest.mark.parametrize("frequency_domain", [True, False])
+def test_lesion_at_the_surface_is_not_spread_and_stays_finite(frequency_domain):
+    """A lesion top at depth 0 has no tissue above it: its contrast is seen in place (δ kernel). The kernel was NaN
+    there (0/0 normalisation of a vanishing diffuse part), and a depth map with a node at 0 propagated it."""
+    from skinoptics.imaging import disk_mask
+
+    model = load_phantom("vct-derma-model2")
+    bg_props, les_props = model.optical_properties(WL), model.lesion_properties(WL)
+    k = lesion_kernel(bg_props, 0.0, 0.02, lesion=les_props)
+    assert torch.equal(k, torch.ones(len(WL), 1, 1, dtype=torch.float64))
+    n, pitch = 64, 0.02
+    mask = disk_mask((n, n), pitch, 0.3, edge_width_px=0.0)[:, 0].to(torch.float64)
+    bg = torch.full((1, len(WL), n, n), 0.4, dtype=torch.float64)
+    les = bg - 0.3 * mask[:, None]
+    out = apply_lateral_spread(les, bg, bg_props, 0.0, pitch, lesion_props=les_props, lesion_mask=mask,
+                               frequency_domain=frequency_domain)
+    assert torch.equal(out, les)
+    depth = 0.004 * torch.linspace(0, 1, n, dtype=torch.float64).expand(1, n, n)  # nodes at 0 and 0.005 mm
+    out = apply_lateral_spread(les, bg, bg_props, depth, pitch, lesion_props=les_props, lesion_mask=mask,
+                               frequency_domain=frequency_domain)
+    assert torch.isfinite(out).all()

@@ -255,6 +255,8 @@ def lesion_kernel(background: OpticalProperties, depth_mm: float, pixel_pitch_mm
     km = kernel_model(background, depth_mm, pixel_pitch_mm, lesion=lesion, images=images)
     dipole, mut, z = km.dipole, km.mut, depth_mm
     dtype, device = mut.dtype, mut.device
+    if z == 0.0:  # a lesion at the surface: no tissue above it, all sensed light is ballistic (a δ kernel)
+        return torch.ones(mut.shape[0], 1, 1, dtype=dtype, device=device)
     radius = km.radius_px(truncate)
     if max_radius_px is not None:
         radius = max(1, min(radius, int(max_radius_px)))
@@ -283,7 +285,7 @@ def lesion_kernel(background: OpticalProperties, depth_mm: float, pixel_pitch_mm
     quad[:, : inner + 1, : inner + 1] = fine.reshape(-1, inner + 1, 3, inner + 1, 3).mean((2, 4))
     top = torch.cat([quad.flip(-2)[:, :-1], quad], -2)
     phi = torch.cat([top.flip(-1)[..., :-1], top], -1)  # (L, k, k), centre at [radius, radius]
-    phi = phi / phi.sum((-2, -1), keepdim=True)
+    phi = phi / phi.sum((-2, -1), keepdim=True).clamp_min(torch.finfo(dtype).tiny)  # Σφ underflows only as b → 1
     ballistic = torch.exp(-mut * z)  # (L,)
     kernel = (1.0 - ballistic)[:, None, None] * phi
     kernel[:, radius, radius] += ballistic

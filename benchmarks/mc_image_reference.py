@@ -1,7 +1,8 @@
 """The image-level Monte Carlo reference ``skinoptics/data/mc_images_ref_v2.pt`` (issue 14), with provenance.
 
-Same format as the bench's cached ``mc_images_ref.pt`` (2e5 photons, which the recorded bench tables and the README
-still use); ``skinoptics bench`` and ``validate --images`` can read this one in its place (``--mc-ref``).
+The reference ``skinoptics bench`` (its default ``MC_REF``) and ``benchmarks/validate_images.py --reference`` score
+against (same ``key``/``images`` format as ``run_image_validation``'s MC cache, plus ``provenance``); it replaced the
+2e5-photon ``mc_images_ref.pt``.
 
 Usage (the recorded reference: about 14 min of one core with the numba kernel)::
 

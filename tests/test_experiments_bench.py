@@ -92,4 +92,4 @@ def test_paths_are_passed_in_never_the_source_tree():
     assert args.out == "bench_results" and not Path(args.out).is_absolute()  # relative to the current directory
     assert args.mc_ref is None and args.dev_accuracy == str(Path("benchmarks") / "solvers_accuracy.json")
     assert not hasattr(bench, "REPO")
-    assert bench.MC_REF.name == "mc_images_ref.pt" and bench.MC_REF.parent.name == "data"  # package data
+    assert bench.MC_REF.name == "mc_images_ref_v2.pt" and bench.MC_REF.parent.name == "data"  # package data

@@ -16,8 +16,9 @@ image-level ΔE00 vs MC images          docs/validate_images.csv                
 ISSA dev fit quality (subsample)       fitting/issa_real_skin.json                  3 bootstrap σ of a 213-median
 =====================================  ===========================================  =================================
 
-0.05 ΔE00 is a twentieth of a just-noticeable colour difference and a thirtieth of the MC reference's own noise on
-the lesion-core colour (1.6 ΔE00), so only a real change of the pipeline moves a number past it. Tests that need
+0.05 ΔE00 is a twentieth of a just-noticeable colour difference and a fifth or less of the converged MC reference's
+own noise on the lesion-core colour (0.10–0.29 ΔE00, ``skinoptics/data/mc_images_ref_v2.pt``), so only a real change
+of the pipeline (or of the reference) moves a number past it. Tests that need
 ``../shared`` skip with a reason without it; the always-run versions use the subset in ``tests/data``.
 About 25 s in all on 2 cores (the ISSA subsample is 14 s of it, and skips without ../shared).
 """
@@ -116,7 +117,8 @@ def test_monte_carlo_passes_mcml_table_6_1_at_3_sigma():
 # ------------------------------------------------------------------ the bench headline against the cached MC images
 def test_bench_headline_as_recorded():
     """The recommended configuration's lesion-core ΔE00 against the cached MC images (mean over the 4 depths,
-    and the worst depth) and its mean-grey error, recomputed from skinoptics/data/mc_images_ref.pt (about 5 s)."""
+    and the worst depth) and its mean-grey error, recomputed from the bench's MC_REF
+    (skinoptics/data/mc_images_ref_v2.pt, the converged reference; about 5 s)."""
     from skinoptics.experiments import bench
     from skinoptics.experiments.bench.scene import ErrorScene
     from skinoptics.experiments.sweep import measure_lesion
@@ -145,7 +147,7 @@ def test_image_validation_as_recorded(tmp_path):
     from skinoptics.experiments import bench
     from skinoptics.experiments.validate_images import ImageValidationConfig, run_image_validation
 
-    ref = tmp_path / "mc_images_ref.pt"
+    ref = tmp_path / bench.MC_REF.name
     shutil.copy(bench.MC_REF, ref)
     stored = torch.load(ref)
     key = stored["key"]

@@ -13,12 +13,10 @@ import numpy as np
 import pytest
 import torch
 
-from skinoptics.experiments.bench import MC_REF as BENCH_REF
-from skinoptics.experiments.bench import REF_DEPTHS_MM
+from skinoptics.experiments.bench import MC_REF, REF_DEPTHS_MM
 from skinoptics.experiments.bench.config import BenchConfig
 from skinoptics.experiments.bench.scene import ErrorScene
 
-MC_REF = BENCH_REF.with_name("mc_images_ref_v2.pt")
 #: The fast path: the bench's recommended configuration.
 FAST_PATH = BenchConfig("km-calibrated", "c12", "float32", "all")
 #: Issue-14 target for the lesion-core colour, ΔE00 at every depth. The stated tolerance is the target plus twice
@@ -39,7 +37,7 @@ def test_reference_provenance(stored):
     key, images, prov = stored["key"], stored["images"], stored["provenance"]
     assert prov["complete"] and sorted(images) == sorted(REF_DEPTHS_MM)
     assert prov["photons_per_depth"] == key["photons"] == prov["parts"] * prov["photons_per_part"]
-    assert key["photons"] >= 2_000_000  # ≥ 10× the 2e5 of the bench's mc_images_ref.pt
+    assert key["photons"] >= 2_000_000  # ≥ 10× the 2e5 of the retired mc_images_ref.pt
     assert "benchmarks/mc_image_reference.py" in prov["command"] and f"--photons {key['photons']}" in prov["command"]
     assert f"--seed {key['seed']}" in prov["command"]
     all_seeds = [s for d in REF_DEPTHS_MM for s in prov["seeds"][d]]
@@ -66,19 +64,38 @@ def test_stated_noise_matches_the_halves(stored):
                                                           rel=1e-6, abs=1e-9)
 
 
+def test_the_bench_and_the_validation_use_this_reference():
+    # one reference: the bench's default is the converged file, and the retired 2e5-photon one is gone
+    assert MC_REF.name == "mc_images_ref_v2.pt" and MC_REF.is_file()
+    assert not MC_REF.with_name("mc_images_ref.pt").exists()
+
+
 def _lab(lin):
     import colour
 
     return colour.XYZ_to_Lab(colour.sRGB_to_XYZ(colour.cctf_encoding(np.clip(lin, 0, None), function="sRGB")))
 
 
-def test_fast_path_against_the_reference_within_the_stated_tolerance(stored):
+def _core_de00(scene, cfg, d):
     import colour
 
+    lin = scene.render(cfg, d)[0].permute(1, 2, 0).numpy()
+    return float(colour.delta_E(_lab(lin[scene.core].mean(0)), _lab(scene.mc[d]["lin"][scene.core].mean(0)),
+                                method="CIE 2000"))
+
+
+def test_fast_path_against_the_reference_within_the_stated_tolerance(stored):
     scene = ErrorScene(MC_REF, REF_DEPTHS_MM)
     for d in REF_DEPTHS_MM:
-        lin = scene.render(FAST_PATH, d)[0].permute(1, 2, 0).numpy()
-        de = float(colour.delta_E(_lab(lin[scene.core].mean(0)), _lab(scene.mc[d]["lin"][scene.core].mean(0)),
-                                  method="CIE 2000"))
+        de = _core_de00(scene, FAST_PATH, d)
         stated = TARGET_LESION_DE00 + 2.0 * stored["provenance"]["noise"][d]["core_de00"]
         assert de <= stated, f"{d * 1000:.1f} µm: lesion-core ΔE00 {de:.2f} > stated {stated:.2f}"
+
+
+def test_the_tolerance_has_power(stored):
+    # the same check rejects a solver known to be worse: plain Kubelka-Munk (Star mapping, comparison only) misses
+    # the stated tolerance at some depth of this reference, so the check above can fail
+    scene = ErrorScene(MC_REF, REF_DEPTHS_MM)
+    excess = [_core_de00(scene, BenchConfig("km", "c12", "float32", "all"), d)
+              - (TARGET_LESION_DE00 + 2.0 * stored["provenance"]["noise"][d]["core_de00"]) for d in REF_DEPTHS_MM]
+    assert max(excess) > 0, excess

@@ -62,7 +62,7 @@ def test_installed_wheel_runs_phantoms(wheel, tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     assert "vct-derma-model2" in r.stdout
     code = ("import skinoptics; from importlib import resources as r; print(skinoptics.__file__); "
-            "print(r.files('skinoptics.data').joinpath('mc_images_ref.pt').is_file())")
+            "print(r.files('skinoptics.data').joinpath('mc_images_ref_v2.pt').is_file())")
     r = subprocess.run([str(py), "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     where, ref = r.stdout.split()

@@ -20,7 +20,8 @@ Error side (the image-validation scene of :mod:`skinoptics.experiments.validate_
 view, 24² pixels, 1.5 mm lesion at 4 depths, cross-polarised). Each configuration renders the 4 images with its own
 camera and is compared with
 
-1. the cached Monte Carlo images ``skinoptics/data/mc_images_ref.pt`` (200 000 photons per depth, 8 wavelengths;
+1. the cached converged Monte Carlo images ``skinoptics/data/mc_images_ref_v2.pt`` (2.4e6 photons per depth in 8
+   seeded parts stored as two independent halves, 8 wavelengths, made by ``benchmarks/mc_image_reference.py``;
    their colour is taken with the projected quadrature on those 8 wavelengths, the best estimate of the MC's
    continuous-spectrum colour):
 

@@ -33,7 +33,8 @@ def add_parser(subparsers):
                    help=f"also run the scaling rows predicted to take over {ROW_BUDGET_S:.0f} s each (e.g. 1024² "
                         "forward+backward)")
     p.add_argument("--mc-ref", default=None, metavar="PATH",
-                   help="cached MC reference images (default: the copy shipped with the package; with "
+                   help="cached MC reference images (default: the converged copy shipped with the package, "
+                        "skinoptics/data/mc_images_ref_v2.pt; with "
                         "--regenerate-mc: OUT/mc_images_ref.pt)")
     p.add_argument("--regenerate-mc", action="store_true",
                    help="re-run the MC reference into --mc-ref first (~25 min)")

@@ -12,8 +12,10 @@ from ...errors import ValidationError
 __all__ = ["BenchConfig", "grid_nodes", "skip_setting", "bench_camera", "error_configs", "progress_bar",
            "progress_write"]
 
-#: Cached Monte Carlo reference images, shipped as package data (``skinoptics/data``) so an installed wheel has it.
-MC_REF = Path(str(resources.files("skinoptics.data").joinpath("mc_images_ref.pt")))
+#: Cached Monte Carlo reference images, shipped as package data (``skinoptics/data``) so an installed wheel has it:
+#: the converged reference of issue 14 (2.4e6 photons per depth in 8 seeded parts, made by
+#: ``benchmarks/mc_image_reference.py``; command, seeds, photon counts and noise stored in its ``provenance``).
+MC_REF = Path(str(resources.files("skinoptics.data").joinpath("mc_images_ref_v2.pt")))
 #: Default output folder, relative to the current directory.
 DEFAULT_OUT = Path("bench_results")
 #: Default record of the solvers' 1-D error on the MCML dev set (``dev_median``/``dev_p95`` columns), relative to the
@@ -28,6 +30,8 @@ REFERENCE_GRIDS = ("u16", "c12")
 #: Solver → the prefix of its rows in ``benchmarks/solvers_accuracy.json``'s ``dev_summary``.
 DEV_KEYS = {name: s.label for name, s in solvers.SOLVERS.items()}
 REF_DEPTHS_MM = (0.0258, 0.0858, 0.1458, 0.2858)
+#: Photons per depth of ``--regenerate-mc`` (a quick uniform-launch reference written into the output folder; the
+#: shipped converged reference is made by ``benchmarks/mc_image_reference.py``).
 REF_PHOTONS = 200_000
 SPECTRAL_RANGE_NM = (400.0, 700.0)
 #: The converged spectral grid (1 nm) of the self-reference render.

@@ -30,7 +30,7 @@ __all__ = ["run_bench"]
 
 def _shown_path(path: Path) -> str:
     """How the summary names the MC reference: the shipped copy by its place in the package, else the path."""
-    return "skinoptics/data/mc_images_ref.pt" if Path(path) == MC_REF else str(path)
+    return f"skinoptics/data/{MC_REF.name}" if Path(path) == MC_REF else str(path)
 
 
 def run_bench(quick: bool = False, out_dir=DEFAULT_OUT, *, mc_ref=None, regenerate_mc: bool = False,

@@ -95,7 +95,7 @@ def _mh(r) -> str:
 
 
 def summary_markdown(rows, front, front_self, skip_rows, timing, compiled, mc, machine, quick, rec, solver, ref_key,
-                     device, compile_error=None, mc_ref_name: str = "skinoptics/data/mc_images_ref.pt"):
+                     device, compile_error=None, mc_ref_name: str = "skinoptics/data/mc_images_ref_v2.pt"):
     """The bench's ``summary.md``: headline, then one section per table. Returns ``(text, speed-up over MC, MC
     reference time [s] extrapolated from the fresh MC run)``."""
     by = {r["config"]: r for r in rows}
@@ -121,7 +121,7 @@ def _headline(rows, rec, solver, mc, machine, quick, ref_key, device, mc_ref_nam
         f" The MC colour is taken with the projected quadrature on the MC's 8 uniform wavelengths (grid p8), whose "
         f"numerical error on this scene is {p8['de_self']:.2f} ΔE00 for {solver} (p95): every ΔE00 against MC "
         "carries up to about that much from the MC's own spectral sampling.")
-    mc_ref_s = mc["mc_seconds_per_photon"] * REF_PHOTONS * n_img
+    mc_ref_s = mc["mc_seconds_per_photon"] * ref_key["photons"] * n_img  # the reference's own photon count
     speedup = mc_ref_s / rec["seconds"]
     gpu = machine["gpu"] if device != "cpu" else f"{machine['gpu']} (CPU run; no GPU rows were made)"
     L += [f"# skinoptics bench{' (--quick)' if quick else ''}", "",
@@ -144,7 +144,8 @@ def _headline(rows, rec, solver, mc, machine, quick, ref_key, device, mc_ref_nam
          f"image {mh(rec)} ms.", "",
          f"Speed-up over MC: **{speedup:,.0f}×**, measured in this run: a fresh MC run of {mc['mc_fresh_photons']} "
          f"photons ({mc['mc_fresh_seconds']:.1f} s, 1 thread), extrapolated linearly to the reference's "
-         f"{n_img} × {REF_PHOTONS} photons = {mc_ref_s:.0f} s, against {ms(rec)} ms.", "",
+         f"{n_img} × {ref_key['photons']} photons = {mc_ref_s:.0f} s, against {ms(rec)} ms (at the "
+         f"{REF_PHOTONS} photons per depth of `--regenerate-mc`: {speedup * REF_PHOTONS / ref_key['photons']:,.0f}×).", "",
          f"Why: the solver {solver} has the lowest ΔE00 against MC at the finest grid (u81, float64); among its "
          f"grids this one needs the fewest wavelengths for a numerical error (p95 per-pixel ΔE00 against the "
          f"converged render) of at most {SELF_TOLERANCE}, well below a just-noticeable difference and below the "
@@ -309,6 +310,7 @@ def _not_covered(timing, device, compile_error) -> list[str]:
         L.append("- Scaling rows skipped by the per-row budget of the default run: " + "; ".join(
             f"{r['solver']} {r['size']} {r['mode']} ({r['skipped']})" for r in skipped) + ".")
     L += ["",
-          "Regenerate: `skinoptics bench --out benchmarks/bench_results` (add `--regenerate-mc` to re-run the "
-          "~25 min MC reference)."]
+          "Regenerate: `skinoptics bench --out benchmarks/bench_results` (the converged MC reference: "
+          "`python benchmarks/mc_image_reference.py`, ~14 min of one core; `--regenerate-mc` makes a quick "
+          f"{REF_PHOTONS}-photon one in the output folder instead)."]
     return L

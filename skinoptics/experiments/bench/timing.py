@@ -164,9 +164,11 @@ def mc_timing(scene, photons):
     les = scene.model.lesion_properties(wl)
     cyl = Cylinder(radius_mm=scene.radius, top_mm=d, thickness_mm=scene.model.lesion.thickness_mm,
                    mua=les.mua[:, 0], mus=les.mus[:, 0], g=les.g[:, 0], n=les.n[:, 0])
+    kw = dict(source="wide", inclusion=cyl, image=ImageGrid(scene.fov, scene.n), footprint_mm=scene.fov + 4.0,
+              progress=False, num_threads=1)
+    simulate(bg, 100, seed=122, **kw)  # warm-up: the numba kernel's JIT compile / cache load is not photon time
     t0 = time.perf_counter()
-    res = simulate(bg, photons, seed=123, source="wide", inclusion=cyl, image=ImageGrid(scene.fov, scene.n),
-                   footprint_mm=scene.fov + 4.0, progress=False, num_threads=1)
+    res = simulate(bg, photons, seed=123, **kw)
     wall = time.perf_counter() - t0
     return dict(mc_fresh_photons=photons, mc_fresh_seconds=wall, mc_fresh_elapsed_s=float(res.elapsed_s),
                 mc_seconds_per_photon=wall / photons)

@@ -70,6 +70,7 @@ if __name__ == "__main__":
         "(r < 0.7 R); per-pixel statistics include the Monte Carlo's own noise, whose floor is the 'MC noise' column. "
         "Goal: ΔE00 ≤ 1.",
         "",
+        "",
     ]
     (DOCS / "validate_images.md").write_text("\n".join(head) + format_table(res["rows"]) + "\n")
     print((DOCS / "validate_images.md").read_text())

@@ -53,15 +53,23 @@ def _pc_maps(torch, n, pitch):
     mask = disk_mask((n, n), pitch, 2.0, edge_width_px=0.0, dtype=torch.float32)[:, 0]
     blood = torch.full((1, n, n), 0.02)
     blood[..., : n // 2] = 0.04
-    return {"lesion_mask": mask, "blood": blood, "epidermal_melanin": torch.full((1, n, n), 0.02),
-            "carotene": torch.full((1, n, n), 5e-4)}
+    return {
+        "lesion_mask": mask,
+        "blood": blood,
+        "epidermal_melanin": torch.full((1, n, n), 0.02),
+        "carotene": torch.full((1, n, n), 5e-4),
+    }
 
 
 def _het_maps(torch, n, lesion=True):
     g = torch.Generator().manual_seed(0)
     u = lambda lo, hi: lo + (hi - lo) * torch.rand(1, n, n, generator=g)  # noqa: E731
-    maps = {"epidermal_melanin": u(0.005, 0.05), "blood": u(0.005, 0.05), "so2": u(0.5, 0.95),
-            "carotene": u(1e-4, 1e-3)}
+    maps = {
+        "epidermal_melanin": u(0.005, 0.05),
+        "blood": u(0.005, 0.05),
+        "so2": u(0.5, 0.95),
+        "carotene": u(1e-4, 1e-3),
+    }
     if lesion:
         maps.update(lesion_mask=u(0.0, 1.0), lesion_depth_mm=u(0.02, 0.3))
     return maps
@@ -120,8 +128,14 @@ def child(cfg: dict) -> dict:
         t0 = time.perf_counter()
         once()
         times.append(time.perf_counter() - t0)
-    return dict(times=times, warmup_s=warm, median_s=statistics.median(times), setup_mb=setup, peak_mb=vmhwm_mb(),
-                stats=_jsonable(stats))
+    return dict(
+        times=times,
+        warmup_s=warm,
+        median_s=statistics.median(times),
+        setup_mb=setup,
+        peak_mb=vmhwm_mb(),
+        stats=_jsonable(stats),
+    )
 
 
 def _jsonable(x):
@@ -152,8 +166,12 @@ def run_child(cfg: dict, timeout_s: float) -> dict:
 
 def configs(groups, threads, repeats, slow_s, big=1024):
     base = dict(threads=threads, repeats=repeats, slow_s=slow_s)
-    rules = {"unique_columns": "unique columns", "constant_maps": "constant maps", "zero_slabs": "zero slabs",
-             "substrate": "semi-infinite substrate"}
+    rules = {
+        "unique_columns": "unique columns",
+        "constant_maps": "constant maps",
+        "zero_slabs": "zero slabs",
+        "substrate": "semi-infinite substrate",
+    }
     out = []
     if "pc" in groups:
         out.append(("pc", "all rules on", dict(base, kind="scope", n=big)))
@@ -161,18 +179,27 @@ def configs(groups, threads, repeats, slow_s, big=1024):
             out.append(("pc", f"{label} off", dict(base, kind="scope", n=big, skip={key: False})))
         out.append(("pc", "negligible wavelengths off", dict(base, kind="scope", n=big, band=0.0)))
         out.append(("pc", "lateral spread off", dict(base, kind="scope", n=big, lateral=False)))
-        out.append(("pc", "all rules off", dict(base, kind="scope", n=big, band=0.0,
-                                                 skip={k: False for k in rules})))
+        out.append(("pc", "all rules off", dict(base, kind="scope", n=big, band=0.0, skip={k: False for k in rules})))
     if "ratio" in groups:
         for lateral in (True, False):
             for n in (64, big):
-                out.append(("ratio", f"{n}², lateral {'on' if lateral else 'off'}",
-                            dict(base, kind="scope", n=n, lateral=lateral)))
+                out.append(
+                    (
+                        "ratio",
+                        f"{n}², lateral {'on' if lateral else 'off'}",
+                        dict(base, kind="scope", n=n, lateral=lateral),
+                    )
+                )
     if "het" in groups:
         out.append(("het", "spectral solve, forward", dict(base, kind="solve_het", n=big)))
         out.append(("het", "spectral solve, forward+backward", dict(base, kind="solve_het", n=big, backward=True)))
-        out.append(("het", "spectral solve, forward, substrate rule off",
-                    dict(base, kind="solve_het", n=big, skip={"substrate": False})))
+        out.append(
+            (
+                "het",
+                "spectral solve, forward, substrate rule off",
+                dict(base, kind="solve_het", n=big, skip={"substrate": False}),
+            )
+        )
         out.append(("het", "dermatoscope, forward", dict(base, kind="scope_het", n=big)))
         out.append(("het", "dermatoscope, forward+backward", dict(base, kind="scope_het", n=big, backward=True)))
     return out
@@ -194,29 +221,42 @@ def fmt(r):
 
 
 def report(env, results) -> str:
-    lines = ["# Image-formation benchmark: skip rules, resolution scaling, heterogeneous maps", "",
-             f"Command: `python benchmarks/imaging_skip.py` ({env['date_utc']} UTC).",
-             f"Machine: {env['cpu']}, {env['logical_cores']} cores, torch {env['torch']} (CPU), Python {env['python']}, "
-             f"{env['torch_threads']} intra-op thread(s); load average at the start "
-             f"{', '.join(f'{x:.1f}' for x in env['load_average'])} (the machine is shared with other sessions).",
-             "", "Times are medians of all timed renders (seconds; each subprocess renders once to warm up first; with "
-             "--rounds every configuration runs once per round, round-robin); peak memory is the subprocess's "
-             "VmHWM (MB), set-up = after imports and scene set-up.", ""]
+    lines = [
+        "# Image-formation benchmark: skip rules, resolution scaling, heterogeneous maps",
+        "",
+        f"Command: `python benchmarks/imaging_skip.py` ({env['date_utc']} UTC).",
+        f"Machine: {env['cpu']}, {env['logical_cores']} cores, torch {env['torch']} (CPU), Python {env['python']}, "
+        f"{env['torch_threads']} intra-op thread(s); load average at the start "
+        f"{', '.join(f'{x:.1f}' for x in env['load_average'])} (the machine is shared with other sessions).",
+        "",
+        "Times are medians of all timed renders (seconds; each subprocess renders once to warm up first; with "
+        "--rounds every configuration runs once per round, round-robin); peak memory is the subprocess's "
+        "VmHWM (MB), set-up = after imports and scene set-up.",
+        "",
+    ]
     big = env["size"]
-    groups = {"pc": f"## {big}² piecewise-constant lesion phantom, 31 wavelengths: each skip rule off",
-              "ratio": f"## {big}² vs 64² (same phantom and field of view, all rules on)",
-              "het": f"## Fully heterogeneous {big}² map set (every pixel different), float32, chunked"}
+    groups = {
+        "pc": f"## {big}² piecewise-constant lesion phantom, 31 wavelengths: each skip rule off",
+        "ratio": f"## {big}² vs 64² (same phantom and field of view, all rules on)",
+        "het": f"## Fully heterogeneous {big}² map set (every pixel different), float32, chunked",
+    }
     for g, title in groups.items():
         rows = [(label, r) for (gg, label, _), r in results if gg == g]
         if not rows:
             continue
-        lines += [title, "", "| configuration | median s | min–max s | runs | set-up MB | peak MB | solved |",
-                  "|---|---|---|---|---|---|---|"]
+        lines += [
+            title,
+            "",
+            "| configuration | median s | min–max s | runs | set-up MB | peak MB | solved |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for label, r in rows:
             st = r.get("stats", {})
             wl = st.get("with_lesion", st)
-            solved = (f"{wl.get('columns_solved', '?')} columns, {wl.get('slabs_solved', '?')}/{wl.get('slabs', '?')}"
-                      f" slabs" + (f", {st['wavelengths_solved']}/{st['wavelengths']} λ" if "wavelengths" in st else ""))
+            solved = (
+                f"{wl.get('columns_solved', '?')} columns, {wl.get('slabs_solved', '?')}/{wl.get('slabs', '?')}"
+                f" slabs" + (f", {st['wavelengths_solved']}/{st['wavelengths']} λ" if "wavelengths" in st else "")
+            )
             lines.append(f"| {label} " + fmt(r) + f" {solved} |")
         lines.append("")
         if g == "ratio":
@@ -225,8 +265,10 @@ def report(env, results) -> str:
                 a, b = by.get(f"64², lateral {lat}"), by.get(f"{env['size']}², lateral {lat}")
                 if a and b and "median_s" in a and "median_s" in b:
                     ratio = b["median_s"] / a["median_s"]
-                    lines.append(f"- lateral {lat}: {env['size']}² / 64² time ratio = {ratio:.1f}× (target ≤ 2×: "
-                                 f"{'met' if ratio <= 2 else 'missed'}).")
+                    lines.append(
+                        f"- lateral {lat}: {env['size']}² / 64² time ratio = {ratio:.1f}× (target ≤ 2×: "
+                        f"{'met' if ratio <= 2 else 'missed'})."
+                    )
             lines.append("")
         if g == "het":
             for label, r in rows:
@@ -235,9 +277,11 @@ def report(env, results) -> str:
                 if "rule off" in label:
                     continue
                 target = 2.0 if "backward" in label else 0.5
-                lines.append(f"- {label}: {r['median_s']:.2f} s (target ≤ {target} s: "
-                             f"{'met' if r['median_s'] <= target else 'missed'}), peak {r['peak_mb']:.0f} MB "
-                             f"(target ≤ 2048 MB: {'met' if r['peak_mb'] <= 2048 else 'missed'}).")
+                lines.append(
+                    f"- {label}: {r['median_s']:.2f} s (target ≤ {target} s: "
+                    f"{'met' if r['median_s'] <= target else 'missed'}), peak {r['peak_mb']:.0f} MB "
+                    f"(target ≤ 2048 MB: {'met' if r['peak_mb'] <= 2048 else 'missed'})."
+                )
             lines.append("")
     lines += ["## Reading the numbers", "", NOTES]
     return "\n".join(lines)
@@ -285,9 +329,12 @@ def main(argv=None):
         print(json.dumps(child(json.loads(args.child))))
         return 0
     env = dict(environment(args.threads), size=args.size)
-    todo = [c for c in configs(args.only, args.threads, args.repeats, args.slow_s, args.size)
-            if not (args.exclude and any(x in c[1] for x in args.exclude))
-            and (not args.match or any(x in c[1] for x in args.match))]
+    todo = [
+        c
+        for c in configs(args.only, args.threads, args.repeats, args.slow_s, args.size)
+        if not (args.exclude and any(x in c[1] for x in args.exclude))
+        and (not args.match or any(x in c[1] for x in args.match))
+    ]
     merged_runs: dict[int, dict] = {}
     # rounds: every configuration once per round (round-robin), so that slow drifts of a shared machine's load
     # hit all configurations alike; the times of all rounds are pooled
@@ -303,8 +350,11 @@ def main(argv=None):
                 r["peak_mb"] = max(prev_r["peak_mb"], r["peak_mb"])
                 r["setup_mb"] = max(prev_r["setup_mb"], r["setup_mb"])
             merged_runs[i] = r
-            print(f"round {rnd + 1} {group:6s} {label:40s} " + (r["error"] if "error" in r else
-                  f"{r['median_s']:.2f} s  peak {r['peak_mb']:.0f} MB"), flush=True)
+            print(
+                f"round {rnd + 1} {group:6s} {label:40s} "
+                + (r["error"] if "error" in r else f"{r['median_s']:.2f} s  peak {r['peak_mb']:.0f} MB"),
+                flush=True,
+            )
     results = [((g, label, cfg), merged_runs[i]) for i, (g, label, cfg) in enumerate(todo)]
     out = Path(args.out)
     prev = json.loads(out.with_suffix(".json").read_text()) if out.with_suffix(".json").exists() else {}

@@ -82,7 +82,7 @@ def draw_batch(rng: np.random.Generator, B: int, lesion_top: bool = False):
         d[:, 1] = depth * rng.uniform(0.2, 1.0, B)
         d[:, 2] = np.maximum(depth - d[:, 1], 0.003)
     elif rng.uniform() < 0.5:
-        d[:, 3] = 0.0                                          # no lesion in half the batches
+        d[:, 3] = 0.0  # no lesion in half the batches
     n = np.array([1.53, rng.uniform(1.33, 1.46), 1.40, rng.choice([1.4, 1.7]), 1.39, 1.40, 1.39])
     return mua, mus, g, np.broadcast_to(n, (B, N)).copy(), d
 
@@ -105,7 +105,7 @@ def main():
         nb += 1
         arrs = draw_batch(rng, args.batch, args.lesion_top)
         t = [torch.tensor(a[:, None, :], dtype=torch.float64) for a in arrs]
-        t[3] = t[3][:1]                                           # one index set, broadcast over the batch
+        t[3] = t[3][:1]  # one index set, broadcast over the batch
         p = OpticalProperties.from_tensors(*t, n_above=1.0, n_below=1.0)
         rd = reflectance(p, "adding-doubling", "collimated").diffuse[:, 0].numpy()
         for k, a in zip(keys, arrs):

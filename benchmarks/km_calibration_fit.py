@@ -25,8 +25,10 @@ sys.path.insert(0, str(ROOT))
 from skinoptics.solvers.kubelka_munk import km_reflectance  # noqa: E402
 from skinoptics.tissue.properties import OpticalProperties  # noqa: E402
 
-DATA = [ROOT / "benchmarks" / "data" / "km_calibration_train.npz",
-        ROOT / "benchmarks" / "data" / "km_calibration_train_lesion.npz"]
+DATA = [
+    ROOT / "benchmarks" / "data" / "km_calibration_train.npz",
+    ROOT / "benchmarks" / "data" / "km_calibration_train_lesion.npz",
+]
 OUT = ROOT / "benchmarks" / "data" / "km_calibration_fit.json"
 F64 = torch.float64
 
@@ -70,9 +72,11 @@ def main():
     star_tr = km_reflectance(p_tr, mapping="star").diffuse[:, 0].numpy()
     star_te = km_reflectance(p_te, mapping="star").diffuse[:, 0].numpy()
     # start near Star's mapping: θ = (3/4, 1/3, 0.5, 0, ~0, ~0, ~0)
-    p = torch.tensor([np.log(0.75), np.log(np.expm1(1 / 3)), np.log(np.expm1(0.5)), 0.0, -5.0, -5.0, -5.0],
-                     dtype=F64,
-                     requires_grad=True)
+    p = torch.tensor(
+        [np.log(0.75), np.log(np.expm1(1 / 3)), np.log(np.expm1(0.5)), 0.0, -5.0, -5.0, -5.0],
+        dtype=F64,
+        requires_grad=True,
+    )
     opt = torch.optim.LBFGS([p], lr=1.0, max_iter=200, line_search_fn="strong_wolfe")
 
     def closure():
@@ -87,9 +91,14 @@ def main():
     th = theta(p).detach()
     cal_tr = km_reflectance(p_tr, mapping="calibrated", params=th).diffuse[:, 0].numpy()
     cal_te = km_reflectance(p_te, mapping="calibrated", params=th).diffuse[:, 0].numpy()
-    rec = dict(theta=[float(v) for v in th], loss=float(loss.detach()), n_train=int(n_train), n_heldout=int(M - n_train),
-               train=dict(star=stats(star_tr, z["rd_ad"][tr]), calibrated=stats(cal_tr, z["rd_ad"][tr])),
-               heldout=dict(star=stats(star_te, z["rd_ad"][te]), calibrated=stats(cal_te, z["rd_ad"][te])))
+    rec = dict(
+        theta=[float(v) for v in th],
+        loss=float(loss.detach()),
+        n_train=int(n_train),
+        n_heldout=int(M - n_train),
+        train=dict(star=stats(star_tr, z["rd_ad"][tr]), calibrated=stats(cal_tr, z["rd_ad"][tr])),
+        heldout=dict(star=stats(star_te, z["rd_ad"][te]), calibrated=stats(cal_te, z["rd_ad"][te])),
+    )
     OUT.write_text(json.dumps(rec, indent=1))
     print(json.dumps(rec, indent=1))
 

@@ -60,8 +60,14 @@ FOCUS_FRACTION = 0.8
 def reference_camera(key: dict) -> Camera:
     """The camera the bench scores the reference with (linear, colour-corrected, projected quadrature)."""
     wl = torch.tensor(key["wl"], dtype=torch.float64)
-    return Camera(wl, response="linear", colour_correction=True, quadrature="projected",
-                  spectral_range_nm=SPECTRAL_RANGE_NM, geometry=CameraGeometry(key["fov"], (key["px"],) * 2))
+    return Camera(
+        wl,
+        response="linear",
+        colour_correction=True,
+        quadrature="projected",
+        spectral_range_nm=SPECTRAL_RANGE_NM,
+        geometry=CameraGeometry(key["fov"], (key["px"],) * 2),
+    )
 
 
 def _lab(lin: np.ndarray) -> np.ndarray:
@@ -100,8 +106,9 @@ def noise_stats(key, parts: list[torch.Tensor], halves: list[torch.Tensor]) -> d
         d2 = sum(float(de(_lab(lp[m].mean(0)), ref)) ** 2 for lp in lin_parts)
         out[f"{name}_de00"] = math.sqrt(d2 / (P * (P - 1)))
         # the bench's statistic: ΔE00 between the two halves' mean colours / √2 (noise of one half)
-        out[f"{name}_de00_bench"] = float(de(_lab(linear_rgb(cam, halves[0])[m].mean(0)),
-                                             _lab(linear_rgb(cam, halves[1])[m].mean(0)))) / math.sqrt(2.0)
+        out[f"{name}_de00_bench"] = float(
+            de(_lab(linear_rgb(cam, halves[0])[m].mean(0)), _lab(linear_rgb(cam, halves[1])[m].mean(0)))
+        ) / math.sqrt(2.0)
     per_px = de(_lab(linear_rgb(cam, halves[0])), _lab(linear_rgb(cam, halves[1]))) / 2.0
     for name, m in (("pixel", inside), ("skin_pixel", skin)):
         out[f"{name}_de00_p95"] = float(np.percentile(per_px[m], 95))
@@ -120,24 +127,49 @@ def main(argv=None) -> int:
         ap.error("--parts must be even and ≥ 4")
     torch.set_num_threads(1)
     out = Path(args.out)
-    command = (f"OMP_NUM_THREADS=1 python benchmarks/mc_image_reference.py --photons {args.photons} "
-               f"--parts {args.parts} --seed {args.seed}")
+    command = (
+        f"OMP_NUM_THREADS=1 python benchmarks/mc_image_reference.py --photons {args.photons} "
+        f"--parts {args.parts} --seed {args.seed}"
+    )
     model = load_phantom("vct-derma-model2")
     wl = torch.tensor(WAVELENGTHS, dtype=torch.float64)
     bg, les = model.optical_properties(wl), model.lesion_properties(wl)
-    key = dict(model="vct-derma-model2", wl=list(WAVELENGTHS), fov=FOV_MM, px=PIXELS, r=RADIUS_MM,
-               photons=args.photons, seed=args.seed)
+    key = dict(
+        model="vct-derma-model2",
+        wl=list(WAVELENGTHS),
+        fov=FOV_MM,
+        px=PIXELS,
+        r=RADIUS_MM,
+        photons=args.photons,
+        seed=args.seed,
+    )
     per_part = args.photons // args.parts
     images, seeds, noise, cpu_s, backend = {}, {}, {}, {}, None
     for i, depth in enumerate(REF_DEPTHS_MM):
-        cyl = Cylinder(radius_mm=RADIUS_MM, top_mm=depth, thickness_mm=model.lesion.thickness_mm,
-                       mua=les.mua[:, 0], mus=les.mus[:, 0], g=les.g[:, 0], n=les.n[:, 0])
+        cyl = Cylinder(
+            radius_mm=RADIUS_MM,
+            top_mm=depth,
+            thickness_mm=model.lesion.thickness_mm,
+            mua=les.mua[:, 0],
+            mus=les.mus[:, 0],
+            g=les.g[:, 0],
+            n=les.n[:, 0],
+        )
         parts, seeds[depth] = [], [args.seed + 100 * i + k for k in range(args.parts)]
         c0 = time.process_time()
         for s in seeds[depth]:
-            res = simulate(bg, per_part, seed=s, source="wide", inclusion=cyl, image=ImageGrid(FOV_MM, PIXELS),
-                           footprint_mm=FOV_MM + MARGIN_MM, focus_mm=FOV_MM, focus_fraction=FOCUS_FRACTION,
-                           progress=False)
+            res = simulate(
+                bg,
+                per_part,
+                seed=s,
+                source="wide",
+                inclusion=cyl,
+                image=ImageGrid(FOV_MM, PIXELS),
+                footprint_mm=FOV_MM + MARGIN_MM,
+                focus_mm=FOV_MM,
+                focus_fraction=FOCUS_FRACTION,
+                progress=False,
+            )
             backend = res.extra["backend"]
             parts.append(res.image.reshape(1, len(wl), PIXELS, PIXELS))
         cpu_s[depth] = time.process_time() - c0
@@ -145,15 +177,25 @@ def main(argv=None) -> int:
         images[depth] = halves
         noise[depth] = noise_stats(key, parts, halves)
         print(f"depth {depth * 1000:.1f} µm: {cpu_s[depth]:.0f} s CPU, noise {noise[depth]}", flush=True)
-        prov = dict(command=command, photons_per_depth=per_part * args.parts, parts=args.parts,
-                    photons_per_part=per_part, seeds=seeds, backend=backend,
-                    variance_reduction=f"launch importance sampling: focus_mm={FOV_MM}, "
-                                       f"focus_fraction={FOCUS_FRACTION}, footprint {FOV_MM + MARGIN_MM} mm",
-                    source="wide", footprint_mm=FOV_MM + MARGIN_MM, noise=noise, cpu_seconds=cpu_s,
-                    depths_done=list(images), complete=len(images) == len(REF_DEPTHS_MM),
-                    machine={k: str(v) if not isinstance(v, (int, float)) else v for k, v in machine_info(1).items()},
-                    load_avg_1min=os.getloadavg()[0],
-                    date_utc=datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M"))
+        prov = dict(
+            command=command,
+            photons_per_depth=per_part * args.parts,
+            parts=args.parts,
+            photons_per_part=per_part,
+            seeds=seeds,
+            backend=backend,
+            variance_reduction=f"launch importance sampling: focus_mm={FOV_MM}, "
+            f"focus_fraction={FOCUS_FRACTION}, footprint {FOV_MM + MARGIN_MM} mm",
+            source="wide",
+            footprint_mm=FOV_MM + MARGIN_MM,
+            noise=noise,
+            cpu_seconds=cpu_s,
+            depths_done=list(images),
+            complete=len(images) == len(REF_DEPTHS_MM),
+            machine={k: str(v) if not isinstance(v, (int, float)) else v for k, v in machine_info(1).items()},
+            load_avg_1min=os.getloadavg()[0],
+            date_utc=datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M"),
+        )
         tmp = out.with_suffix(".tmp")
         torch.save(dict(key=key, images=images, provenance=prov), tmp)
         tmp.replace(out)

@@ -81,16 +81,25 @@ def run_mcml(exe: str, n_photons: int, workdir: Path) -> dict:
 
 def run_ours(kind: str, n_photons: int, seed: int) -> dict:
     """One timed run of our kernel ``kind``; CPU time of this thread and the transport wall time."""
-    kw = dict(default={}, torch_f32=dict(backend="torch"), torch_f64=dict(backend="torch"),
-              compiled_f32=dict(backend="torch", compile=True))[kind]
+    kw = dict(
+        default={},
+        torch_f32=dict(backend="torch"),
+        torch_f64=dict(backend="torch"),
+        compiled_f32=dict(backend="torch", compile=True),
+    )[kind]
     dtype = torch.float64 if kind in ("default", "torch_f64") else torch.float32
     p = table2(dtype)
     c0 = time.thread_time()
     r = simulate(p, n_photons, seed=seed, progress=False, num_threads=1, **kw)
     cpu = time.thread_time() - c0 - r.extra.get("jit_s", 0.0)
-    return dict(wall_s=r.elapsed_s, cpu_s=cpu, rd=float(r.diffuse_reflectance[0]),
-                rd_se=float(r.diffuse_reflectance_se[0]), backend=r.extra["backend"],
-                packet_steps=r.extra["packet_steps"])
+    return dict(
+        wall_s=r.elapsed_s,
+        cpu_s=cpu,
+        rd=float(r.diffuse_reflectance[0]),
+        rd_se=float(r.diffuse_reflectance_se[0]),
+        backend=r.extra["backend"],
+        packet_steps=r.extra["packet_steps"],
+    )
 
 
 def _write(path: Path, text: str) -> None:
@@ -103,8 +112,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--photons", type=int, default=100_000)
     ap.add_argument("--repeats", type=int, default=3, help="interleaved repeats of MCML and the fast kernels")
-    ap.add_argument("--mcml", default=os.environ.get("SKINOPTICS_MCML"), help="MCML executable (default: "
-                    "$SKINOPTICS_MCML)")
+    ap.add_argument(
+        "--mcml", default=os.environ.get("SKINOPTICS_MCML"), help="MCML executable (default: $SKINOPTICS_MCML)"
+    )
     ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile row")
     ap.add_argument("--out", default=str(HERE / "montecarlo_speed.md"))
     args = ap.parse_args(argv)
@@ -141,26 +151,45 @@ def main(argv=None) -> int:
 
     rows = []
     for k, rs in runs.items():
-        row = dict(kernel=k, runs=len(rs), photons=n, cpu_photons_per_s=rate(rs, "cpu_s"),
-                   wall_photons_per_s=rate(rs, "wall_s"), rd=rs[0]["rd"], rd_se=rs[0].get("rd_se"),
-                   backend=rs[0].get("backend", "mcml"))
+        row = dict(
+            kernel=k,
+            runs=len(rs),
+            photons=n,
+            cpu_photons_per_s=rate(rs, "cpu_s"),
+            wall_photons_per_s=rate(rs, "wall_s"),
+            rd=rs[0]["rd"],
+            rd_se=rs[0].get("rd_se"),
+            backend=rs[0].get("backend", "mcml"),
+        )
         if args.mcml and k != "mcml":
             m = runs["mcml"]
             row["ratio_cpu"] = statistics.median(m[i]["cpu_s"] / rs[i]["cpu_s"] for i in range(len(rs)))
             row["ratio_wall"] = statistics.median(m[i]["wall_s"] / rs[i]["wall_s"] for i in range(len(rs)))
         rows.append(row)
     info = machine_info(1)
-    info.update(numba=(scalar.numba.__version__ if scalar.HAVE_NUMBA else "not installed"),
-                mcml=args.mcml or "not given", load_avg_1min=load, numba_jit_or_cache_s=jit_s,
-                torch_compile_s=compile_s)
-    record = dict(command=f"python benchmarks/montecarlo_speed.py --photons {n} --repeats {args.repeats}"
-                  + (" --no-compile" if args.no_compile else ""), machine=info, rows=rows)
+    info.update(
+        numba=(scalar.numba.__version__ if scalar.HAVE_NUMBA else "not installed"),
+        mcml=args.mcml or "not given",
+        load_avg_1min=load,
+        numba_jit_or_cache_s=jit_s,
+        torch_compile_s=compile_s,
+    )
+    record = dict(
+        command=f"python benchmarks/montecarlo_speed.py --photons {n} --repeats {args.repeats}"
+        + (" --no-compile" if args.no_compile else ""),
+        machine=info,
+        rows=rows,
+    )
     out = Path(args.out)
     _write(out.with_suffix(".json"), json.dumps(record, indent=1) + "\n")
 
-    names = dict(default="ours, default (`simulate(props, n)`)", torch_f32="ours, torch eager float32",
-                 torch_f64="ours, torch eager float64", compiled_f32="ours, torch compiled float32",
-                 mcml="MCML 1.2.2 (gcc -O2)")
+    names = dict(
+        default="ours, default (`simulate(props, n)`)",
+        torch_f32="ours, torch eager float32",
+        torch_f64="ours, torch eager float64",
+        compiled_f32="ours, torch compiled float32",
+        mcml="MCML 1.2.2 (gcc -O2)",
+    )
     lines = [
         "# Monte Carlo speed: VCT-Derma Table 2 stack at 600 nm, same run as MCML",
         "",
@@ -180,10 +209,15 @@ def main(argv=None) -> int:
     ]
     for r in rows:
         se = f" ± {r['rd_se']:.4f}" if r.get("rd_se") is not None else ""
-        ratio = (f"{r['ratio_cpu']:.2f}×", f"{r['ratio_wall']:.2f}×") if "ratio_cpu" in r else ("1×" if r[
-            "kernel"] == "mcml" else "—", "1×" if r["kernel"] == "mcml" else "—")
-        lines.append(f"| {names[r['kernel']]} | {r['backend']} | {r['runs']} | {r['cpu_photons_per_s']:.3g} | "
-                     f"{r['wall_photons_per_s']:.3g} | {ratio[0]} | {ratio[1]} | {r['rd']:.4f}{se} |")
+        ratio = (
+            (f"{r['ratio_cpu']:.2f}×", f"{r['ratio_wall']:.2f}×")
+            if "ratio_cpu" in r
+            else ("1×" if r["kernel"] == "mcml" else "—", "1×" if r["kernel"] == "mcml" else "—")
+        )
+        lines.append(
+            f"| {names[r['kernel']]} | {r['backend']} | {r['runs']} | {r['cpu_photons_per_s']:.3g} | "
+            f"{r['wall_photons_per_s']:.3g} | {ratio[0]} | {ratio[1]} | {r['rd']:.4f}{se} |"
+        )
     lines += ["", "MCML 1.2.2 (dev set, 4e5 photons) gives Rd = 0.5610 ± 0.0010 for this stack.", ""]
     _write(out, "\n".join(lines))
     print("\n".join(lines))

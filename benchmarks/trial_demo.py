@@ -21,7 +21,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--spec", default="demo", help="trial spec (default demo)")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
-    p.add_argument("--out", type=Path, default=REPO / "docs" / "trial_demo", help="report copy (default docs/trial_demo)")
+    p.add_argument(
+        "--out", type=Path, default=REPO / "docs" / "trial_demo", help="report copy (default docs/trial_demo)"
+    )
     args = p.parse_args(argv)
 
     from skinoptics.trials import load_spec, plan_trial, run_trial, write_report

@@ -28,8 +28,12 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--photons", type=int, default=200_000)
     ap.add_argument("--cache", default=None)
-    ap.add_argument("--reference", default=None, metavar="PATH",
-                    help="cached MC images to score against (no MC run; its key sets the configuration)")
+    ap.add_argument(
+        "--reference",
+        default=None,
+        metavar="PATH",
+        help="cached MC images to score against (no MC run; its key sets the configuration)",
+    )
     a = ap.parse_args()
     if a.reference is not None:
         with tempfile.TemporaryDirectory() as tmp:  # a copy: nothing can be written into the reference
@@ -37,25 +41,35 @@ if __name__ == "__main__":
             shutil.copy(a.reference, ref)
             stored = torch.load(ref, weights_only=True)
             key = stored["key"]
-            cfg = ImageValidationConfig(model=key["model"], depths_mm=tuple(sorted(stored["images"])),
-                                        wavelengths_nm=tuple(key["wl"]), field_of_view_mm=key["fov"],
-                                        pixels=key["px"], lesion_radius_mm=key["r"], photons=key["photons"],
-                                        seed=key["seed"])
+            cfg = ImageValidationConfig(
+                model=key["model"],
+                depths_mm=tuple(sorted(stored["images"])),
+                wavelengths_nm=tuple(key["wl"]),
+                field_of_view_mm=key["fov"],
+                pixels=key["px"],
+                lesion_radius_mm=key["r"],
+                photons=key["photons"],
+                seed=key["seed"],
+            )
             res = run_image_validation(cfg, out_dir=DOCS, progress=True, verbose=False, mc_cache=ref)
         if res["mc_seconds"] != 0.0:
             raise SystemExit(f"{a.reference}: its images did not match the configuration (MC was run)")
         prov = stored.get("provenance", {})
         command = f"python benchmarks/validate_images.py --reference {a.reference}"
-        mc_text = (f"Monte Carlo: the cached reference `{a.reference}` ({cfg.photons} photons per depth, stored as "
-                   f"two independent halves of {prov.get('parts', '?')} seeded parts; made by "
-                   f"`{prov.get('command', '?')}`; variance reduction: {prov.get('variance_reduction', 'none')}), "
-                   "wide-field collimated illumination. ")
+        mc_text = (
+            f"Monte Carlo: the cached reference `{a.reference}` ({cfg.photons} photons per depth, stored as "
+            f"two independent halves of {prov.get('parts', '?')} seeded parts; made by "
+            f"`{prov.get('command', '?')}`; variance reduction: {prov.get('variance_reduction', 'none')}), "
+            "wide-field collimated illumination. "
+        )
     else:
         cfg = ImageValidationConfig(depths_mm=(0.0258, 0.0858, 0.1458, 0.2858), photons=a.photons, pixels=24)
         res = run_image_validation(cfg, out_dir=DOCS, progress=True, verbose=False, mc_cache=a.cache)
         command = f"python benchmarks/validate_images.py --photons {a.photons}"
-        mc_text = (f"Monte Carlo: wide-field collimated illumination, {cfg.photons} photons per depth in two "
-                   "independent halves. ")
+        mc_text = (
+            f"Monte Carlo: wide-field collimated illumination, {cfg.photons} photons per depth in two "
+            "independent halves. "
+        )
     head = [
         "# Image-level validation: analytic pipeline vs Monte Carlo images",
         "",
@@ -65,8 +79,8 @@ if __name__ == "__main__":
         "",
         f"VCT-Derma Model 2, a 1 mm lesion of radius {cfg.lesion_radius_mm} mm, {cfg.field_of_view_mm} mm field, "
         f"{cfg.pixels}² pixels, {len(cfg.wavelengths_nm)} wavelengths 400–700 nm, cross-polarised (diffuse light only), "
-        + mc_text +
-        "ΔE00 under D65 from the colour-corrected camera. 'lesion mean' compares the mean colour of the lesion core "
+        + mc_text
+        + "ΔE00 under D65 from the colour-corrected camera. 'lesion mean' compares the mean colour of the lesion core "
         "(r < 0.7 R); per-pixel statistics include the Monte Carlo's own noise, whose floor is the 'MC noise' column. "
         "Goal: ΔE00 ≤ 1.",
         "",

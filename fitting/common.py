@@ -17,8 +17,10 @@ BANDS_8 = (420.0, 460.0, 500.0, 540.0, 560.0, 580.0, 620.0, 680.0)
 
 
 def environment() -> str:
-    return (f"Python {platform.python_version()}, torch {torch.__version__}, {torch.get_num_threads()} thread(s), "
-            f"{platform.machine()}")
+    return (
+        f"Python {platform.python_version()}, torch {torch.__version__}, {torch.get_num_threads()} thread(s), "
+        f"{platform.machine()}"
+    )
 
 
 def rel_err(est, true) -> np.ndarray:
@@ -43,6 +45,7 @@ def md_table(header: list[str], rows: list[list]) -> str:
         if isinstance(v, float):
             return f"{v:.4g}"
         return str(v)
+
     out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     out += ["| " + " | ".join(fmt(v) for v in r) + " |" for r in rows]
     return "\n".join(out)
@@ -57,13 +60,14 @@ def lab_d65(reflectance, wavelengths) -> np.ndarray:
     import colour
 
     wavelengths = np.asarray(wavelengths, float)
-    shape = colour.SpectralShape(float(wavelengths[0]), float(wavelengths[-1]),
-                                 float(wavelengths[1] - wavelengths[0]))
+    shape = colour.SpectralShape(float(wavelengths[0]), float(wavelengths[-1]), float(wavelengths[1] - wavelengths[0]))
     cmfs = colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"].copy().align(shape)
     ill = colour.SDS_ILLUMINANTS["D65"].copy().align(shape)
     wp = colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D65"]
-    xyz = colour.msds_to_XYZ(np.atleast_2d(np.asarray(reflectance, float)), cmfs, ill, method="Integration",
-                             shape=shape) / 100.0
+    xyz = (
+        colour.msds_to_XYZ(np.atleast_2d(np.asarray(reflectance, float)), cmfs, ill, method="Integration", shape=shape)
+        / 100.0
+    )
     return np.asarray(colour.XYZ_to_Lab(xyz, wp))
 
 

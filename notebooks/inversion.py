@@ -33,9 +33,10 @@ from skinoptics.tissue import load_phantom
 torch.manual_seed(0)
 model = load_phantom("vct-derma-model2")
 H = W = 24
-yy, xx = torch.meshgrid(torch.linspace(0, 1, H, dtype=torch.float64), torch.linspace(0, 1, W, dtype=torch.float64),
-                        indexing="ij")
-truth = {"epidermal_melanin": (0.01 * 15 ** xx)[None], "blood": (0.01 * 8 ** yy)[None]}
+yy, xx = torch.meshgrid(
+    torch.linspace(0, 1, H, dtype=torch.float64), torch.linspace(0, 1, W, dtype=torch.float64), indexing="ij"
+)
+truth = {"epidermal_melanin": (0.01 * 15**xx)[None], "blood": (0.01 * 8**yy)[None]}
 
 # %% [markdown]
 # ## 1. RGB image of pigmented skin (no lesion): melanin and blood
@@ -44,12 +45,14 @@ truth = {"epidermal_melanin": (0.01 * 15 ** xx)[None], "blood": (0.01 * 8 ** yy)
 cam = Camera(torch.arange(400.0, 701.0, 10.0, dtype=torch.float64))
 scope = Dermatoscope(cam, lateral=False, band_tolerance=0.0)
 img = scope.render(model, truth).image
-res = fit_image(img, model, camera=cam, free=("epidermal_melanin", "blood"), specular="polarised",
-                noise_sigma=1.0 / 255.0)
+res = fit_image(
+    img, model, camera=cam, free=("epidermal_melanin", "blood"), specular="polarised", noise_sigma=1.0 / 255.0
+)
 fig, ax = plt.subplots(2, 3, figsize=(9, 5.5))
 for row, k in enumerate(("epidermal_melanin", "blood")):
-    for col, (title, m) in enumerate((("truth", truth[k][0]), ("recovered", res.params[k][0]),
-                                      ("std (noise 1/255)", res.std[k][0]))):
+    for col, (title, m) in enumerate(
+        (("truth", truth[k][0]), ("recovered", res.params[k][0]), ("std (noise 1/255)", res.std[k][0]))
+    ):
         im = ax[row, col].imshow(m.numpy(), cmap="viridis")
         ax[row, col].set_title(f"{k}: {title}", fontsize=8)
         fig.colorbar(im, ax=ax[row, col], fraction=0.046)
@@ -64,15 +67,31 @@ print("flagged identifiable:", {k: float(v.double().mean()) for k, v in res.iden
 # %%
 bands = torch.tensor([420.0, 460.0, 500.0, 540.0, 560.0, 580.0, 620.0, 680.0], dtype=torch.float64)
 depth = (0.02 + 0.2 * xx)[None]
-maps = {"lesion_mask": torch.ones_like(depth), "lesion_depth_mm": depth, "epidermal_melanin": truth["epidermal_melanin"]}
+maps = {
+    "lesion_mask": torch.ones_like(depth),
+    "lesion_depth_mm": depth,
+    "epidermal_melanin": truth["epidermal_melanin"],
+}
 from skinoptics.imaging import reflectance_image  # noqa: E402
 
 spec = reflectance_image(model, bands, maps).diffuse  # (1, 8, H, W), specular excluded
-res2 = fit_image(spec, model, wavelengths=bands, free=("lesion_depth_mm", "epidermal_melanin"), specular="excluded",
-                 noise_sigma=0.01 * spec.permute(0, 2, 3, 1).reshape(-1, 8))
+res2 = fit_image(
+    spec,
+    model,
+    wavelengths=bands,
+    free=("lesion_depth_mm", "epidermal_melanin"),
+    specular="excluded",
+    noise_sigma=0.01 * spec.permute(0, 2, 3, 1).reshape(-1, 8),
+)
 fig, ax = plt.subplots(1, 3, figsize=(9, 3))
-for a, (title, m) in zip(ax, (("true depth [mm]", depth[0]), ("recovered depth [mm]", res2.params["lesion_depth_mm"][0]),
-                              ("std [mm] (1 % noise)", res2.std["lesion_depth_mm"][0]))):
+for a, (title, m) in zip(
+    ax,
+    (
+        ("true depth [mm]", depth[0]),
+        ("recovered depth [mm]", res2.params["lesion_depth_mm"][0]),
+        ("std [mm] (1 % noise)", res2.std["lesion_depth_mm"][0]),
+    ),
+):
     im = a.imshow(m.numpy(), cmap="magma")
     a.set_title(title, fontsize=8)
     fig.colorbar(im, ax=a, fraction=0.046)

@@ -57,16 +57,23 @@ fig.tight_layout()
 # A 3 mm-diameter lesion 105.8 µm deep, 8 mm field of view, white LED, Nikon D5100 colours corrected to sRGB.
 
 # %%
-cam = Camera(torch.linspace(400, 700, 31, dtype=torch.float64), colour_correction=True,
-             geometry=CameraGeometry(field_of_view_mm=8.0, image_size=(96, 96)))
+cam = Camera(
+    torch.linspace(400, 700, 31, dtype=torch.float64),
+    colour_correction=True,
+    geometry=CameraGeometry(field_of_view_mm=8.0, image_size=(96, 96)),
+)
 mask = disk_mask((96, 96), cam.pixel_pitch_mm, 1.5)[:, 0]
 result = Dermatoscope(cam).render(model, {"lesion_mask": mask}, lesion_depth_mm=0.1058)
 fig, ax = plt.subplots(figsize=(3.5, 3.5))
 ax.imshow(result.image[0].permute(1, 2, 0).clamp(0, 1))
 ax.set_title("Model 2, lesion at 105.8 µm")
 ax.axis("off")
-print("solved", result.stats["with_lesion"]["columns_solved"], "unique pixel columns of",
-      result.stats["with_lesion"]["pixels"])
+print(
+    "solved",
+    result.stats["with_lesion"]["columns_solved"],
+    "unique pixel columns of",
+    result.stats["with_lesion"]["pixels"],
+)
 assert result.image.shape == (1, 3, 96, 96)
 
 # %% [markdown]

@@ -31,17 +31,23 @@ from skinoptics.montecarlo import simulate
 
 model = so.load_phantom("vct-derma-model2")
 wl = torch.tensor([450.0, 550.0, 650.0], dtype=torch.float64)
-cases = {"no lesion": model.optical_properties(wl),
-         "lesion at 145.8 µm": model.optical_properties(wl, lesion_depth_mm=0.1458)}
+cases = {
+    "no lesion": model.optical_properties(wl),
+    "lesion at 145.8 µm": model.optical_properties(wl, lesion_depth_mm=0.1458),
+}
 fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
 for ax, (name, props) in zip(axes, cases.items()):
     mc = simulate(props, 4000, seed=1, progress=False)
-    ax.errorbar(wl, mc.diffuse_reflectance, yerr=2 * mc.diffuse_reflectance_se, fmt="ko", capsize=3, label="Monte Carlo (±2σ)")
+    ax.errorbar(
+        wl, mc.diffuse_reflectance, yerr=2 * mc.diffuse_reflectance_se, fmt="ko", capsize=3, label="Monte Carlo (±2σ)"
+    )
     for method in ("km", "diffusion"):
         rd = solvers.reflectance(props, method=method).diffuse
         ax.plot(wl, rd, "s--", label=method)
-        print(f"{name:>18} {method:>16}: relative error",
-              " ".join(f"{float(e):+.1%}" for e in (rd - mc.diffuse_reflectance) / mc.diffuse_reflectance))
+        print(
+            f"{name:>18} {method:>16}: relative error",
+            " ".join(f"{float(e):+.1%}" for e in (rd - mc.diffuse_reflectance) / mc.diffuse_reflectance),
+        )
     ax.set_title(name)
     ax.set_xlabel("wavelength [nm]")
     ax.grid(alpha=0.3)

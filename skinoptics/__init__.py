@@ -16,13 +16,35 @@ from .errors import ShapeError, SkinOpticsError, ValidationError, WavelengthRang
 #: and ``skinoptics --help`` do not import torch.
 _TISSUE_NAMES = ("Layer", "Lesion", "OpticalProperties", "SkinModel", "list_phantoms", "load_phantom")
 
-__all__ = ["__version__", "OpticalProperties", "Layer", "Lesion", "SkinModel", "load_phantom", "list_phantoms",
-           "ValidationError", "ShapeError", "SkinOpticsError", "WavelengthRangeError"]
+__all__ = [
+    "__version__",
+    "OpticalProperties",
+    "Layer",
+    "Lesion",
+    "SkinModel",
+    "load_phantom",
+    "list_phantoms",
+    "ValidationError",
+    "ShapeError",
+    "SkinOpticsError",
+    "WavelengthRangeError",
+]
 
 
 #: Sub-packages reachable as attributes (``skinoptics.solvers``) without an explicit import, as before.
-_SUBMODULES = ("spectra", "tissue", "fresnel", "numerics", "solvers", "montecarlo", "imaging", "inversion",
-               "experiments", "units", "cli")
+_SUBMODULES = (
+    "spectra",
+    "tissue",
+    "fresnel",
+    "numerics",
+    "solvers",
+    "montecarlo",
+    "imaging",
+    "inversion",
+    "experiments",
+    "units",
+    "cli",
+)
 
 
 def __getattr__(name: str):

@@ -14,9 +14,16 @@ import sys
 from .errors import SkinOpticsError
 
 #: Modules that add sub-commands (each exposes ``add_parser(subparsers)``).
-COMMAND_MODULES = ("skinoptics.experiments.sweep", "skinoptics.experiments.lesion_image",
-                   "skinoptics.experiments.validate", "skinoptics.experiments.compare", "skinoptics.experiments.fit",
-                   "skinoptics.experiments.bench", "skinoptics.experiments.gallery", "skinoptics.trials.cli")
+COMMAND_MODULES = (
+    "skinoptics.experiments.sweep",
+    "skinoptics.experiments.lesion_image",
+    "skinoptics.experiments.validate",
+    "skinoptics.experiments.compare",
+    "skinoptics.experiments.fit",
+    "skinoptics.experiments.bench",
+    "skinoptics.experiments.gallery",
+    "skinoptics.trials.cli",
+)
 
 
 def _cmd_phantoms(args) -> int:
@@ -28,11 +35,19 @@ def _cmd_phantoms(args) -> int:
 
 def format_table(rows: list[dict], fmt: str = "text") -> str:
     """Render :meth:`SkinModel.table` rows as aligned text, Markdown or CSV."""
-    cols = [("layer", "layer", "{}"), ("thickness_um", "thickness [µm]", "{:.1f}"), ("mus_per_mm", "mus [1/mm]", "{:.4g}"),
-            ("mua_per_mm", "mua [1/mm]", "{:.4g}"), ("g", "g", "{:.3f}"), ("n", "n", "{:.3f}"),
-            ("musp_per_mm", "mus' [1/mm]", "{:.4g}")]
-    data = [[fmtstr.format(r["thickness_mm"] * 1000 if key == "thickness_um" else r[key]) for key, _, fmtstr in cols]
-            for r in rows]
+    cols = [
+        ("layer", "layer", "{}"),
+        ("thickness_um", "thickness [µm]", "{:.1f}"),
+        ("mus_per_mm", "mus [1/mm]", "{:.4g}"),
+        ("mua_per_mm", "mua [1/mm]", "{:.4g}"),
+        ("g", "g", "{:.3f}"),
+        ("n", "n", "{:.3f}"),
+        ("musp_per_mm", "mus' [1/mm]", "{:.4g}"),
+    ]
+    data = [
+        [fmtstr.format(r["thickness_mm"] * 1000 if key == "thickness_um" else r[key]) for key, _, fmtstr in cols]
+        for r in rows
+    ]
     heads = [h for _, h, _ in cols]
     if fmt == "csv":
         return "\n".join([",".join(k for k, _, _ in cols)] + [",".join(r) for r in data])
@@ -49,7 +64,9 @@ def _cmd_phantom_show(args) -> int:
 
     model = load_phantom(args.name)
     print(f"{model.name}: {model.description}")
-    print(f"optical properties at {args.wavelength:g} nm; medium above n = {model.n_above:g}, below n = {model.n_below:g}")
+    print(
+        f"optical properties at {args.wavelength:g} nm; medium above n = {model.n_above:g}, below n = {model.n_below:g}"
+    )
     print(format_table(model.table(args.wavelength, lesion=not args.no_lesion), args.format))
     return 0
 
@@ -60,19 +77,30 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="skinoptics",
         description="Virtual dermatoscope: layered skin optics, analytic reflectance and a Monte Carlo reference. "
-                    "Units: mm, 1/mm, nm.")
+        "Units: mm, 1/mm, nm.",
+    )
     parser.add_argument("--version", action="version", version=f"skinoptics {__version__}")
-    parser.add_argument("--threads", type=int, default=None, metavar="N",
-                        help="torch intra-op threads (default: torch's choice; 1 is often faster on a busy machine)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        metavar="N",
+        help="torch intra-op threads (default: torch's choice; 1 is often faster on a busy machine)",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     p = sub.add_parser("phantoms", help="list the built-in phantoms", description="List the built-in phantoms.")
     p.set_defaults(func=_cmd_phantoms)
 
-    p = sub.add_parser("phantom", help="inspect a phantom", description="Inspect a phantom (built-in name or .toml path).")
+    p = sub.add_parser(
+        "phantom", help="inspect a phantom", description="Inspect a phantom (built-in name or .toml path)."
+    )
     psub = p.add_subparsers(dest="action", metavar="ACTION")
-    show = psub.add_parser("show", help="print the per-layer optical table",
-                           description="Print thickness, mus, mua, g, n and mus' of every layer at one wavelength.")
+    show = psub.add_parser(
+        "show",
+        help="print the per-layer optical table",
+        description="Print thickness, mus, mua, g, n and mus' of every layer at one wavelength.",
+    )
     show.add_argument("name", help="built-in phantom name (see `skinoptics phantoms`) or a path to a .toml file")
     show.add_argument("--wavelength", type=float, default=600.0, metavar="NM", help="wavelength [nm] (default 600)")
     show.add_argument("--format", choices=("text", "markdown", "csv"), default="text", help="table format")

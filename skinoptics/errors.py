@@ -30,8 +30,16 @@ class ValidationError(SkinOpticsError, ValueError):
         File path or API entry point the value came from.
     """
 
-    def __init__(self, field: str, value, allowed: str, *, layer: str | None = None,
-                 source: str | None = None, hint: str | None = None):
+    def __init__(
+        self,
+        field: str,
+        value,
+        allowed: str,
+        *,
+        layer: str | None = None,
+        source: str | None = None,
+        hint: str | None = None,
+    ):
         self.field, self.value, self.allowed, self.layer, self.source = field, value, allowed, layer, source
         where = []
         if source:

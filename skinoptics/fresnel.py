@@ -76,7 +76,11 @@ def unpolarised(cos_i, n1, n2) -> Tensor:
     sin_t2 = (n1 / n2) ** 2 * (1.0 - cos_i**2)
     tir = sin_t2 >= 1.0
     # double-where: keep the sqrt argument strictly positive in the branch that is not selected
-    cos_t = torch.sqrt(torch.where(tir, torch.ones_like(sin_t2), 1.0 - sin_t2).clamp_min(1e-300 if cos_i.dtype == torch.float64 else 1e-30))
+    cos_t = torch.sqrt(
+        torch.where(tir, torch.ones_like(sin_t2), 1.0 - sin_t2).clamp_min(
+            1e-300 if cos_i.dtype == torch.float64 else 1e-30
+        )
+    )
     a_s = n1 * cos_i
     b_s = n2 * cos_t
     a_p = n2 * cos_i

@@ -9,8 +9,17 @@ from __future__ import annotations
 import math
 
 __all__ = [
-    "LN10", "per_cm_to_per_mm", "per_mm_to_per_cm", "per_m_to_per_mm", "cm_to_mm", "mm_to_cm",
-    "um_to_mm", "mm_to_um", "molar_decadic_to_mua_per_mm", "HB_MOLAR_MASS_G_PER_MOL", "WHOLE_BLOOD_HB_G_PER_L",
+    "LN10",
+    "per_cm_to_per_mm",
+    "per_mm_to_per_cm",
+    "per_m_to_per_mm",
+    "cm_to_mm",
+    "mm_to_cm",
+    "um_to_mm",
+    "mm_to_um",
+    "molar_decadic_to_mua_per_mm",
+    "HB_MOLAR_MASS_G_PER_MOL",
+    "WHOLE_BLOOD_HB_G_PER_L",
 ]
 
 LN10 = math.log(10.0)

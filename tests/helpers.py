@@ -19,6 +19,13 @@ def mcml_case_props(case) -> OpticalProperties:
     ``(1, N)`` float64 stack."""
     layers = case["layers"]
     col = lambda key: torch.tensor([[lay[key] for lay in layers]], dtype=torch.float64)  # noqa: E731
-    return OpticalProperties.from_tensors(col("mua_per_mm"), col("mus_per_mm"), col("g"), col("n"),
-                                          col("thickness_mm")[0], case["n_above"], case["n_below"],
-                                          layer_names=[lay["name"] for lay in layers])
+    return OpticalProperties.from_tensors(
+        col("mua_per_mm"),
+        col("mus_per_mm"),
+        col("g"),
+        col("n"),
+        col("thickness_mm")[0],
+        case["n_above"],
+        case["n_below"],
+        layer_names=[lay["name"] for lay in layers],
+    )

@@ -17,9 +17,21 @@ def test_phantoms_lists_builtins(capsys):
 def test_phantom_show_prints_table2(capsys):
     assert main(["phantom", "show", "vct-derma-model2", "--wavelength", "600"]) == 0
     out = capsys.readouterr().out
-    lines = {l.split()[0]: l.split() for l in out.splitlines() if l and l.split()[0] in (
-        "stratum_corneum", "living_epidermis", "papillary_dermis", "upper_blood_net_dermis", "dermis",
-        "deep_blood_net_dermis", "lesion")}
+    lines = {
+        l.split()[0]: l.split()
+        for l in out.splitlines()
+        if l
+        and l.split()[0]
+        in (
+            "stratum_corneum",
+            "living_epidermis",
+            "papillary_dermis",
+            "upper_blood_net_dermis",
+            "dermis",
+            "deep_blood_net_dermis",
+            "lesion",
+        )
+    }
     # thickness [µm], mus, mua, g, n of Table 2
     assert lines["stratum_corneum"][1:6] == ["20.0", "100", "0.02", "0.900", "1.530"]
     assert lines["dermis"][1:6] == ["1500.0", "20", "0.07", "0.760", "1.400"]
@@ -39,7 +51,9 @@ def test_bad_phantom_is_one_line_error(capsys):
     assert "nope" in err and "vct-derma-model2" in err
 
 
-@pytest.mark.parametrize("argv", [["--help"], ["phantoms", "--help"], ["phantom", "--help"], ["phantom", "show", "--help"]])
+@pytest.mark.parametrize(
+    "argv", [["--help"], ["phantoms", "--help"], ["phantom", "--help"], ["phantom", "show", "--help"]]
+)
 def test_help(argv, capsys):
     with pytest.raises(SystemExit) as exc:
         build_parser().parse_args(argv)
@@ -48,7 +62,9 @@ def test_help(argv, capsys):
 
 
 def test_console_script_runs():
-    out = subprocess.run([sys.executable, "-m", "skinoptics.cli", "phantoms"], capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-m", "skinoptics.cli", "phantoms"], capture_output=True, text=True, check=True
+    )
     assert "vct-derma-model1" in out.stdout
 
 
@@ -72,7 +88,9 @@ def test_every_listed_command_is_registered():
 def test_import_and_help_load_no_heavy_dependency():
     # `import skinoptics` and building the CLI parser (what `skinoptics --help` does) must not import torch,
     # colour-science or matplotlib: they are imported inside the functions that need them (fast CLI start).
-    code = ("import sys, skinoptics, skinoptics.cli; skinoptics.cli.build_parser(); "
-            "print(','.join(m for m in ('torch', 'colour', 'matplotlib', 'kornia') if m in sys.modules))")
+    code = (
+        "import sys, skinoptics, skinoptics.cli; skinoptics.cli.build_parser(); "
+        "print(','.join(m for m in ('torch', 'colour', 'matplotlib', 'kornia') if m in sys.modules))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "", f"imported at CLI start: {out}"

@@ -15,11 +15,18 @@ REPO = Path(__file__).resolve().parents[1]
 
 def test_api_reference_builds_without_warnings(tmp_path):
     import sphinx  # noqa: F401  (the test and docs extras: a missing one fails here, it does not skip)
+
     src = tmp_path / "api"
     shutil.copytree(REPO / "docs" / "api", src, ignore=shutil.ignore_patterns("_build", "generated"))
     env = dict(os.environ, SKINOPTICS_ROOT=str(REPO), OMP_NUM_THREADS="1")
-    r = subprocess.run([sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html", str(src),
-                        str(tmp_path / "html")], capture_output=True, text=True, timeout=600, env=env, cwd=tmp_path)
+    r = subprocess.run(
+        [sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html", str(src), str(tmp_path / "html")],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+        cwd=tmp_path,
+    )
     assert r.returncode == 0, f"sphinx-build -W failed:\n{r.stderr[-8000:]}"
     pages = {p.name for p in (tmp_path / "html" / "generated").glob("*.html")}
     # every module of the package has a page

@@ -14,8 +14,12 @@ from skinoptics.experiments import bench
 
 
 def test_pareto_front_marks_non_dominated():
-    rows = [dict(seconds=1.0, de_lesion_mean=3.0), dict(seconds=2.0, de_lesion_mean=1.0),
-            dict(seconds=3.0, de_lesion_mean=2.0), dict(seconds=0.5, de_lesion_mean=5.0)]
+    rows = [
+        dict(seconds=1.0, de_lesion_mean=3.0),
+        dict(seconds=2.0, de_lesion_mean=1.0),
+        dict(seconds=3.0, de_lesion_mean=2.0),
+        dict(seconds=0.5, de_lesion_mean=5.0),
+    ]
     assert sorted(bench.pareto_front(rows)) == [0, 1, 3]
 
 
@@ -23,8 +27,16 @@ def test_quick_bench_writes_outputs(tmp_path):
     if not bench.MC_REF.is_file():
         pytest.skip(f"MC reference {bench.MC_REF} absent")
     res = bench.run_bench(quick=True, out_dir=tmp_path, progress=False)
-    for name in ("bench_errors.csv", "bench_errors_per_depth.csv", "bench_skip_rules.csv", "bench_scaling.csv",
-                 "bench.json", "pareto.png", "scaling.png", "summary.md"):
+    for name in (
+        "bench_errors.csv",
+        "bench_errors_per_depth.csv",
+        "bench_skip_rules.csv",
+        "bench_scaling.csv",
+        "bench.json",
+        "pareto.png",
+        "scaling.png",
+        "summary.md",
+    ):
         assert (tmp_path / name).is_file() and (tmp_path / name).stat().st_size > 0, name
     rows = list(csv.DictReader(open(tmp_path / "bench_errors.csv")))
     assert {r["solver"] for r in rows} == set(bench.SOLVERS)

@@ -112,8 +112,9 @@ def test_parse_roi():
     assert parse_roi((1, 2, 3, 4)) == (1, 2, 3, 4)
 
 
-@pytest.mark.parametrize("bad", ["10:20", "10-20,5:15", "a:b,c:d", "1.5:3,0:2", "20:10,0:5", "0:5,3:3", "-1:4,0:2",
-                                 "", "1:2,3:4,5:6"])
+@pytest.mark.parametrize(
+    "bad", ["10:20", "10-20,5:15", "a:b,c:d", "1.5:3,0:2", "20:10,0:5", "0:5,3:3", "-1:4,0:2", "", "1:2,3:4,5:6"]
+)
 def test_raise_exception_roi_parse(bad):
     with pytest.raises(ValidationError, match="field 'roi_a'.*x0:x1,y0:y1"):
         parse_roi(bad, field="roi_a")
@@ -157,8 +158,10 @@ def test_png_files_and_cli(tmp_path, capsys, sharma):
     r = json.loads(capsys.readouterr().out)
     assert r["delta_e2000"] == 0.0 and r["per_pixel"]["max"] == 0.0
     # Left half of A vs right half of B: ΔE of the pair up to 8-bit quantisation (about 0.2 ΔE00 at most here).
-    assert cli(["compare", str(tmp_path / "a.png"), str(tmp_path / "b.png"), "--roi-a", "0:4,0:4",
-                "--roi-b", "4:8,0:4"]) == 0
+    assert (
+        cli(["compare", str(tmp_path / "a.png"), str(tmp_path / "b.png"), "--roi-a", "0:4,0:4", "--roi-b", "4:8,0:4"])
+        == 0
+    )
     out = capsys.readouterr().out
     assert "ΔE00 of the mean colours" in out and "per-pixel" in out and "0:4,0:4" in out and "4:8,0:4" in out
     value = float(out.split("ΔE00 of the mean colours:")[1].split()[0])

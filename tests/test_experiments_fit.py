@@ -31,9 +31,11 @@ def _parse(argv):
 
 def test_cli_fit_csv(tmp_path, model, capsys):
     free = ("epidermal_melanin", "blood", "so2")
-    x = {"epidermal_melanin": torch.tensor([0.02, 0.1], dtype=torch.float64),
-         "blood": torch.tensor([0.03, 0.06], dtype=torch.float64),
-         "so2": torch.tensor([0.6, 0.8], dtype=torch.float64)}
+    x = {
+        "epidermal_melanin": torch.tensor([0.02, 0.1], dtype=torch.float64),
+        "blood": torch.tensor([0.03, 0.06], dtype=torch.float64),
+        "so2": torch.tensor([0.6, 0.8], dtype=torch.float64),
+    }
     spec = ForwardModel(model, BANDS, free).spectra(x).numpy()
     src = tmp_path / "spectra.csv"
     with open(src, "w", newline="") as fh:
@@ -59,8 +61,9 @@ def test_cli_fit_png_from_render(tmp_path):
     parser = argparse.ArgumentParser(prog="skinoptics")
     render.add_parser(parser.add_subparsers(dest="command"))
     png = tmp_path / "r.png"
-    args = parser.parse_args(["render", "-o", str(png), "--size", "8", "--radius-mm", "0.3", "--fov-mm", "2",
-                              "--wavelengths", "400:700:16"])
+    args = parser.parse_args(
+        ["render", "-o", str(png), "--size", "8", "--radius-mm", "0.3", "--fov-mm", "2", "--wavelengths", "400:700:16"]
+    )
     assert render.run(args) == 0
     out = tmp_path / "maps.npz"
     assert fit_cli.run(_parse([str(png), "-o", str(out), "--max-iter", "15", "--wavelengths", "400:700:16"])) == 0
@@ -81,13 +84,16 @@ def test_table_forward_matches_exact_and_fits(model):
     fm = ForwardModel(model, BANDS, free)
     tf = TableForward(fm, 48)
     assert tf.max_error(64) < 2e-3  # bilinear interpolation of a smooth model on a 48² grid
-    x = {"epidermal_melanin": torch.tensor([0.02, 0.1], dtype=torch.float64),
-         "blood": torch.tensor([0.03, 0.06], dtype=torch.float64)}
+    x = {
+        "epidermal_melanin": torch.tensor([0.02, 0.1], dtype=torch.float64),
+        "blood": torch.tensor([0.03, 0.06], dtype=torch.float64),
+    }
     y = fm.spectra(x)
     res = fit_spectra(y, BANDS, model, free, forward="table", table_levels=48)
     assert torch.allclose(res.params["epidermal_melanin"], x["epidermal_melanin"], rtol=0.05)
     with pytest.raises(ValidationError):
         fit_spectra(y, BANDS, model, free, forward="spline")
     with pytest.raises(ValidationError):
-        TableForward(ForwardModel(model, BANDS, ("epidermal_melanin", "blood", "so2", "carotene",
-                                                 "eumelanin_ratio")), 4)
+        TableForward(
+            ForwardModel(model, BANDS, ("epidermal_melanin", "blood", "so2", "carotene", "eumelanin_ratio")), 4
+        )

@@ -39,8 +39,9 @@ def test_api_shapes_make_a_dark_lesion(shape):
 
 
 def render_lesion_image(shape, **kw):
-    return render_cmd.render_lesion_image(shape=shape, pixels=24, field_of_view_mm=3.0, wavelengths="400:700:7",
-                                          radius_mm=0.8, **kw)
+    return render_cmd.render_lesion_image(
+        shape=shape, pixels=24, field_of_view_mm=3.0, wavelengths="400:700:7", radius_mm=0.8, **kw
+    )
 
 
 def test_irregular_seed_reproducible():
@@ -62,8 +63,31 @@ def test_pitch_or_field_of_view():
 
 def test_cli_writes_png_linear_and_maps(tmp_path, capsys):
     out, lin, mp = tmp_path / "a.png", tmp_path / "a.npy", tmp_path / "a.npz"
-    assert cli(["-o", str(out), "--linear", str(lin), "--maps", str(mp), "--phantom", "vct-derma-model2", "--depth-mm", "0.1",
-                "--shape", "ellipse", "--semi-axes-mm", "1.0", "0.6", "--angle-deg", "30", *FAST]) == 0
+    assert (
+        cli(
+            [
+                "-o",
+                str(out),
+                "--linear",
+                str(lin),
+                "--maps",
+                str(mp),
+                "--phantom",
+                "vct-derma-model2",
+                "--depth-mm",
+                "0.1",
+                "--shape",
+                "ellipse",
+                "--semi-axes-mm",
+                "1.0",
+                "0.6",
+                "--angle-deg",
+                "30",
+                *FAST,
+            ]
+        )
+        == 0
+    )
     assert files(tmp_path) == ["a.npy", "a.npz", "a.png"]
     assert "wrote" in capsys.readouterr().out
     png = read_png(out)
@@ -75,6 +99,7 @@ def test_cli_writes_png_linear_and_maps(tmp_path, capsys):
         assert z["wavelengths_nm"].shape == (7,)
     # the PNG is the sRGB encoding of the (clipped) linear image, to 8-bit rounding
     from skinoptics.imaging import srgb_encode
+
     expect = srgb_encode(torch.from_numpy(linear).clamp(0, 1))
     assert float((png - expect).abs().max()) <= 0.5 / 255 + 1e-9
 
@@ -97,17 +122,20 @@ def test_cli_refuses_to_overwrite_without_force(tmp_path, capsys):
     assert read_png(out).shape == (1, 3, 24, 24) and lin.exists()
 
 
-@pytest.mark.parametrize("bad", [
-    ["--wavelengths", "700:400:5"],
-    ["--phantom", "vct-derma-model2", "--depth-mm", "5.0"],  # below the 2 mm stack
-    ["--depth-mm", "0.1"],  # a lesion type sets its own depths
-    ["--lesion", "no-such-lesion"],
-    ["--linear", "{tmp}/x.txt"],
-    ["--maps", "{tmp}/missing/m.npz"],
-    ["--linear", "{tmp}/a.png"],  # same path as the PNG
-    ["--size", "1", "2", "3"],
-    ["--camera", "no such camera"],
-])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        ["--wavelengths", "700:400:5"],
+        ["--phantom", "vct-derma-model2", "--depth-mm", "5.0"],  # below the 2 mm stack
+        ["--depth-mm", "0.1"],  # a lesion type sets its own depths
+        ["--lesion", "no-such-lesion"],
+        ["--linear", "{tmp}/x.txt"],
+        ["--maps", "{tmp}/missing/m.npz"],
+        ["--linear", "{tmp}/a.png"],  # same path as the PNG
+        ["--size", "1", "2", "3"],
+        ["--camera", "no such camera"],
+    ],
+)
 def test_cli_errors_write_nothing(tmp_path, capsys, bad):
     argv = ["-o", str(tmp_path / "a.png"), *FAST] + [x.format(tmp=tmp_path) for x in bad]
     assert cli(argv) == 2
@@ -147,12 +175,15 @@ def test_default_grid_is_camera_matched_with_projected_quadrature():
     assert np.all(np.diff(m["wavelengths_nm"]) > 0)
 
 
-@pytest.mark.parametrize("kw, field", [
-    (dict(wavelengths="camera:1"), "wavelengths"),
-    (dict(wavelengths="camera:x"), "wavelengths"),
-    (dict(wavelengths="camera:6", quadrature="trapezoid"), "quadrature"),
-    (dict(wavelengths="400:700:5", quadrature="simpson"), "quadrature"),
-])
+@pytest.mark.parametrize(
+    "kw, field",
+    [
+        (dict(wavelengths="camera:1"), "wavelengths"),
+        (dict(wavelengths="camera:x"), "wavelengths"),
+        (dict(wavelengths="camera:6", quadrature="trapezoid"), "quadrature"),
+        (dict(wavelengths="400:700:5", quadrature="simpson"), "quadrature"),
+    ],
+)
 def test_bad_camera_grid(kw, field):
     with pytest.raises(ValidationError) as e:
         render_cmd.render_lesion_image(pixels=8, field_of_view_mm=3.0, lateral=False, **kw)

@@ -21,8 +21,9 @@ def test_name_list():
 
 
 def test_wavelength_grid():
-    torch.testing.assert_close(wavelength_grid("400:700:4", source="t"),
-                               torch.tensor([400.0, 500.0, 600.0, 700.0], dtype=torch.float64))
+    torch.testing.assert_close(
+        wavelength_grid("400:700:4", source="t"), torch.tensor([400.0, 500.0, 600.0, 700.0], dtype=torch.float64)
+    )
     for bad in ("400:700", "700:400:4", "400:700:1", "a:b:c"):
         with pytest.raises(ValidationError, match="wavelengths"):
             wavelength_grid(bad, source="t")

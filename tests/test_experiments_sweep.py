@@ -18,16 +18,29 @@ def test_default_grid_is_the_papers():
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep") / "report"
-    cfg = SweepConfig(depths_mm=(0.0258, 0.1458, 0.2858), pixels=32, field_of_view_mm=6.0, lesion_radius_mm=1.5,
-                      wavelengths_nm=(400.0, 700.0, 11))
+    cfg = SweepConfig(
+        depths_mm=(0.0258, 0.1458, 0.2858),
+        pixels=32,
+        field_of_view_mm=6.0,
+        lesion_radius_mm=1.5,
+        wavelengths_nm=(400.0, 700.0, 11),
+    )
     return out, run_sweep(out, cfg, progress=False)
 
 
 def test_report_files(small_run):
     out, res = small_run
-    for f in ("grey_vs_depth.md", "grey_vs_depth.csv", "grey_vs_depth.png", "hue_lightness_vs_depth.png",
-              "figure_grid_vct-derma-model1.png", "figure_grid_vct-derma-model2.png", "sweep.csv", "summary.md",
-              "sweep.json"):
+    for f in (
+        "grey_vs_depth.md",
+        "grey_vs_depth.csv",
+        "grey_vs_depth.png",
+        "hue_lightness_vs_depth.png",
+        "figure_grid_vct-derma-model1.png",
+        "figure_grid_vct-derma-model2.png",
+        "sweep.csv",
+        "summary.md",
+        "sweep.json",
+    ):
         assert (out / f).is_file(), f
     assert len(list((out / "images").glob("*.png"))) == 6
     data = json.loads((out / "sweep.json").read_text())
@@ -59,8 +72,24 @@ def test_refuses_overwrite_and_bad_config(small_run, tmp_path):
 
 def test_cli(tmp_path, capsys):
     out = tmp_path / "cli"
-    rc = main(["sweep", "--out", str(out), "--depths-um", "25.8,205.8", "--pixels", "24", "--fov-mm", "6",
-               "--radius-mm", "1.5", "--models", "vct-derma-model2", "--quiet"])
+    rc = main(
+        [
+            "sweep",
+            "--out",
+            str(out),
+            "--depths-um",
+            "25.8,205.8",
+            "--pixels",
+            "24",
+            "--fov-mm",
+            "6",
+            "--radius-mm",
+            "1.5",
+            "--models",
+            "vct-derma-model2",
+            "--quiet",
+        ]
+    )
     assert rc == 0
     text = capsys.readouterr().out
     assert "std over depths" in text and "report:" in text
@@ -68,8 +97,16 @@ def test_cli(tmp_path, capsys):
 
 
 def test_monte_carlo_overlay_runs(tmp_path):
-    cfg = SweepConfig(models=("vct-derma-model1",), depths_mm=(0.1458,), pixels=16, field_of_view_mm=4.0,
-                      lesion_radius_mm=1.0, wavelengths_nm=(450.0, 650.0, 3), mc_depths_mm=(0.1458,), mc_photons=2000)
+    cfg = SweepConfig(
+        models=("vct-derma-model1",),
+        depths_mm=(0.1458,),
+        pixels=16,
+        field_of_view_mm=4.0,
+        lesion_radius_mm=1.0,
+        wavelengths_nm=(450.0, 650.0, 3),
+        mc_depths_mm=(0.1458,),
+        mc_photons=2000,
+    )
     res = run_sweep(tmp_path / "mc", cfg, progress=False)
     (mc,) = res["mc"]
     assert mc["depth_um"] == pytest.approx(145.8) and 0 < mc["mean_grey"] < 255 and 0 < mc["contrast"] < 1

@@ -9,8 +9,15 @@ from skinoptics.experiments.validate_images import ImageValidationConfig, run_im
 
 
 def test_tiny_image_validation(tmp_path):
-    cfg = ImageValidationConfig(depths_mm=(0.1458,), wavelengths_nm=(450.0, 550.0, 650.0), pixels=12,
-                                field_of_view_mm=4.0, lesion_radius_mm=1.0, photons=4000, methods=("km",))
+    cfg = ImageValidationConfig(
+        depths_mm=(0.1458,),
+        wavelengths_nm=(450.0, 550.0, 650.0),
+        pixels=12,
+        field_of_view_mm=4.0,
+        lesion_radius_mm=1.0,
+        photons=4000,
+        methods=("km",),
+    )
     cache = tmp_path / "mc.pt"
     res = run_image_validation(cfg, out_dir=tmp_path, progress=False, verbose=False, mc_cache=cache)
     assert len(res["rows"]) == 2  # lateral spread on and off

@@ -12,7 +12,9 @@ from skinoptics import fresnel
 def test_normal_incidence_glass():
     one, glass = torch.tensor(1.0, dtype=torch.float64), torch.tensor(1.5, dtype=torch.float64)
     assert float(fresnel.normal_incidence(one, glass)) == pytest.approx(0.04, abs=1e-12)
-    assert float(fresnel.unpolarised(torch.tensor(1.0, dtype=torch.float64), 1.0, 1.5)) == pytest.approx(0.04, abs=1e-12)
+    assert float(fresnel.unpolarised(torch.tensor(1.0, dtype=torch.float64), 1.0, 1.5)) == pytest.approx(
+        0.04, abs=1e-12
+    )
 
 
 def test_brewster_angle_p_vanishes():
@@ -43,10 +45,13 @@ def test_diffuse_reflectivity_against_egan_hilgeman(n):
 def _stern_external(n):
     """Closed form of the hemispherical reflectance of a smooth air→n interface for diffuse unpolarised light
     (Walsh 1926; Stern 1964, Appl. Opt. 3:111, eq. 4; written out e.g. in Egan & Hilgeman 1979, §3.3)."""
-    return (0.5 + (n - 1) * (3 * n + 1) / (6 * (n + 1) ** 2)
-            + n**2 * (n**2 - 1) ** 2 / (n**2 + 1) ** 3 * math.log((n - 1) / (n + 1))
-            - 2 * n**3 * (n**2 + 2 * n - 1) / ((n**2 + 1) * (n**4 - 1))
-            + 8 * n**4 * (n**4 + 1) / ((n**2 + 1) * (n**4 - 1) ** 2) * math.log(n))
+    return (
+        0.5
+        + (n - 1) * (3 * n + 1) / (6 * (n + 1) ** 2)
+        + n**2 * (n**2 - 1) ** 2 / (n**2 + 1) ** 3 * math.log((n - 1) / (n + 1))
+        - 2 * n**3 * (n**2 + 2 * n - 1) / ((n**2 + 1) * (n**4 - 1))
+        + 8 * n**4 * (n**4 + 1) / ((n**2 + 1) * (n**4 - 1) ** 2) * math.log(n)
+    )
 
 
 def _fresnel_np(mu, n1, n2):
@@ -112,4 +117,6 @@ def test_diffuse_reflectivity_many_distinct_pairs():
     n1 = torch.linspace(1.0, 2.0, 5000, dtype=torch.float64)
     r = fresnel.diffuse_reflectivity(n1, torch.ones_like(n1))
     assert r.shape == (5000,) and bool(torch.isfinite(r).all())
-    assert float(r[-1]) == pytest.approx(float(fresnel.diffuse_reflectivity(n1[-1:], torch.ones(1, dtype=torch.float64))))
+    assert float(r[-1]) == pytest.approx(
+        float(fresnel.diffuse_reflectivity(n1[-1:], torch.ones(1, dtype=torch.float64)))
+    )

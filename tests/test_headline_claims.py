@@ -54,8 +54,9 @@ def _lab(linear):
     import colour
 
     wp = colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D65"]
-    return colour.XYZ_to_Lab(colour.RGB_to_XYZ(np.clip(linear, 0, None), colour.RGB_COLOURSPACES["sRGB"],
-                                               apply_cctf_decoding=False), wp)
+    return colour.XYZ_to_Lab(
+        colour.RGB_to_XYZ(np.clip(linear, 0, None), colour.RGB_COLOURSPACES["sRGB"], apply_cctf_decoding=False), wp
+    )
 
 
 def _de00(a, b):
@@ -133,8 +134,12 @@ def test_bench_headline_as_recorded():
         lin_t = scene.render(cfg, d)
         lin = lin_t[0].permute(1, 2, 0).numpy()
         de.append(_de00(lin[scene.core].mean(0), scene.mc[d]["lin"][scene.core].mean(0)))
-        grey.append(abs(measure_lesion(lin_t, scene.pitch, scene.radius)["mean_grey"]
-                        - measure_lesion(scene.mc[d]["lin_t"], scene.pitch, scene.radius)["mean_grey"]))
+        grey.append(
+            abs(
+                measure_lesion(lin_t, scene.pitch, scene.radius)["mean_grey"]
+                - measure_lesion(scene.mc[d]["lin_t"], scene.pitch, scene.radius)["mean_grey"]
+            )
+        )
     assert float(np.mean(de)) == pytest.approx(row["de_lesion_mean"], abs=0.05), de
     assert float(np.max(de)) == pytest.approx(row["de_lesion_max"], abs=0.05), de
     assert float(np.mean(grey)) == pytest.approx(row["grey_abs_err_mean"], abs=0.1), grey
@@ -151,14 +156,24 @@ def test_image_validation_as_recorded(tmp_path):
     shutil.copy(bench.MC_REF, ref)
     stored = torch.load(ref)
     key = stored["key"]
-    cfg = ImageValidationConfig(model=key["model"], depths_mm=tuple(sorted(stored["images"])),
-                                wavelengths_nm=tuple(key["wl"]), field_of_view_mm=key["fov"], pixels=key["px"],
-                                lesion_radius_mm=key["r"], photons=key["photons"], seed=key["seed"],
-                                methods=("km-calibrated",))
+    cfg = ImageValidationConfig(
+        model=key["model"],
+        depths_mm=tuple(sorted(stored["images"])),
+        wavelengths_nm=tuple(key["wl"]),
+        field_of_view_mm=key["fov"],
+        pixels=key["px"],
+        lesion_radius_mm=key["r"],
+        photons=key["photons"],
+        seed=key["seed"],
+        methods=("km-calibrated",),
+    )
     res = run_image_validation(cfg, progress=False, verbose=False, mc_cache=ref)
     assert res["mc_seconds"] == 0.0, "the MC reference did not match the configuration: MC was run"
-    rec = {(float(r["depth_um"]), r["lateral"] == "True"): float(r["de_lesion"])
-           for r in csv.DictReader(IMAGES.open()) if r["method"] == "km-calibrated"}
+    rec = {
+        (float(r["depth_um"]), r["lateral"] == "True"): float(r["de_lesion"])
+        for r in csv.DictReader(IMAGES.open())
+        if r["method"] == "km-calibrated"
+    }
     got = {(r["depth_um"], r["lateral"]): r["de_lesion"] for r in res["rows"]}
     assert set(got) == set(rec)
     for k, v in got.items():
@@ -182,10 +197,20 @@ def test_issa_fit_quality_on_a_subsample(shared_dir):
     d = load_issa(str(shared_dir / "data" / "skin_spectra" / "issa_dev.csv"))
     idx = np.arange(0, len(d.reflectance), 20)
     cfg = issa.CONFIGS["physical"]
-    res = fit_spectra(torch.tensor(d.reflectance[idx], dtype=torch.float64),
-                      torch.tensor(d.wavelengths, dtype=torch.float64), load_phantom("vct-derma-model2"),
-                      cfg["free"], bounds=cfg["bounds"], illumination="collimated", specular="included", n_starts=1,
-                      lut_size=4096, max_iter=30, chunk_size=1024, progress=False)
+    res = fit_spectra(
+        torch.tensor(d.reflectance[idx], dtype=torch.float64),
+        torch.tensor(d.wavelengths, dtype=torch.float64),
+        load_phantom("vct-derma-model2"),
+        cfg["free"],
+        bounds=cfg["bounds"],
+        illumination="collimated",
+        specular="included",
+        n_starts=1,
+        lut_size=4096,
+        max_iter=30,
+        chunk_size=1024,
+        progress=False,
+    )
     de = issa.delta_e00_d65(d.reflectance[idx], res.spectra.numpy(), d.wavelengths)
     rec = json.loads(ISSA.read_text())["physical"]
     assert float(np.median(de)) == pytest.approx(rec["de00"][0], abs=3 * 0.125)

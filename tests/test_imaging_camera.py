@@ -48,7 +48,7 @@ def test_quadrature_weights():
     assert quadrature_weights(WL5, "riemann").eq(5.0).all()
     # trapezoid integrates a linear function exactly on a non-uniform grid
     f = 2.0 * wl + 1.0
-    assert float((quadrature_weights(wl) * f).sum()) == pytest.approx((460 ** 2 - 400 ** 2) + 60.0, rel=1e-14)
+    assert float((quadrature_weights(wl) * f).sum()) == pytest.approx((460**2 - 400**2) + 60.0, rel=1e-14)
     assert quadrature_weights(torch.tensor([550.0])).tolist() == [1.0]
 
 
@@ -75,8 +75,9 @@ def test_xyz_against_colour_sd_to_xyz(illuminant):
 
 
 def test_perfect_reflector_gives_y_100():
-    cmfs = load_sensitivities(torch.tensor(colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"]
-                                           .copy().align(SHAPE5).values.T.copy()), WL5)
+    cmfs = load_sensitivities(
+        torch.tensor(colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"].copy().align(SHAPE5).values.T.copy()), WL5
+    )
     E = load_illuminant("D65", WL5)
     w = quadrature_weights(WL5)
     raw = spectral_to_raw(torch.ones(1, WL5.numel(), 1, 1, dtype=torch.float64), E, cmfs, w)
@@ -106,8 +107,12 @@ def test_cie1931_path_against_colour_xyz_to_srgb():
         sds = checker_sds(24)
         xyz = np.stack([colour.sd_to_XYZ(sd, cmfs, ill, method="Integration") for sd in sds]) / 100.0
         xyz_w = colour.sd_to_XYZ(colour.sd_ones(SHAPE5), cmfs, ill, method="Integration") / 100.0
-        kw = dict(colourspace=colour.RGB_COLOURSPACES["sRGB"], illuminant=colour.XYZ_to_xy(xyz_w),
-                  chromatic_adaptation_transform="Bradford", apply_cctf_encoding=False)
+        kw = dict(
+            colourspace=colour.RGB_COLOURSPACES["sRGB"],
+            illuminant=colour.XYZ_to_xy(xyz_w),
+            chromatic_adaptation_transform="Bradford",
+            apply_cctf_encoding=False,
+        )
         ref = colour.XYZ_to_RGB(xyz, **kw) / colour.XYZ_to_RGB(xyz_w, **kw)
         cam = Camera(WL5, illuminant=name, sensitivities="cie1931", response="linear", quadrature="riemann")
         ours = cam.capture(as_image(np.stack([sd.values for sd in sds]))).linear[0, :, 0, :].T.numpy()
@@ -123,8 +128,9 @@ def test_white_diffuser_is_white(sens, ill, response):
         cam = Camera(wl, illuminant=ill, sensitivities=sens, exposure=exposure, response=response)
         out = cam.capture(torch.ones(1, wl.numel(), 2, 3, dtype=torch.float64))
         torch.testing.assert_close(out.linear, torch.full_like(out.linear, exposure), rtol=0, atol=1e-12)
-        expected = {"srgb": 1.055 * exposure ** (1 / 2.4) - 0.055, "gamma": exposure ** (1 / 2.2),
-                    "linear": exposure}[response]
+        expected = {"srgb": 1.055 * exposure ** (1 / 2.4) - 0.055, "gamma": exposure ** (1 / 2.2), "linear": exposure}[
+            response
+        ]
         torch.testing.assert_close(out.image, torch.full_like(out.image, expected), rtol=0, atol=1e-12)
 
 
@@ -168,8 +174,9 @@ def test_kernel_larger_than_image():
     img = torch.rand(1, 3, 10, 12, dtype=torch.float64, generator=g)
     k = torch.rand(1, 25, 31, dtype=torch.float64, generator=g)
     torch.testing.assert_close(psf_blur(img, k, method="fft"), psf_blur(img, k, method="direct"), rtol=0, atol=1e-11)
-    torch.testing.assert_close(gaussian_psf_blur(img, 6.0, method="fft"), gaussian_psf_blur(img, 6.0, method="direct"),
-                               rtol=0, atol=1e-12)
+    torch.testing.assert_close(
+        gaussian_psf_blur(img, 6.0, method="fft"), gaussian_psf_blur(img, 6.0, method="direct"), rtol=0, atol=1e-12
+    )
 
 
 def test_gaussian_fft_equals_direct_and_has_the_right_width():
@@ -183,7 +190,7 @@ def test_gaussian_fft_equals_direct_and_has_the_right_width():
     x = torch.arange(81, dtype=torch.float64) - 40
     var = float((d[0, 0] * x[None, :] ** 2).sum())
     # sampled, normalised Gaussian truncated at 4 sigma: variance sigma² to within 1e-3 relative
-    assert var == pytest.approx(sigma ** 2, rel=1e-3)
+    assert var == pytest.approx(sigma**2, rel=1e-3)
 
 
 def test_lens_blur_mm_to_pixels():
@@ -230,8 +237,9 @@ def test_srgb_encode_against_colour_and_safe_gradients():
 def test_gamma_encode_and_safe_gradient_at_zero():
     x = torch.tensor([0.0, 1e-7, 1e-3, 0.25, 1.0], dtype=torch.float64).reshape(1, 1, 1, -1).requires_grad_(True)
     y = gamma_encode(x, 2.2)
-    np.testing.assert_allclose(y[0, 0, 0, 2:].detach().numpy(), x[0, 0, 0, 2:].detach().numpy() ** (1 / 2.2),
-                               rtol=1e-12)
+    np.testing.assert_allclose(
+        y[0, 0, 0, 2:].detach().numpy(), x[0, 0, 0, 2:].detach().numpy() ** (1 / 2.2), rtol=1e-12
+    )
     assert float(y[0, 0, 0, 0].detach()) == 0.0
     y.sum().backward()
     assert torch.isfinite(x.grad).all()
@@ -247,7 +255,7 @@ def test_noise_reproducible_and_statistics():
     c = add_sensor_noise(lin, generator=torch.Generator().manual_seed(8))
     assert torch.equal(a, b) and not torch.equal(a, c)
     fw, rn = 10000.0, 5.0
-    expected_var = (0.25 * fw + rn ** 2) / fw ** 2
+    expected_var = (0.25 * fw + rn**2) / fw**2
     # 120 000 samples: the sample variance has a relative standard error sqrt(2/n) = 0.4 %; allow 5 sigma
     assert float(a.var()) == pytest.approx(expected_var, rel=0.02)
     assert float(a.mean()) == pytest.approx(0.25, abs=5 * math.sqrt(expected_var / a.numel()))
@@ -305,8 +313,11 @@ def test_gradcheck_pipeline_interior():
         return noisy(R, torch.Generator().manual_seed(11))
 
     assert torch.autograd.gradcheck(f_noise, (R, exposure), fast_mode=True)
-    gam = Camera(wl, response="gamma", psf=torch.tensor([[0.0, 0.1, 0.0], [0.1, 0.5, 0.15], [0.0, 0.15, 0.0]],
-                                                         dtype=torch.float64))
+    gam = Camera(
+        wl,
+        response="gamma",
+        psf=torch.tensor([[0.0, 0.1, 0.0], [0.1, 0.5, 0.15], [0.0, 0.15, 0.0]], dtype=torch.float64),
+    )
     assert torch.autograd.gradcheck(gam, (R,), fast_mode=True)
 
 
@@ -381,8 +392,12 @@ def test_geometry():
     h = CameraGeometry.from_angle(90.0, 400, working_distance_mm=6.0)
     assert h.field_of_view_mm == pytest.approx(12.0) and h.image_size == (400, 400)
     assert Camera(WL5, geometry=g).pixel_pitch_mm == pytest.approx(0.03)
-    for bad in (dict(field_of_view_mm=0.0), dict(working_distance_mm=-1.0), dict(image_size=(0, 4)),
-                dict(image_size=(2.5, 4))):
+    for bad in (
+        dict(field_of_view_mm=0.0),
+        dict(working_distance_mm=-1.0),
+        dict(image_size=(0, 4)),
+        dict(image_size=(2.5, 4)),
+    ):
         with pytest.raises(ValidationError):
             CameraGeometry(**bad)
     with pytest.raises(ValidationError):
@@ -406,15 +421,24 @@ def test_dermoscopy_limits():
     torch.testing.assert_close(dermoscopy_reflectance(rd, rs, polarised=False), rd + full, rtol=0, atol=1e-15)
     torch.testing.assert_close(dermoscopy_reflectance(rd, rs, extinction_ratio=0.0), rd, rtol=0, atol=1e-15)
     eps = 1e-3
-    torch.testing.assert_close(dermoscopy_reflectance(rd, rs, extinction_ratio=eps),
-                               rd + 2 * eps / (1 + eps) * full, rtol=0, atol=1e-15)
+    torch.testing.assert_close(
+        dermoscopy_reflectance(rd, rs, extinction_ratio=eps), rd + 2 * eps / (1 + eps) * full, rtol=0, atol=1e-15
+    )
     # a plate index-matched to air and fluid has no interfaces: same as no plate
-    torch.testing.assert_close(dermoscopy_reflectance(rd, rs, polarised=False, contact_plate=ContactPlate(1.0, 1.0)),
-                               rd + full, rtol=0, atol=1e-15)
+    torch.testing.assert_close(
+        dermoscopy_reflectance(rd, rs, polarised=False, contact_plate=ContactPlate(1.0, 1.0)),
+        rd + full,
+        rtol=0,
+        atol=1e-15,
+    )
     # contact plate, non-polarised: plate reflex adds a veil, so dark skin looks lighter than without the plate
     dark = torch.full((1, 4, 1, 1), 0.05, dtype=torch.float64)
-    assert bool((dermoscopy_reflectance(dark, 0.0, polarised=False, contact_plate=ContactPlate())
-                 > dermoscopy_reflectance(dark, 0.0, polarised=False)).all())
+    assert bool(
+        (
+            dermoscopy_reflectance(dark, 0.0, polarised=False, contact_plate=ContactPlate())
+            > dermoscopy_reflectance(dark, 0.0, polarised=False)
+        ).all()
+    )
 
 
 def test_contact_plate_against_series_of_reflections():
@@ -455,8 +479,12 @@ def test_colour_correction_matrix_against_colour_science_fit():
     cam_rgb = rgb / ((sens.values * ill.values[:, None]).sum(0) * rgb_w)
     xyz = np.stack([colour.sd_to_XYZ(sd, cmfs, ill, method="Integration") for sd in sds]) / 100.0
     xyz_w = colour.sd_to_XYZ(colour.sd_ones(SHAPE5), cmfs, ill, method="Integration") / 100.0
-    kw = dict(colourspace=colour.RGB_COLOURSPACES["sRGB"], illuminant=colour.XYZ_to_xy(xyz_w),
-              chromatic_adaptation_transform="Bradford", apply_cctf_encoding=False)
+    kw = dict(
+        colourspace=colour.RGB_COLOURSPACES["sRGB"],
+        illuminant=colour.XYZ_to_xy(xyz_w),
+        chromatic_adaptation_transform="Bradford",
+        apply_cctf_encoding=False,
+    )
     ref = colour.XYZ_to_RGB(xyz, **kw) / colour.XYZ_to_RGB(xyz_w, **kw)
     m_ref = colour.characterisation.matrix_colour_correction_Cheung2004(cam_rgb, ref, terms=3)
     m_ref = m_ref / m_ref.sum(axis=1, keepdims=True)

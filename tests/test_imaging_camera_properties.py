@@ -21,9 +21,14 @@ def camera(response, sens):
 
 
 @settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 2 ** 31 - 1), scale=st.floats(0.0, 1.5), exposure=st.floats(0.05, 3.0),
-       response=st.sampled_from(["srgb", "gamma", "linear"]), sens=st.sampled_from(["Nikon 5100 (NPL)", "cie1931"]),
-       sigma=st.one_of(st.none(), st.floats(0.005, 0.2)))
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    scale=st.floats(0.0, 1.5),
+    exposure=st.floats(0.05, 3.0),
+    response=st.sampled_from(["srgb", "gamma", "linear"]),
+    sens=st.sampled_from(["Nikon 5100 (NPL)", "cie1931"]),
+    sigma=st.one_of(st.none(), st.floats(0.005, 0.2)),
+)
 def test_camera_output_in_unit_range_with_finite_gradients(seed, scale, exposure, response, sens, sigma):
     g = torch.Generator().manual_seed(seed)
     R = (scale * torch.rand(1, WL.numel(), 4, 4, dtype=torch.float64, generator=g)).requires_grad_(True)
@@ -65,5 +70,4 @@ def test_delta_e2000_axioms_and_finite_gradients(a, b):
     assert torch.isfinite(ta.grad).all() and torch.isfinite(tb.grad).all()
     import colour
 
-    assert d == pytest.approx(float(colour.delta_E(np.array(a), np.array(b), method="CIE 2000")),
-                                     rel=1e-9, abs=1e-9)
+    assert d == pytest.approx(float(colour.delta_E(np.array(a), np.array(b), method="CIE 2000")), rel=1e-9, abs=1e-9)

@@ -32,8 +32,9 @@ def test_projected_is_exact_for_piecewise_linear_reflectance(nodes):
     fine = torch.as_tensor(np.unique(np.concatenate([FINE.numpy(), nodes])))
     r_fine = torch.as_tensor(np.interp(fine.numpy(), nodes, r_nodes.numpy()))
     ref = Camera(fine, response="linear", colour_correction=True).linear(_img(r_fine))
-    got = Camera(nodes_t, response="linear", colour_correction=True, quadrature="projected",
-                 spectral_range_nm=(400, 700)).linear(_img(r_nodes))
+    got = Camera(
+        nodes_t, response="linear", colour_correction=True, quadrature="projected", spectral_range_nm=(400, 700)
+    ).linear(_img(r_nodes))
     torch.testing.assert_close(got, ref, rtol=1e-9, atol=1e-12)
 
 
@@ -54,8 +55,9 @@ def test_camera_matched_nodes_split_the_signal_evenly():
     # independent check on a 0.1 nm grid straight from colour-science's tables
     wl = np.arange(400.0, 700.05, 0.1)
     E = np.asarray(colour.SDS_ILLUMINANTS["LED-B3"].copy().align(colour.SpectralShape(400, 700, 0.1)).values)
-    S = np.asarray(colour.MSDS_CAMERA_SENSITIVITIES["Nikon 5100 (NPL)"].copy().align(
-        colour.SpectralShape(400, 700, 0.1)).values).T
+    S = np.asarray(
+        colour.MSDS_CAMERA_SENSITIVITIES["Nikon 5100 (NPL)"].copy().align(colour.SpectralShape(400, 700, 0.1)).values
+    ).T
     sig = (S * E / (S * E).sum(-1, keepdims=True)).mean(0)
     cdf = np.cumsum(sig) / sig.sum()
     share_below = np.interp(nodes, wl, cdf)
@@ -82,15 +84,22 @@ def test_projected_float32_and_single_gain():
     assert float(white.max()) == pytest.approx(1.0) and float(white.min()) < 1.0  # the LED's colour cast stays
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    (dict(wavelengths=torch.tensor([550.0]), quadrature="projected"), "wavelengths"),
-    (dict(wavelengths=torch.tensor([450.0, 550.0]), spectral_range_nm=(400, 700)), "spectral_range_nm"),
-    (dict(wavelengths=torch.tensor([450.0, 550.0]), quadrature="projected", spectral_range_nm=(700, 400)),
-     "spectral_range_nm"),
-    (dict(wavelengths=torch.tensor([450.0, 550.0]), quadrature="simpson"), "quadrature"),
-    (dict(wavelengths=torch.tensor([350.0, 550.0]), quadrature="projected", spectral_range_nm=(400, 700)),
-     "wavelengths"),
-])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(wavelengths=torch.tensor([550.0]), quadrature="projected"), "wavelengths"),
+        (dict(wavelengths=torch.tensor([450.0, 550.0]), spectral_range_nm=(400, 700)), "spectral_range_nm"),
+        (
+            dict(wavelengths=torch.tensor([450.0, 550.0]), quadrature="projected", spectral_range_nm=(700, 400)),
+            "spectral_range_nm",
+        ),
+        (dict(wavelengths=torch.tensor([450.0, 550.0]), quadrature="simpson"), "quadrature"),
+        (
+            dict(wavelengths=torch.tensor([350.0, 550.0]), quadrature="projected", spectral_range_nm=(400, 700)),
+            "wavelengths",
+        ),
+    ],
+)
 def test_bad_quadrature_arguments(kwargs, field):
     wl = kwargs.pop("wavelengths")
     with pytest.raises(ValidationError) as e:

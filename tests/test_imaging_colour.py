@@ -42,8 +42,9 @@ def test_against_colour_science_random_pairs():
 
 def test_image_layout_and_float32():
     rng = np.random.default_rng(2)
-    lab1 = torch.tensor(np.stack([rng.uniform(10, 90, (2, 4, 5)), rng.normal(0, 30, (2, 4, 5)),
-                                  rng.normal(0, 30, (2, 4, 5))], axis=1))
+    lab1 = torch.tensor(
+        np.stack([rng.uniform(10, 90, (2, 4, 5)), rng.normal(0, 30, (2, 4, 5)), rng.normal(0, 30, (2, 4, 5))], axis=1)
+    )
     lab2 = lab1 + torch.tensor(rng.normal(0, 3, lab1.shape))
     d64 = delta_e2000(lab1, lab2)
     assert d64.shape == (2, 4, 5)
@@ -53,8 +54,7 @@ def test_image_layout_and_float32():
 
 
 def test_zero_for_identical_and_finite_gradients_at_degenerate_points():
-    lab = torch.tensor([[50.0, 0.0, 0.0], [50.0, 10.0, -5.0], [0.0, 0.0, 0.0]], dtype=torch.float64,
-                       requires_grad=True)
+    lab = torch.tensor([[50.0, 0.0, 0.0], [50.0, 10.0, -5.0], [0.0, 0.0, 0.0]], dtype=torch.float64, requires_grad=True)
     d = delta_e2000(lab, lab.detach().clone(), dim=-1)
     assert torch.all(d == 0)
     d.sum().backward()
@@ -90,8 +90,9 @@ def test_srgb_to_lab_against_colour():
     rgb = rng.uniform(0.05, 0.95, (1, 3, 3, 4))
     lab = srgb_to_lab(torch.tensor(rgb)).numpy()
     # colour-science: sRGB → XYZ (D65) → Lab with the D65 white of the sRGB space
-    ref = colour.XYZ_to_Lab(colour.sRGB_to_XYZ(rgb[0].transpose(1, 2, 0)),
-                            illuminant=colour.RGB_COLOURSPACES["sRGB"].whitepoint)
+    ref = colour.XYZ_to_Lab(
+        colour.sRGB_to_XYZ(rgb[0].transpose(1, 2, 0)), illuminant=colour.RGB_COLOURSPACES["sRGB"].whitepoint
+    )
     # kornia uses a 4-decimal sRGB matrix, the white (0.95047, 1, 1.08883) and the rounded 7.787 slope of the
     # CIELAB toe, colour-science the exact constants: measured max difference 0.017 L*a*b* units.
     np.testing.assert_allclose(lab[0].transpose(1, 2, 0), ref, atol=0.02)

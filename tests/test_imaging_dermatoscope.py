@@ -40,9 +40,13 @@ def test_substrate_rule_within_tolerance(phantom, method):
     model = so.load_phantom(phantom)
     gen = torch.Generator().manual_seed(5)
     n = 16 if method == "km" else 8  # every column differs; the diffusion solver is the slower one
-    mask = disk_mask((n, n), 0.1, 0.5 if n == 16 else 0.3, edge_width_px=2.0)[:, 0]  # hard core, soft (partial-volume) rim
-    maps = {"lesion_mask": mask,
-            "lesion_depth_mm": 0.0258 + 0.26 * torch.rand(1, n, n, generator=gen, dtype=torch.float64)}
+    mask = disk_mask((n, n), 0.1, 0.5 if n == 16 else 0.3, edge_width_px=2.0)[
+        :, 0
+    ]  # hard core, soft (partial-volume) rim
+    maps = {
+        "lesion_mask": mask,
+        "lesion_depth_mm": 0.0258 + 0.26 * torch.rand(1, n, n, generator=gen, dtype=torch.float64),
+    }
     if phantom == "vct-derma-model2":
         maps["blood"] = 0.005 + 0.05 * torch.rand(1, n, n, generator=gen, dtype=torch.float64)
         maps["epidermal_melanin"] = 0.002 * torch.rand(1, n, n, generator=gen, dtype=torch.float64)
@@ -140,8 +144,9 @@ def test_end_to_end_gradient(model2):
     ones = torch.ones(1, 12, 12, dtype=torch.float64)
     mask = torch.zeros(1, 12, 12, dtype=torch.float64)
     mask[:, 4:8, 4:8] = 1.0
-    out = Dermatoscope(cam).render(model2, {"blood": b0 * ones, "epidermal_melanin": m0 * ones, "lesion_mask": mask},
-                                   lesion_depth_mm=0.1)
+    out = Dermatoscope(cam).render(
+        model2, {"blood": b0 * ones, "epidermal_melanin": m0 * ones, "lesion_mask": mask}, lesion_depth_mm=0.1
+    )
     out.linear.sum().backward()
     # more blood or more melanin everywhere makes the image darker
     assert torch.isfinite(b0.grad) and float(b0.grad) < 0
@@ -154,8 +159,11 @@ def test_gradcheck_through_the_pipeline(model2):
     mask[:, 1, 1] = 1.0
 
     def f(blood, mel):
-        return Dermatoscope(cam, band_tolerance=0.0).render(
-            model2, {"blood": blood, "epidermal_melanin": mel, "lesion_mask": mask}, lesion_depth_mm=0.1).linear
+        return (
+            Dermatoscope(cam, band_tolerance=0.0)
+            .render(model2, {"blood": blood, "epidermal_melanin": mel, "lesion_mask": mask}, lesion_depth_mm=0.1)
+            .linear
+        )
 
     blood = (0.02 + 0.01 * torch.rand(1, 3, 3, dtype=torch.float64)).requires_grad_()
     mel = (0.02 + 0.01 * torch.rand(1, 3, 3, dtype=torch.float64)).requires_grad_()
@@ -192,8 +200,10 @@ def test_depth_map_interpolation_continuous_and_exact_at_nodes(model2):
     les = reflectance_image(model2, WL, {"lesion_mask": mask}, lesion_depth_mm=0.1).diffuse
     bg = reflectance_image(model2, WL, {"lesion_mask": torch.zeros_like(mask)}).diffuse
     node = 0.1  # a node of the 5 µm grid
-    out = {dz: apply_lateral_spread(les, bg, bg_props, torch.full_like(mask, node + dz), pitch, lesion_mask=mask)
-           for dz in (-1e-8, 0.0, 1e-8, -0.002, 0.002)}
+    out = {
+        dz: apply_lateral_spread(les, bg, bg_props, torch.full_like(mask, node + dz), pitch, lesion_mask=mask)
+        for dz in (-1e-8, 0.0, 1e-8, -0.002, 0.002)
+    }
     scalar = apply_lateral_spread(les, bg, bg_props, node, pitch)
     assert torch.allclose(out[0.0], scalar, rtol=0, atol=1e-12)  # at a node: that node's kernel alone
     # no jump across the node: a 2e-8 mm step changes the image by O(step), far less than the kernel change
@@ -214,8 +224,10 @@ def test_compiled_render_equals_eager():
     n = 16
     wl = torch.linspace(400, 700, 4, dtype=torch.float64)
     cam = Camera(wl, response="linear", geometry=CameraGeometry(6.0, (n, n)))
-    maps = {"epidermal_melanin": torch.linspace(0.01, 0.04, n * n, dtype=torch.float64).reshape(1, n, n),
-            "lesion_mask": disk_mask((n, n), cam.pixel_pitch_mm, 1.5)[:, 0].double()}
+    maps = {
+        "epidermal_melanin": torch.linspace(0.01, 0.04, n * n, dtype=torch.float64).reshape(1, n, n),
+        "lesion_mask": disk_mask((n, n), cam.pixel_pitch_mm, 1.5)[:, 0].double(),
+    }
     model = load_phantom("vct-derma-model2")
     eager = Dermatoscope(cam, method="km").render(model, maps, lesion_depth_mm=0.1).linear
     comp = Dermatoscope(cam, method="km", compile=True).render(model, maps, lesion_depth_mm=0.1).linear

@@ -19,15 +19,26 @@ from skinoptics.imaging.scene import SkipRules
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
-MAPS = ("epidermal_melanin", "blood", "so2", "carotene", "lesion_depth_mm", "lesion_thickness_mm", "lesion_mask",
-        "lesion_melanin")
+MAPS = (
+    "epidermal_melanin",
+    "blood",
+    "so2",
+    "carotene",
+    "lesion_depth_mm",
+    "lesion_thickness_mm",
+    "lesion_mask",
+    "lesion_melanin",
+)
 N = 3  # 3×3 pixels
 
 
 @pytest.fixture(scope="module")
 def camera():
-    return Camera(torch.tensor([450.0, 550.0, 650.0], dtype=torch.float64),
-                  geometry=CameraGeometry(0.3, (N, N)), blur_sigma_mm=0.05)
+    return Camera(
+        torch.tensor([450.0, 550.0, 650.0], dtype=torch.float64),
+        geometry=CameraGeometry(0.3, (N, N)),
+        blur_sigma_mm=0.05,
+    )
 
 
 def interior_maps(seed=0):
@@ -60,11 +71,13 @@ def test_gradcheck_every_map_exposure_and_blur(model2, camera):
     sigma = torch.tensor(0.043, dtype=torch.float64, requires_grad=True)  # 0.43 px: kernel radius 2 on both sides
 
     def image(*args):
-        maps = dict(zip(MAPS, args[:len(MAPS)]))
+        maps = dict(zip(MAPS, args[: len(MAPS)]))
         return render(model2, camera, maps, args[-2], args[-1]).image
 
     out = image(*inputs, exposure, sigma)
-    assert float(out.detach().min()) > 0.01 and float(out.detach().max()) < 0.99  # no clipping: the response is smooth here
+    assert (
+        float(out.detach().min()) > 0.01 and float(out.detach().max()) < 0.99
+    )  # no clipping: the response is smooth here
     assert torch.autograd.gradcheck(image, inputs + (exposure, sigma), eps=1e-6, atol=1e-6, rtol=1e-4)
 
 
@@ -104,11 +117,11 @@ def test_chunked_checkpointed_gradients_equal_unchunked(model2):
 
     wl = torch.tensor([450.0, 550.0, 650.0], dtype=torch.float64)
     results = []
-    for chunk in (4, 10 ** 6):
+    for chunk in (4, 10**6):
         maps = {k: v.clone().requires_grad_() for k, v in interior_maps(3).items()}
         out = reflectance_image(model2, wl, maps, chunk_columns=chunk)
         assert out.stats["checkpointed"] == (chunk == 4)
-        (out.diffuse ** 2).sum().backward()
+        (out.diffuse**2).sum().backward()
         results.append((out.diffuse.detach(), {k: v.grad for k, v in maps.items()}))
     assert torch.allclose(results[0][0], results[1][0], rtol=0, atol=1e-14)
     for k in MAPS:

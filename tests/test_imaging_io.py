@@ -66,6 +66,7 @@ def test_linear_image(tmp_path):
     np.testing.assert_array_equal(np.load(p), lin.numpy())
     t = write_linear_image(tmp_path / "lin.tif", lin)
     import skimage.io
+
     back = skimage.io.imread(str(t))
     np.testing.assert_allclose(back, lin[0].numpy().transpose(1, 2, 0), rtol=1e-7)
     with pytest.raises(FileExistsError):

@@ -28,8 +28,10 @@ def test_radial_kernel_matches_direct(depth_mm, with_lesion):
 from skinoptics.imaging.lateral import apply_lateral_spread, kernel_model, pixel_transfer  # noqa: E402
 
 
-@pytest.mark.parametrize("depth_mm,with_lesion,radius_px", [(0.05, True, 300), (0.1, True, 300), (0.2, True, 300),
-                                                            (0.05, False, 800), (0.4, False, 800)])
+@pytest.mark.parametrize(
+    "depth_mm,with_lesion,radius_px",
+    [(0.05, True, 300), (0.1, True, 300), (0.2, True, 300), (0.05, False, 800), (0.4, False, 800)],
+)
 def test_transfer_matches_transformed_direct_kernel(depth_mm, with_lesion, radius_px):
     """The closed-form transfer function against the DFT of the real-space image-source sum (64 slab image pairs,
     so converged; not truncated: 50 lateral scales, capped where the tail mass is < 1e-5)."""
@@ -62,8 +64,9 @@ def test_frequency_domain_image_matches_real_space_kernel(depth_mm):
     bg = torch.full((1, len(WL), n, n), 0.4, dtype=torch.float64) + 0.05 * torch.linspace(0, 1, n, dtype=torch.float64)
     les = bg - 0.3 * mask[:, None]
     stats = {}
-    new = apply_lateral_spread(les, bg, bg_props, depth_mm, pitch, stats=stats, lesion_props=les_props,
-                               lesion_mask=mask)
+    new = apply_lateral_spread(
+        les, bg, bg_props, depth_mm, pitch, stats=stats, lesion_props=les_props, lesion_mask=mask
+    )
     kernel = lesion_kernel(bg_props, depth_mm, pitch, max_radius_px=(n - 1) // 2, lesion=les_props, images=64)
     ref = bg + spread(les - bg, kernel)
     assert stats["lateral_bins"][0]["path"] == "transfer"
@@ -85,10 +88,12 @@ def test_lesion_at_the_surface_is_not_spread_and_stays_finite(frequency_domain):
     mask = disk_mask((n, n), pitch, 0.3, edge_width_px=0.0)[:, 0].to(torch.float64)
     bg = torch.full((1, len(WL), n, n), 0.4, dtype=torch.float64)
     les = bg - 0.3 * mask[:, None]
-    out = apply_lateral_spread(les, bg, bg_props, 0.0, pitch, lesion_props=les_props, lesion_mask=mask,
-                               frequency_domain=frequency_domain)
+    out = apply_lateral_spread(
+        les, bg, bg_props, 0.0, pitch, lesion_props=les_props, lesion_mask=mask, frequency_domain=frequency_domain
+    )
     assert torch.equal(out, les)
     depth = 0.004 * torch.linspace(0, 1, n, dtype=torch.float64).expand(1, n, n)  # nodes at 0 and 0.005 mm
-    out = apply_lateral_spread(les, bg, bg_props, depth, pitch, lesion_props=les_props, lesion_mask=mask,
-                               frequency_domain=frequency_domain)
+    out = apply_lateral_spread(
+        les, bg, bg_props, depth, pitch, lesion_props=les_props, lesion_mask=mask, frequency_domain=frequency_domain
+    )
     assert torch.isfinite(out).all()

@@ -20,7 +20,7 @@ P = 0.02  # mm/pixel
 
 
 def area(mask, pitch=P):
-    return mask.sum(dim=(1, 2, 3)) * pitch ** 2
+    return mask.sum(dim=(1, 2, 3)) * pitch**2
 
 
 @pytest.mark.parametrize("radius", [0.3, 1.0, 1.7])
@@ -28,7 +28,7 @@ def test_disk_area(radius):
     m = disk_mask((200, 200), P, radius)
     assert m.shape == (1, 1, 200, 200) and m.dtype == torch.float64
     assert float(m.min()) >= 0 and float(m.max()) <= 1
-    exact = math.pi * radius ** 2
+    exact = math.pi * radius**2
     # antialiased edge: second-order in the pitch; |error| below 1e-3 of the area here (measured < 2e-4)
     assert float(area(m)) == pytest.approx(exact, rel=1e-3)
     # hard mask: error bounded by the boundary pixels, perimeter * pitch
@@ -68,7 +68,7 @@ def test_ellipse_area_and_orientation(angle):
     cx, cy = float((w * xx).sum()), float((w * yy).sum())
     th = math.radians(angle)
     u = (xx - cx) * math.cos(th) + (yy - cy) * math.sin(th)
-    assert float((w * u ** 2).sum()) == pytest.approx(a * a / 4, rel=5e-3)
+    assert float((w * u**2).sum()) == pytest.approx(a * a / 4, rel=5e-3)
 
 
 def test_ellipse_equal_axes_is_disk():
@@ -85,7 +85,7 @@ def _area_from_border(coef, r0, n=20000):
     c = coef.numpy()
     k = np.arange(2, c.shape[0] + 2)
     r = r0 * (1 + (c[:, 0, None] * np.cos(k[:, None] * theta) + c[:, 1, None] * np.sin(k[:, None] * theta)).sum(0))
-    return 0.5 * np.mean(r ** 2) * 2 * np.pi, r
+    return 0.5 * np.mean(r**2) * 2 * np.pi, r
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -96,10 +96,27 @@ def test_irregular_area_matches_border_integral(seed):
     assert np.abs(r / r0 - 1).max() == pytest.approx(0.3, rel=1e-3)  # irregularity honoured
     m = irregular_mask((240, 240), P, r0, coefficients=coef)
     assert float(area(m)) == pytest.approx(exact, rel=2e-3)
-    torch.testing.assert_close(border_radius(torch.tensor([[0.0, 1.0]], dtype=torch.float64), r0, coef),
-                               torch.tensor([[r[0], float(r0 * (1 + sum(
-                                   coef[0, i, 0] * math.cos((i + 2) * 1.0) + coef[0, i, 1] * math.sin((i + 2) * 1.0)
-                                   for i in range(6))))]], dtype=torch.float64))
+    torch.testing.assert_close(
+        border_radius(torch.tensor([[0.0, 1.0]], dtype=torch.float64), r0, coef),
+        torch.tensor(
+            [
+                [
+                    r[0],
+                    float(
+                        r0
+                        * (
+                            1
+                            + sum(
+                                coef[0, i, 0] * math.cos((i + 2) * 1.0) + coef[0, i, 1] * math.sin((i + 2) * 1.0)
+                                for i in range(6)
+                            )
+                        )
+                    ),
+                ]
+            ],
+            dtype=torch.float64,
+        ),
+    )
 
 
 def test_irregular_reproducible_by_seed():

@@ -43,13 +43,13 @@ def test_reference_table_is_the_published_one():
 
 
 def test_white_is_judged_against_the_skin():
-    skin = [0.45, 0.30, 0.22]           # dark skin (CIELAB ~ (36, 12, 16))
-    paler = [0.55, 0.42, 0.36]          # lighter and less saturated than the skin: a scar-like area
+    skin = [0.45, 0.30, 0.22]  # dark skin (CIELAB ~ (36, 12, 16))
+    paler = [0.55, 0.42, 0.36]  # lighter and less saturated than the skin: a scar-like area
     img = torch.cat([patch(paler, w=4), patch(skin, w=4)], dim=-1)
     lesion = torch.zeros(1, 1, 8, 8, dtype=torch.bool)
     lesion[..., :4] = True
     absolute = classify_colours(img, lesion)
-    assert "white" not in absolute.colours()   # absolute palette: the pale area is far from (197, 188, 217)
+    assert "white" not in absolute.colours()  # absolute palette: the pale area is far from (197, 188, 217)
     relative = classify_colours(img, lesion, skin=~lesion)
     assert relative.colours() == ["white"]
     # The same patch as skin: not white (no L* step); a small step below the threshold: not white either.
@@ -94,8 +94,7 @@ def test_half_dark_brown_half_blue_grey_counts_two():
     assert res.count.tolist() == [2]
     assert set(res.colours()) == {"dark brown", "blue-grey"}
     assert bool((res.labels[0, :, :4] == DARK_BROWN).all()) and bool((res.labels[0, :, 4:] == BLUE_GREY).all())
-    torch.testing.assert_close(res.fractions[0, [DARK_BROWN, BLUE_GREY]], torch.tensor([0.5, 0.5],
-                                                                                         dtype=torch.float64))
+    torch.testing.assert_close(res.fractions[0, [DARK_BROWN, BLUE_GREY]], torch.tensor([0.5, 0.5], dtype=torch.float64))
 
 
 def test_min_fraction_threshold():
@@ -138,8 +137,9 @@ def test_mask_excludes_skin_and_broadcasts():
 def test_soft_mask_weights_fractions():
     img = torch.cat([patch([0.50, 0.20, 0.05], h=1, w=1), patch([0.42, 0.41, 0.52], h=1, w=1)], dim=-1)
     res = classify_colours(img, torch.tensor([[0.75, 0.25]], dtype=torch.float64), min_fraction=0.3)
-    torch.testing.assert_close(res.fractions[0, [DARK_BROWN, BLUE_GREY]], torch.tensor([0.75, 0.25],
-                                                                                         dtype=torch.float64))
+    torch.testing.assert_close(
+        res.fractions[0, [DARK_BROWN, BLUE_GREY]], torch.tensor([0.75, 0.25], dtype=torch.float64)
+    )
     assert res.colours() == ["dark brown"]
 
 

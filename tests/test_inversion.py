@@ -73,8 +73,10 @@ def test_fit_image_rgb_round_trip(model):
     cam = Camera(torch.arange(400.0, 701.0, 20.0, dtype=torch.float64))
     free = ("epidermal_melanin", "blood")
     fm = ForwardModel(model, cam.wavelengths, free, observe=camera_observation(cam), specular="polarised")
-    x = {"epidermal_melanin": torch.tensor([0.02, 0.08, 0.15, 0.3], dtype=torch.float64),
-         "blood": torch.tensor([0.02, 0.05, 0.03, 0.08], dtype=torch.float64)}
+    x = {
+        "epidermal_melanin": torch.tensor([0.02, 0.08, 0.15, 0.3], dtype=torch.float64),
+        "blood": torch.tensor([0.02, 0.05, 0.03, 0.08], dtype=torch.float64),
+    }
     img = fm(x).T.reshape(1, 3, 2, 2)
     res = fit_image(img, model, camera=cam, free=free, n_starts=2)
     assert res.params["epidermal_melanin"].shape == (1, 2, 2)
@@ -87,8 +89,10 @@ def test_fit_image_rgb_round_trip(model):
 def test_fit_multispectral_image_with_lesion_depth(model):
     free = ("lesion_depth_mm", "epidermal_melanin")
     fm = ForwardModel(model, BANDS, free)
-    x = {"lesion_depth_mm": torch.tensor([0.03, 0.12], dtype=torch.float64),
-         "epidermal_melanin": torch.tensor([0.02, 0.05], dtype=torch.float64)}
+    x = {
+        "lesion_depth_mm": torch.tensor([0.03, 0.12], dtype=torch.float64),
+        "epidermal_melanin": torch.tensor([0.02, 0.05], dtype=torch.float64),
+    }
     img = fm.spectra(x).T.reshape(1, 8, 1, 2)
     res = fit_image(img, model, wavelengths=BANDS, free=free, specular="excluded", n_starts=2)
     assert torch.allclose(res.params["lesion_depth_mm"].reshape(-1), x["lesion_depth_mm"], atol=1e-4)
@@ -108,8 +112,9 @@ def test_bounds_respected(model):
 
 def test_bound_reparameterisation_roundtrip():
     for b in (Bound(0.0, 1.0), Bound(1e-4, 0.5, "log")):
-        x = torch.tensor([b.lo + 1e-3 * (b.hi - b.lo), 0.5 * (b.lo + b.hi), b.hi - 1e-3 * (b.hi - b.lo)],
-                         dtype=torch.float64)
+        x = torch.tensor(
+            [b.lo + 1e-3 * (b.hi - b.lo), 0.5 * (b.lo + b.hi), b.hi - 1e-3 * (b.hi - b.lo)], dtype=torch.float64
+        )
         assert torch.allclose(b.forward(b.inverse(x)), x, rtol=1e-9)
         u = torch.tensor([-50.0, 0.0, 50.0], dtype=torch.float64)
         v = b.forward(u)
@@ -155,8 +160,9 @@ def test_chromophore_fields_take_the_registry_range(model):
 
     b = resolve_bounds(("dermis.baseline", "dermis.bilirubin_g_per_L"), model)
     assert (b["dermis.baseline"].lo, b["dermis.baseline"].hi) == CHROMOPHORES["baseline"].physiological
-    assert (b["dermis.bilirubin_g_per_L"].lo, b["dermis.bilirubin_g_per_L"].hi) == \
-        CHROMOPHORES["bilirubin"].physiological
+    assert (b["dermis.bilirubin_g_per_L"].lo, b["dermis.bilirubin_g_per_L"].hi) == CHROMOPHORES[
+        "bilirubin"
+    ].physiological
 
 
 def test_raise_exception_wavelengths_out_of_range(model):
@@ -173,8 +179,12 @@ def test_uncertainty_finite_and_flags_unidentifiable(model):
     wl = torch.tensor([600.0, 630.0, 660.0, 700.0], dtype=torch.float64)
     free = ("epidermal_melanin", "carotene")
     fm = ForwardModel(model, wl, free)
-    y = fm.spectra({"epidermal_melanin": torch.tensor([0.05], dtype=torch.float64),
-                    "carotene": torch.tensor([1e-3], dtype=torch.float64)})
+    y = fm.spectra(
+        {
+            "epidermal_melanin": torch.tensor([0.05], dtype=torch.float64),
+            "carotene": torch.tensor([1e-3], dtype=torch.float64),
+        }
+    )
     res = fit_spectra(y, wl, model, free, noise_sigma=0.01)
     assert torch.isfinite(res.std["epidermal_melanin"]).all()
     assert bool(res.identifiable["epidermal_melanin"].all())
@@ -237,7 +247,9 @@ def test_issa_loader_reads_shared(shared_dir):
 def test_scattering_slope_and_scale_closed_forms(model):
     """Δb leaves μs at 500 nm unchanged; Δb = 0 and scale = 1 are the phantom itself."""
     wl = torch.tensor([450.0, 500.0, 600.0], dtype=torch.float64)
-    ref = ForwardModel(model, wl, ("epidermal_melanin",)).spectra({"epidermal_melanin": torch.tensor([0.02], dtype=torch.float64)})
+    ref = ForwardModel(model, wl, ("epidermal_melanin",)).spectra(
+        {"epidermal_melanin": torch.tensor([0.02], dtype=torch.float64)}
+    )
     fm = ForwardModel(model, wl, ("epidermal_melanin", "scattering_slope", "scattering_scale"))
     one = lambda v: torch.tensor([v], dtype=torch.float64)  # noqa: E731
     same = fm.spectra({"epidermal_melanin": one(0.02), "scattering_slope": one(0.0), "scattering_scale": one(1.0)})

@@ -60,8 +60,9 @@ def test_stated_noise_matches_the_halves(stored):
     # the bench-convention core noise stored in the file is recomputed independently through the bench's own scene
     scene = ErrorScene(MC_REF, REF_DEPTHS_MM)
     for d in REF_DEPTHS_MM:
-        assert scene.mc[d]["noise_core"] == pytest.approx(stored["provenance"]["noise"][d]["core_de00_bench"],
-                                                          rel=1e-6, abs=1e-9)
+        assert scene.mc[d]["noise_core"] == pytest.approx(
+            stored["provenance"]["noise"][d]["core_de00_bench"], rel=1e-6, abs=1e-9
+        )
 
 
 def test_the_bench_and_the_validation_use_this_reference():
@@ -80,8 +81,9 @@ def _core_de00(scene, cfg, d):
     import colour
 
     lin = scene.render(cfg, d)[0].permute(1, 2, 0).numpy()
-    return float(colour.delta_E(_lab(lin[scene.core].mean(0)), _lab(scene.mc[d]["lin"][scene.core].mean(0)),
-                                method="CIE 2000"))
+    return float(
+        colour.delta_E(_lab(lin[scene.core].mean(0)), _lab(scene.mc[d]["lin"][scene.core].mean(0)), method="CIE 2000")
+    )
 
 
 def test_fast_path_against_the_reference_within_the_stated_tolerance(stored):
@@ -96,6 +98,9 @@ def test_the_tolerance_has_power(stored):
     # the same check rejects a solver known to be worse: plain Kubelka-Munk (Star mapping, comparison only) misses
     # the stated tolerance at some depth of this reference, so the check above can fail
     scene = ErrorScene(MC_REF, REF_DEPTHS_MM)
-    excess = [_core_de00(scene, BenchConfig("km", "c12", "float32", "all"), d)
-              - (TARGET_LESION_DE00 + 2.0 * stored["provenance"]["noise"][d]["core_de00"]) for d in REF_DEPTHS_MM]
+    excess = [
+        _core_de00(scene, BenchConfig("km", "c12", "float32", "all"), d)
+        - (TARGET_LESION_DE00 + 2.0 * stored["provenance"]["noise"][d]["core_de00"])
+        for d in REF_DEPTHS_MM
+    ]
     assert max(excess) > 0, excess

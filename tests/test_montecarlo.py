@@ -120,8 +120,12 @@ def test_zero_thickness_layer_is_a_no_op():
 def test_infinite_slab_equals_semi_infinite():
     a = simulate(slab([0.5], [10.0], [0.8], [1.4], [math.inf]), 20_000, seed=1, progress=False)
     b = simulate(slab([0.5], [10.0], [0.8], [1.4], [50.0]), 20_000, seed=2, progress=False)
-    ok, msg = within(a.diffuse_reflectance[0], float(b.diffuse_reflectance[0]), a.diffuse_reflectance_se[0],
-                     b.diffuse_reflectance_se[0])
+    ok, msg = within(
+        a.diffuse_reflectance[0],
+        float(b.diffuse_reflectance[0]),
+        a.diffuse_reflectance_se[0],
+        b.diffuse_reflectance_se[0],
+    )
     assert ok, msg
     assert float(b.transmittance[0]) == 0.0
 
@@ -141,8 +145,9 @@ def test_wide_field_centre_equals_total_rd():
     # a uniform beam much wider than the diffusion length: the image centre shows the pencil-beam total Rd
     p = slab([0.5], [10.0], [0.8], [1.4], [2.0])
     pencil = simulate(p, 20_000, seed=1, progress=False)
-    wide = simulate(p, 40_000, seed=2, source="wide", image=ImageGrid(fov_mm=1.0, pixels=2), footprint_mm=8.0,
-                    progress=False)
+    wide = simulate(
+        p, 40_000, seed=2, source="wide", image=ImageGrid(fov_mm=1.0, pixels=2), footprint_mm=8.0, progress=False
+    )
     centre = wide.image[0].mean()
     centre_se = wide.image_se[0].pow(2).sum().sqrt() / 4
     ok, msg = within(centre, float(pencil.diffuse_reflectance[0]), centre_se, pencil.diffuse_reflectance_se[0])
@@ -179,10 +184,19 @@ def test_inclusion_of_huge_radius_equals_layer():
     assert abs(float(a.absorbed[0, 1]) - float(b.absorbed_inclusion[0])) < 0.02
     assert abs(float(b.energy_balance[0]) - 1.0) < 1e-10
     # infinite radius: the faces only
-    c = simulate(host, 15_000, seed=8, progress=False,
-                 inclusion=Cylinder(radius_mm=math.inf, top_mm=0.1, thickness_mm=0.3, mua=2.0, mus=20.0, g=0.8, n=1.7))
-    ok, msg = within(a.diffuse_reflectance[0], float(c.diffuse_reflectance[0]), a.diffuse_reflectance_se[0],
-                     c.diffuse_reflectance_se[0])
+    c = simulate(
+        host,
+        15_000,
+        seed=8,
+        progress=False,
+        inclusion=Cylinder(radius_mm=math.inf, top_mm=0.1, thickness_mm=0.3, mua=2.0, mus=20.0, g=0.8, n=1.7),
+    )
+    ok, msg = within(
+        a.diffuse_reflectance[0],
+        float(c.diffuse_reflectance[0]),
+        a.diffuse_reflectance_se[0],
+        c.diffuse_reflectance_se[0],
+    )
     assert ok, msg
 
 
@@ -190,12 +204,22 @@ def test_inclusion_side_matters_and_far_inclusion_does_not():
     host = slab([0.02, 0.02], [20.0, 20.0], [0.8, 0.8], [1.4, 1.4], [0.05, 2.0])
     dark = dict(mua=10.0, mus=20.0, g=0.8, n=1.7)
     plain = simulate(host, 6_000, seed=1, progress=False)
-    far = simulate(host, 6_000, seed=2, progress=False,
-                   inclusion=Cylinder(radius_mm=0.2, top_mm=0.05, thickness_mm=0.5, x0_mm=30.0, **dark))
-    near = simulate(host, 6_000, seed=3, progress=False,
-                    inclusion=Cylinder(radius_mm=0.5, top_mm=0.05, thickness_mm=0.5, **dark))
-    ok, msg = within(far.diffuse_reflectance[0], float(plain.diffuse_reflectance[0]), far.diffuse_reflectance_se[0],
-                     plain.diffuse_reflectance_se[0])
+    far = simulate(
+        host,
+        6_000,
+        seed=2,
+        progress=False,
+        inclusion=Cylinder(radius_mm=0.2, top_mm=0.05, thickness_mm=0.5, x0_mm=30.0, **dark),
+    )
+    near = simulate(
+        host, 6_000, seed=3, progress=False, inclusion=Cylinder(radius_mm=0.5, top_mm=0.05, thickness_mm=0.5, **dark)
+    )
+    ok, msg = within(
+        far.diffuse_reflectance[0],
+        float(plain.diffuse_reflectance[0]),
+        far.diffuse_reflectance_se[0],
+        plain.diffuse_reflectance_se[0],
+    )
     assert ok, msg
     assert float(near.diffuse_reflectance[0]) < float(plain.diffuse_reflectance[0]) - 0.1
     assert float(near.absorbed_inclusion[0]) > 0.2
@@ -216,8 +240,9 @@ def test_inclusion_at_surface_and_from_properties():
 # ------------------------------------------------------------------ API
 def test_same_seed_bit_identical_and_multi_wavelength():
     t = torch.tensor
-    p = OpticalProperties.from_tensors(t([[0.1, 0.2], [1.0, 0.5]], dtype=torch.float64), t([[20.0, 10.0], [15.0, 10.0]]),
-                                       0.8, 1.4, t([0.1, 1.0]))
+    p = OpticalProperties.from_tensors(
+        t([[0.1, 0.2], [1.0, 0.5]], dtype=torch.float64), t([[20.0, 10.0], [15.0, 10.0]]), 0.8, 1.4, t([0.1, 1.0])
+    )
     a = simulate(p, 2000, seed=42, progress=False, radial_bins_mm=0.1)
     b = simulate(p, 2000, seed=42, progress=False, radial_bins_mm=0.1)
     c = simulate(p, 2000, seed=43, progress=False)
@@ -234,19 +259,33 @@ def test_float32_agrees_with_float64():
     a = simulate(slab([1.0], [9.0], [0.75], [1.0], [0.2], dtype=torch.float32), 20_000, seed=0, progress=False)
     b = simulate(slab([1.0], [9.0], [0.75], [1.0], [0.2]), 20_000, seed=1, progress=False)
     assert a.diffuse_reflectance.dtype == torch.float32
-    ok, msg = within(a.diffuse_reflectance[0], float(b.diffuse_reflectance[0]), a.diffuse_reflectance_se[0],
-                     b.diffuse_reflectance_se[0])
+    ok, msg = within(
+        a.diffuse_reflectance[0],
+        float(b.diffuse_reflectance[0]),
+        a.diffuse_reflectance_se[0],
+        b.diffuse_reflectance_se[0],
+    )
     assert ok, msg
 
 
 def test_raise_exception_batch_shape():
-    p = OpticalProperties.from_tensors(torch.ones(3, 1, 2, dtype=torch.float64), 10.0, 0.8, 1.4, torch.tensor([0.1, 1.0]))
+    p = OpticalProperties.from_tensors(
+        torch.ones(3, 1, 2, dtype=torch.float64), 10.0, 0.8, 1.4, torch.tensor([0.1, 1.0])
+    )
     with pytest.raises(ShapeError):
         simulate(p, 10, progress=False)
 
 
-@pytest.mark.parametrize("kwargs", [dict(n_photons=0), dict(source="laser"), dict(n_batches=1),
-                                    dict(source="wide"), dict(radial_bins_mm=torch.tensor([0.0, -1.0]))])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(n_photons=0),
+        dict(source="laser"),
+        dict(n_batches=1),
+        dict(source="wide"),
+        dict(radial_bins_mm=torch.tensor([0.0, -1.0])),
+    ],
+)
 def test_raise_exception_bad_arguments(kwargs):
     p = slab([0.1], [10.0], [0.8], [1.4], [1.0])
     n = kwargs.pop("n_photons", 10)
@@ -272,8 +311,12 @@ def test_index_matched_inclusion_of_host_material_changes_nothing():
     a = simulate(host, 10_000, seed=21, progress=False)
     for k, cyl in enumerate((same, deep)):
         b = simulate(host, 10_000, seed=22 + k, progress=False, inclusion=cyl)
-        ok, msg = within(b.diffuse_reflectance[0], float(a.diffuse_reflectance[0]), a.diffuse_reflectance_se[0],
-                         b.diffuse_reflectance_se[0])
+        ok, msg = within(
+            b.diffuse_reflectance[0],
+            float(a.diffuse_reflectance[0]),
+            a.diffuse_reflectance_se[0],
+            b.diffuse_reflectance_se[0],
+        )
         assert ok, msg
         ok, msg = within(b.transmittance[0], float(a.transmittance[0]), a.transmittance_se[0], b.transmittance_se[0])
         assert ok, msg
@@ -285,8 +328,16 @@ def test_wide_field_image_shows_the_lesion():
     host = slab([0.02], [20.0], [0.8], [1.4], [2.0])
     cyl = Cylinder(radius_mm=0.6, top_mm=0.02, thickness_mm=0.5, mua=10.0, mus=20.0, g=0.8, n=1.4)
     # the illuminated footprint (8 mm) is larger than the field of view, so the image edges lose no light sideways
-    r = simulate(host, 30_000, seed=5, source="wide", image=ImageGrid(fov_mm=4.0, pixels=4), footprint_mm=8.0,
-                 inclusion=cyl, progress=False)
+    r = simulate(
+        host,
+        30_000,
+        seed=5,
+        source="wide",
+        image=ImageGrid(fov_mm=4.0, pixels=4),
+        footprint_mm=8.0,
+        inclusion=cyl,
+        progress=False,
+    )
     img = r.image[0]
     centre = img[1:3, 1:3].mean()
     corners = torch.stack([img[0, 0], img[0, 3], img[3, 0], img[3, 3]]).mean()
@@ -318,8 +369,12 @@ def test_compiled_kernel_matches_eager_and_is_reproducible():
         b = simulate(p, 20_000, seed=2, progress=False, inclusion=inc, compile=True)
         c = simulate(p, 20_000, seed=2, progress=False, inclusion=inc, compile=True)
         assert torch.equal(b.diffuse_reflectance, c.diffuse_reflectance)
-        ok, msg = within(a.diffuse_reflectance[0], float(b.diffuse_reflectance[0]), a.diffuse_reflectance_se[0],
-                         b.diffuse_reflectance_se[0])
+        ok, msg = within(
+            a.diffuse_reflectance[0],
+            float(b.diffuse_reflectance[0]),
+            a.diffuse_reflectance_se[0],
+            b.diffuse_reflectance_se[0],
+        )
         assert ok, msg
         assert abs(float(b.energy_balance[0]) - 1.0) < 1e-10
 
@@ -334,8 +389,10 @@ def test_mcml_table_6_1_slab_high_precision():
 
 
 # ------------------------------------------------------------------ backends (numba packet-serial vs torch vectorised)
-needs_numba = pytest.mark.skipif(not __import__("skinoptics.montecarlo.scalar", fromlist=["x"]).HAVE_NUMBA,
-                                 reason="numba is not installed (extra 'mc')")
+needs_numba = pytest.mark.skipif(
+    not __import__("skinoptics.montecarlo.scalar", fromlist=["x"]).HAVE_NUMBA,
+    reason="numba is not installed (extra 'mc')",
+)
 
 
 @needs_numba
@@ -344,18 +401,28 @@ def test_numba_and_torch_backends_agree_with_inclusion_image_and_radial():
     # every tally, with an inclusion whose sides and faces are both hit
     host = slab([0.05, 0.1], [30.0, 15.0], [0.9, 0.8], [1.4, 1.37], [0.1, 1.0], n_below=1.33)
     cyl = Cylinder(radius_mm=0.4, top_mm=0.05, thickness_mm=0.3, mua=3.0, mus=25.0, g=0.8, n=1.6)
-    kw = dict(source="wide", inclusion=cyl, image=ImageGrid(fov_mm=2.0, pixels=2), footprint_mm=2.0,
-              radial_bins_mm=torch.tensor([0.0, 0.5, 1.0, 2.0]), progress=False)
+    kw = dict(
+        source="wide",
+        inclusion=cyl,
+        image=ImageGrid(fov_mm=2.0, pixels=2),
+        footprint_mm=2.0,
+        radial_bins_mm=torch.tensor([0.0, 0.5, 1.0, 2.0]),
+        progress=False,
+    )
     a = simulate(host, 20_000, seed=3, backend="numba", **kw)
     b = simulate(host, 20_000, seed=4, backend="torch", **kw)
     assert a.extra["backend"] == "numba" and b.extra["backend"] == "torch"
-    pairs = [(a.diffuse_reflectance, b.diffuse_reflectance, a.diffuse_reflectance_se, b.diffuse_reflectance_se),
-             (a.transmittance, b.transmittance, a.transmittance_se, b.transmittance_se)]
+    pairs = [
+        (a.diffuse_reflectance, b.diffuse_reflectance, a.diffuse_reflectance_se, b.diffuse_reflectance_se),
+        (a.transmittance, b.transmittance, a.transmittance_se, b.transmittance_se),
+    ]
     for va, vb, sa, sb in pairs:
         ok, msg = within(va[0], float(vb[0]), sa[0], sb[0])
         assert ok, msg
-    for va, vb, sa, sb in ((a.image, b.image, a.image_se, b.image_se),
-                           (a.radial_reflectance, b.radial_reflectance, a.radial_reflectance_se, b.radial_reflectance_se)):
+    for va, vb, sa, sb in (
+        (a.image, b.image, a.image_se, b.image_se),
+        (a.radial_reflectance, b.radial_reflectance, a.radial_reflectance_se, b.radial_reflectance_se),
+    ):
         for xa, xb, ea, eb in zip(va.reshape(-1), vb.reshape(-1), sa.reshape(-1), sb.reshape(-1)):
             ok, msg = within(xa, float(xb), ea, eb)
             assert ok, msg
@@ -392,15 +459,25 @@ def test_focused_launch_is_unbiased_and_less_noisy_in_the_focus():
     # agrees with the uniform launch within k·σ, and the central pixels are less noisy
     host = slab([0.05, 0.1], [30.0, 15.0], [0.9, 0.8], [1.4, 1.37], [0.1, 1.0])
     cyl = Cylinder(radius_mm=0.5, top_mm=0.05, thickness_mm=0.3, mua=3.0, mus=25.0, g=0.8, n=1.6)
-    kw = dict(source="wide", inclusion=cyl, image=ImageGrid(fov_mm=4.0, pixels=4), footprint_mm=8.0, n_batches=20,
-              progress=False)
+    kw = dict(
+        source="wide",
+        inclusion=cyl,
+        image=ImageGrid(fov_mm=4.0, pixels=4),
+        footprint_mm=8.0,
+        n_batches=20,
+        progress=False,
+    )
     a = simulate(host, 30_000, seed=1, **kw)
     b = simulate(host, 30_000, seed=2, focus_mm=4.0, focus_fraction=0.8, **kw)
     for xa, xb, ea, eb in zip(a.image.reshape(-1), b.image.reshape(-1), a.image_se.reshape(-1), b.image_se.reshape(-1)):
         ok, msg = within(xa, float(xb), ea, eb)
         assert ok, msg
-    ok, msg = within(a.diffuse_reflectance[0], float(b.diffuse_reflectance[0]), a.diffuse_reflectance_se[0],
-                     b.diffuse_reflectance_se[0])
+    ok, msg = within(
+        a.diffuse_reflectance[0],
+        float(b.diffuse_reflectance[0]),
+        a.diffuse_reflectance_se[0],
+        b.diffuse_reflectance_se[0],
+    )
     assert ok, msg
     # photon density in the focus: (1 − q) + q·A_fp/A_focus = 0.2 + 0.8·4 = 3.4× → SE ≥ 1/√3.4 = 0.54× for the
     # centre (measured 0.65-0.78 over seeds: it also sees the sparse, heavy photons launched outside the focus,
@@ -408,8 +485,14 @@ def test_focused_launch_is_unbiased_and_less_noisy_in_the_focus():
     assert float(b.image_se[0, 1:3, 1:3].mean()) < 0.9 * float(a.image_se[0, 1:3, 1:3].mean())
 
 
-@pytest.mark.parametrize("kwargs", [dict(focus_mm=7.0), dict(focus_mm=2.0, focus_fraction=1.0),
-                                    dict(focus_mm=2.0, source="pencil", footprint_mm=None)])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(focus_mm=7.0),
+        dict(focus_mm=2.0, focus_fraction=1.0),
+        dict(focus_mm=2.0, source="pencil", footprint_mm=None),
+    ],
+)
 def test_raise_exception_bad_focus(kwargs):
     kw = dict(source="wide", footprint_mm=6.0)
     kw.update(kwargs)

@@ -36,15 +36,15 @@ def check_case(case, n_photons, seed):
     name = case["name"]
     assert abs(float(r.specular[0]) - case["specular"]) < 1e-6, name
     n_ref = case["photons_per_run"] * case["runs"]
-    for ours, se, ref, ref_se in ((r.diffuse_reflectance, r.diffuse_reflectance_se, case["diffuse_reflectance"],
-                                   case["diffuse_reflectance_se"]),
-                                  (r.transmittance, r.transmittance_se, case["transmittance"],
-                                   case["transmittance_se"])):
+    for ours, se, ref, ref_se in (
+        (r.diffuse_reflectance, r.diffuse_reflectance_se, case["diffuse_reflectance"], case["diffuse_reflectance_se"]),
+        (r.transmittance, r.transmittance_se, case["transmittance"], case["transmittance_se"]),
+    ):
         # the reference's SE comes from only 4 MCML runs (3 degrees of freedom: it can be low by 2×); both codes
         # score the same per-photon statistic, so its SE is also at least ours scaled by sqrt(n_ours / n_ref), the
         # same scaling the radial check below uses
         ref_sig = max(ref_se, float(se[0]) * math.sqrt(n_photons / n_ref))
-        sig = math.sqrt(float(se[0]) ** 2 + ref_sig ** 2)
+        sig = math.sqrt(float(se[0]) ** 2 + ref_sig**2)
         assert abs(float(ours[0]) - ref) <= K * sig + 1e-12, f"{name}: {float(ours[0]):.5f} vs {ref:.5f} ± {sig:.5f}"
     # radial profile, bins 0 .. nbins-2 where our estimate is resolved (relative σ < 10 %). Farther out a bin is
     # fed by a handful of packets, its weight distribution is heavy-tailed and the batch σ underestimates the
@@ -62,7 +62,9 @@ def check_case(case, n_photons, seed):
     # the bound has a false-alarm rate of 1e-3 per case
     nu = int(use.sum())
     bound = chi2.ppf(1.0 - 1e-3, nu) / nu * 19.0 / 17.0
-    assert float((z * z).mean()) < bound, f"{name}: mean z² = {float((z * z).mean()):.2f} over {nu} bins (bound {bound:.2f})"
+    assert float((z * z).mean()) < bound, (
+        f"{name}: mean z² = {float((z * z).mean()):.2f} over {nu} bins (bound {bound:.2f})"
+    )
     assert float(z.abs().max()) < 6.0, f"{name}: max |z| = {float(z.abs().max()):.2f}"
 
 

@@ -16,9 +16,11 @@ NOTEBOOKS = sorted((REPO / "notebooks").glob("*.py"))
 def test_notebook_executes(path, tmp_path):
     import jupytext  # the test extra: a missing one fails here, it does not skip
     import nbclient
+
     nb = jupytext.read(path)
-    client = nbclient.NotebookClient(nb, timeout=300, kernel_name="python3",
-                                     resources={"metadata": {"path": str(tmp_path)}})
+    client = nbclient.NotebookClient(
+        nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
+    )
     client.execute()
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
     assert not errors

@@ -23,8 +23,12 @@ def test_package_data_present():
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("wheel")
-    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w",
-                        str(out), str(REPO)], capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(out), str(REPO)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     (whl,) = out.glob("skinoptics-*.whl")
     return whl
@@ -36,8 +40,11 @@ def test_wheel_has_every_package_and_data_file(wheel):
         rel = init.relative_to(REPO).as_posix()
         assert rel in names, f"{rel} is missing from the wheel"
     data = [p for p in (REPO / "skinoptics" / "data").iterdir() if p.suffix in (".csv", ".pt")]
-    models = [p for p in (REPO / "models").rglob("*") if p.is_file() and p.suffix in (".toml", ".json", ".csv",
-                                                                                       ".parquet", ".npz")]
+    models = [
+        p
+        for p in (REPO / "models").rglob("*")
+        if p.is_file() and p.suffix in (".toml", ".json", ".csv", ".parquet", ".npz")
+    ]
     assert data and models
     for p in data:
         assert f"skinoptics/data/{p.name}" in names, p
@@ -51,19 +58,29 @@ def test_installed_wheel_runs_phantoms(wheel, tmp_path):
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
     py = venv / "bin" / "python"
-    site = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                          capture_output=True, text=True, check=True).stdout.strip()
+    site = subprocess.run(
+        [str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
     Path(site, "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
-    r = subprocess.run([sys.executable, "-m", "pip", "--python", str(py), "install", "--no-deps", "-q", str(wheel)],
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-m", "pip", "--python", str(py), "install", "--no-deps", "-q", str(wheel)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     script = venv / "bin" / "skinoptics"
     assert script.exists(), "the wheel did not install the skinoptics console script"
     r = subprocess.run([str(script), "phantoms"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "vct-derma-model2" in r.stdout
-    code = ("import skinoptics; from importlib import resources as r; print(skinoptics.__file__); "
-            "print(r.files('skinoptics.data').joinpath('mc_images_ref_v2.pt').is_file())")
+    code = (
+        "import skinoptics; from importlib import resources as r; print(skinoptics.__file__); "
+        "print(r.files('skinoptics.data').joinpath('mc_images_ref_v2.pt').is_file())"
+    )
     r = subprocess.run([str(py), "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     where, ref = r.stdout.split()
@@ -74,8 +91,24 @@ def test_installed_wheel_runs_phantoms(wheel, tmp_path):
     # checkout's skinoptics/ (which has no skinoptics.models); every case used to fail there
     spec = tmp_path / "tiny.toml"
     spec.write_text(tiny_text(patients=2, pixels=16, wavelengths=5))
-    r = subprocess.run([str(script), "--threads", "1", "trial", "run", str(spec), "--run", str(tmp_path / "run"),
-                        "--workers", "1", "--quiet"], cwd=REPO, capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [
+            str(script),
+            "--threads",
+            "1",
+            "trial",
+            "run",
+            str(spec),
+            "--run",
+            str(tmp_path / "run"),
+            "--workers",
+            "1",
+            "--quiet",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     assert "0 errors" in r.stdout, r.stdout + r.stderr
-

@@ -51,8 +51,10 @@ def test_bad_records_are_refused_with_the_key(tmp_path):
 
 
 def test_regenerate_stamps_provenance(tmp_path):
-    code = ("import json, pathlib; p = pathlib.Path('out'); p.mkdir(exist_ok=True); "
-            "(p / 'r.json').write_text(json.dumps({'x': 1.5})); (p / 'r.md').write_text('# r\\n\\nx = 1.5\\n')")
+    code = (
+        "import json, pathlib; p = pathlib.Path('out'); p.mkdir(exist_ok=True); "
+        "(p / 'r.json').write_text(json.dumps({'x': 1.5})); (p / 'r.md').write_text('# r\\n\\nx = 1.5\\n')"
+    )
     rec = dict(name="demo", command=f'{shlex.quote(sys.executable)} -c "{code}"', outputs=["out"], minutes=0.1)
     for _ in range(2):  # twice: the Markdown stamp is replaced, not appended again
         assert regen.regenerate(rec, root=tmp_path) == 0
@@ -66,24 +68,31 @@ def test_regenerate_stamps_provenance(tmp_path):
 
 
 def test_failed_command_stamps_nothing(tmp_path):
-    rec = dict(name="broken", command=f"{shlex.quote(sys.executable)} -c 'raise SystemExit(3)'", outputs=["x.json"],
-               minutes=0.1)
+    rec = dict(
+        name="broken",
+        command=f"{shlex.quote(sys.executable)} -c 'raise SystemExit(3)'",
+        outputs=["x.json"],
+        minutes=0.1,
+    )
     assert regen.regenerate(rec, root=tmp_path) == 3
     assert not (tmp_path / "records").exists()
 
 
 def _doc(tmp_path):
-    (tmp_path / "r.json").write_text(json.dumps({
-        "best": "b/2", "rows": [{"config": "a", "de": 1.25}, {"config": "b/2", "de": 0.5}], "frac": 0.0264}))
+    (tmp_path / "r.json").write_text(
+        json.dumps({"best": "b/2", "rows": [{"config": "a", "de": 1.25}, {"config": "b/2", "de": 0.5}], "frac": 0.0264})
+    )
     (tmp_path / "t.csv").write_text("depth,method,de\n25.8,km,0.61\n85.8,km,1.29\n")
 
 
 def test_readme_markers_fill_and_detect_drift(tmp_path):
     _doc(tmp_path)
-    text = ("median <!-- record: r.json#/frac | {pct:.1f} % -->9 %<!-- /record -->, best "
-            "<!-- record: r.json#/rows/[config=@/best]/de | {v:.2f} -->?<!-- /record -->, second row "
-            "<!-- record: r.json#/rows/0/de -->1.25<!-- /record -->, csv "
-            "<!-- record: t.csv#/[depth=85.8,method=km]/de -->1.29<!-- /record -->")
+    text = (
+        "median <!-- record: r.json#/frac | {pct:.1f} % -->9 %<!-- /record -->, best "
+        "<!-- record: r.json#/rows/[config=@/best]/de | {v:.2f} -->?<!-- /record -->, second row "
+        "<!-- record: r.json#/rows/0/de -->1.25<!-- /record -->, csv "
+        "<!-- record: t.csv#/[depth=85.8,method=km]/de -->1.29<!-- /record -->"
+    )
     got = regen.readme_values(text, tmp_path)
     assert [new for _, _, new in got] == ["2.6 %", "0.50", "1.25", "1.29"]
     assert [old == new for _, old, new in got] == [False, False, True, True]
@@ -93,9 +102,16 @@ def test_readme_markers_fill_and_detect_drift(tmp_path):
     assert regen.fill_readme(filled, tmp_path) == filled
 
 
-@pytest.mark.parametrize("ref, msg", [("r.json#/nope", "key 'nope' not found"), ("q.json#/frac", "does not exist"),
-                                      ("r.json#/rows/[config=z]/de", "no element matches"),
-                                      ("r.json#/rows/7", "index '7'"), ("r.json", "PATH#POINTER")])
+@pytest.mark.parametrize(
+    "ref, msg",
+    [
+        ("r.json#/nope", "key 'nope' not found"),
+        ("q.json#/frac", "does not exist"),
+        ("r.json#/rows/[config=z]/de", "no element matches"),
+        ("r.json#/rows/7", "index '7'"),
+        ("r.json", "PATH#POINTER"),
+    ],
+)
 def test_bad_markers_name_the_line(tmp_path, ref, msg):
     _doc(tmp_path)
     with pytest.raises(regen.RecordError, match=msg) as e:
@@ -104,10 +120,10 @@ def test_bad_markers_name_the_line(tmp_path, ref, msg):
 
 
 def test_readme_numbers_match_their_records():
-    bad = [(ref, old, new) for ref, old, new in regen.readme_values((REPO / "README.md").read_text())
-           if old != new]
+    bad = [(ref, old, new) for ref, old, new in regen.readme_values((REPO / "README.md").read_text()) if old != new]
     assert not bad, "README numbers differ from their records (python tools/regenerate.py --readme):\n" + "\n".join(
-        f"  {ref}: README {old!r}, record {new!r}" for ref, old, new in bad)
+        f"  {ref}: README {old!r}, record {new!r}" for ref, old, new in bad
+    )
 
 
 def test_stamped_outputs_unchanged_since_regeneration():
@@ -123,4 +139,5 @@ def test_stamped_outputs_unchanged_since_regeneration():
             f = REPO / rel
             assert f.is_file() and hashlib.sha256(f.read_bytes()).hexdigest() == digest, (
                 f"{rel} changed after `python tools/regenerate.py --only {data['name']}` stamped it: "
-                "regenerate it through the tool")
+                "regenerate it through the tool"
+            )

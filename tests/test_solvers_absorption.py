@@ -48,8 +48,9 @@ def test_adding_doubling_absorption_matches_mcml_published():
 
 def test_monte_carlo_absorption_matches_adding_doubling():
     # index-mismatched three-layer stack, a strongly absorbing middle layer, glass-like substrate below
-    p = _props([[0.1, 0.5, 0.05]], [[10.0, 20.0, 15.0]], [[0.9, 0.8, 0.85]], [[1.4, 1.33, 1.4]], [0.1, 0.5, 1.0],
-               1.0, 1.2)
+    p = _props(
+        [[0.1, 0.5, 0.05]], [[10.0, 20.0, 15.0]], [[0.9, 0.8, 0.85]], [[1.4, 1.33, 1.4]], [0.1, 0.5, 1.0], 1.0, 1.2
+    )
     ad = reflectance(p, "adding-doubling").absorbed[0]
     batches = torch.stack([simulate(p, 2500, seed=100 + s, progress=False).absorbed[0] for s in range(8)])
     mean, se = batches.mean(0), batches.std(0) / math.sqrt(batches.shape[0])

@@ -41,8 +41,13 @@ def test_mcml_three_layers():
 
 def test_zero_thickness_and_split():
     a = _props([[0.1, 1.0, 0.05]], [[20.0, 30.0, 10.0]], [[0.9, 0.7, 0.8]], [[1.5, 1.34, 1.4]], [0.05, 0.3, 1.0])
-    b = _props([[0.1, 1.0, 1.0, 3.0, 0.05]], [[20.0, 30.0, 30.0, 5.0, 10.0]], [[0.9, 0.7, 0.7, 0.2, 0.8]],
-               [[1.5, 1.34, 1.34, 1.9, 1.4]], [0.05, 0.1, 0.2, 0.0, 1.0])
+    b = _props(
+        [[0.1, 1.0, 1.0, 3.0, 0.05]],
+        [[20.0, 30.0, 30.0, 5.0, 10.0]],
+        [[0.9, 0.7, 0.7, 0.2, 0.8]],
+        [[1.5, 1.34, 1.34, 1.9, 1.4]],
+        [0.05, 0.1, 0.2, 0.0, 1.0],
+    )
     ra, rb = reflectance(a, "adding-doubling"), reflectance(b, "adding-doubling")
     # the split halves start their doubling from different thin layers (first-order start, error ~1e-6):
     # invariance holds to that level, not to rounding

@@ -62,6 +62,7 @@ def _dp1_bvp(layers, n_above, n_below, k, interface="aronson"):
     source there: it adds 2rE to φ and −rE to F just above the step (and 4rE/(1 − R_eff) at the bottom).
     """
     from scipy.integrate import solve_bvp
+
     N = len(layers)
     par, E_bottom, r_step = [], [], []
     z0 = 0.0
@@ -92,11 +93,17 @@ def _dp1_bvp(layers, n_above, n_below, k, interface="aronson"):
 
     A_top = float(boundary_factor(torch.tensor(layers[0]["n"], dtype=F64), torch.tensor(n_above, dtype=F64))[1])
     from skinoptics import fresnel
-    r_pairs = [(float(fresnel.diffuse_reflectivity(torch.tensor(a["n"], dtype=F64), torch.tensor(b["n"], dtype=F64))),
-                float(fresnel.diffuse_reflectivity(torch.tensor(b["n"], dtype=F64), torch.tensor(a["n"], dtype=F64))))
-               for a, b in zip(layers[:-1], layers[1:])]
-    R_bot, A_bot = (float(x) for x in boundary_factor(torch.tensor(layers[-1]["n"], dtype=F64),
-                                                       torch.tensor(n_below, dtype=F64)))
+
+    r_pairs = [
+        (
+            float(fresnel.diffuse_reflectivity(torch.tensor(a["n"], dtype=F64), torch.tensor(b["n"], dtype=F64))),
+            float(fresnel.diffuse_reflectivity(torch.tensor(b["n"], dtype=F64), torch.tensor(a["n"], dtype=F64))),
+        )
+        for a, b in zip(layers[:-1], layers[1:])
+    ]
+    R_bot, A_bot = (
+        float(x) for x in boundary_factor(torch.tensor(layers[-1]["n"], dtype=F64), torch.tensor(n_below, dtype=F64))
+    )
 
     def bc(ya, yb):
         res = [ya[0] + 2 * A_top * ya[1]]
@@ -126,11 +133,21 @@ def _dp1_bvp(layers, n_above, n_below, k, interface="aronson"):
 @pytest.mark.parametrize("k", [0.0, 3.0])
 def test_dp1_layered_vs_independent_bvp(k, interface):
     pytest.importorskip("scipy")
-    layers = [dict(mua=0.05, mus=20.0, g=0.8, n=1.5, d=0.3), dict(mua=0.5, mus=10.0, g=0.5, n=1.34, d=0.5),
-              dict(mua=0.02, mus=15.0, g=0.9, n=1.45, d=1.0)]
+    layers = [
+        dict(mua=0.05, mus=20.0, g=0.8, n=1.5, d=0.3),
+        dict(mua=0.5, mus=10.0, g=0.5, n=1.34, d=0.5),
+        dict(mua=0.02, mus=15.0, g=0.9, n=1.45, d=1.0),
+    ]
     ref = _dp1_bvp(layers, 1.0, 1.2, k, interface)
-    p = _props([[l["mua"] for l in layers]], [[l["mus"] for l in layers]], [[l["g"] for l in layers]],
-               [[l["n"] for l in layers]], [l["d"] for l in layers], 1.0, 1.2)
+    p = _props(
+        [[l["mua"] for l in layers]],
+        [[l["mus"] for l in layers]],
+        [[l["g"] for l in layers]],
+        [[l["n"] for l in layers]],
+        [l["d"] for l in layers],
+        1.0,
+        1.2,
+    )
     if k:
         u0 = _solve(p, torch.tensor([k * k], dtype=F64), True, interface)[0][..., 0]
     else:
@@ -141,11 +158,19 @@ def test_dp1_layered_vs_independent_bvp(k, interface):
 @pytest.mark.parametrize("k", [0.0, 2.0])
 def test_dp1_matched_index_vs_bvp_exact(k):
     pytest.importorskip("scipy")
-    layers = [dict(mua=0.05, mus=20.0, g=0.8, n=1.4, d=0.3), dict(mua=0.5, mus=10.0, g=0.5, n=1.4, d=0.5),
-              dict(mua=0.02, mus=15.0, g=0.9, n=1.4, d=1.0)]
+    layers = [
+        dict(mua=0.05, mus=20.0, g=0.8, n=1.4, d=0.3),
+        dict(mua=0.5, mus=10.0, g=0.5, n=1.4, d=0.5),
+        dict(mua=0.02, mus=15.0, g=0.9, n=1.4, d=1.0),
+    ]
     ref = _dp1_bvp(layers, 1.0, 1.0, k)
-    p = _props([[l["mua"] for l in layers]], [[l["mus"] for l in layers]], [[l["g"] for l in layers]],
-               [[l["n"] for l in layers]], [l["d"] for l in layers])
+    p = _props(
+        [[l["mua"] for l in layers]],
+        [[l["mus"] for l in layers]],
+        [[l["g"] for l in layers]],
+        [[l["n"] for l in layers]],
+        [l["d"] for l in layers],
+    )
     got = _solve(p, torch.tensor([k * k], dtype=F64), True)[0][..., 0]
     assert abs(float(got) / ref - 1) < 1e-7
 
@@ -153,8 +178,13 @@ def test_dp1_matched_index_vs_bvp_exact(k):
 @pytest.mark.parametrize("ill", ["collimated", "diffuse"])
 def test_split_layer_is_invariant(ill):
     a = _props([[0.1, 1.0, 0.05]], [[20.0, 30.0, 10.0]], [[0.9, 0.7, 0.8]], [[1.5, 1.34, 1.4]], [0.1, 0.3, 2.0])
-    b = _props([[0.1, 1.0, 1.0, 0.05]], [[20.0, 30.0, 30.0, 10.0]], [[0.9, 0.7, 0.7, 0.8]], [[1.5, 1.34, 1.34, 1.4]],
-               [0.1, 0.12, 0.18, 2.0])
+    b = _props(
+        [[0.1, 1.0, 1.0, 0.05]],
+        [[20.0, 30.0, 30.0, 10.0]],
+        [[0.9, 0.7, 0.7, 0.8]],
+        [[1.5, 1.34, 1.34, 1.4]],
+        [0.1, 0.12, 0.18, 2.0],
+    )
     ra, rb = reflectance(a, "diffusion", ill), reflectance(b, "diffusion", ill)
     torch.testing.assert_close(ra.diffuse, rb.diffuse, rtol=1e-12, atol=0)
     torch.testing.assert_close(ra.transmittance, rb.transmittance, rtol=1e-12, atol=1e-15)
@@ -175,8 +205,9 @@ def test_pure_absorber_beer_lambert():
 
 
 def test_radial_profile_integrates_to_total():
-    p = _props([[0.02, 0.1, 0.05]], [[100.0, 40.0, 20.0]], [[0.9, 0.85, 0.8]], [[1.53, 1.34, 1.4]],
-               [0.02, 0.08, math.inf])
+    p = _props(
+        [[0.02, 0.1, 0.05]], [[100.0, 40.0, 20.0]], [[0.9, 0.85, 0.8]], [[1.53, 1.34, 1.4]], [0.02, 0.08, math.inf]
+    )
     edges = torch.cat([torch.linspace(0, 2, 81, dtype=F64), torch.logspace(math.log10(2.05), 2, 200, dtype=F64)])
     prof = diffusion_radial_binned(p, edges)
     area = math.pi * (edges[1:] ** 2 - edges[:-1] ** 2)

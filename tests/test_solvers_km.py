@@ -80,6 +80,7 @@ def test_layer_limits():
 def _bvp_reference(K, S, sig, S1, S2, d):
     """Two-flux + collimated source by the transfer matrix expm(M d) (scipy), an independent solution."""
     from scipy.linalg import expm
+
     M = np.array([[-(K + S), S, S1], [-S, K + S, -S2], [0.0, 0.0, -sig]])
     P = expm(M * d)
     y = -P[1, 2] / P[1, 1]
@@ -87,8 +88,17 @@ def _bvp_reference(K, S, sig, S1, S2, d):
     return y, yd[0], yd[2]
 
 
-@pytest.mark.parametrize("K,S,sig,d", [(0.1, 2.0, 1.5, 0.7), (0.0, 3.0, 3.0, 1.0), (1.0, 0.0, 2.0, 0.3),
-                                       (2.0, 5.0, math.sqrt(2 * 12.0), 0.4), (0.5, 1.0, 3.0, 2.0), (0.0, 0.0, 1.0, 1.0)])
+@pytest.mark.parametrize(
+    "K,S,sig,d",
+    [
+        (0.1, 2.0, 1.5, 0.7),
+        (0.0, 3.0, 3.0, 1.0),
+        (1.0, 0.0, 2.0, 0.3),
+        (2.0, 5.0, math.sqrt(2 * 12.0), 0.4),
+        (0.5, 1.0, 3.0, 2.0),
+        (0.0, 0.0, 1.0, 1.0),
+    ],
+)
 def test_collimated_layer_vs_transfer_matrix(K, S, sig, d):
     pytest.importorskip("scipy")
     ref = _bvp_reference(K, S, sig, 0.3 * sig, 0.2 * sig, d)
@@ -147,8 +157,13 @@ def test_thick_slab_equals_semi_infinite(ill):
 @pytest.mark.parametrize("ill", ["collimated", "diffuse"])
 def test_layer_split_invariance_exact(ill):
     a = _props([[0.1, 1.0, 0.05]], [[20.0, 30.0, 10.0]], [[0.9, 0.7, 0.8]], [[1.5, 1.34, 1.4]], [0.1, 0.3, 2.0])
-    b = _props([[0.1, 1.0, 1.0, 0.05]], [[20.0, 30.0, 30.0, 10.0]], [[0.9, 0.7, 0.7, 0.8]], [[1.5, 1.34, 1.34, 1.4]],
-               [0.1, 0.12, 0.18, 2.0])
+    b = _props(
+        [[0.1, 1.0, 1.0, 0.05]],
+        [[20.0, 30.0, 30.0, 10.0]],
+        [[0.9, 0.7, 0.7, 0.8]],
+        [[1.5, 1.34, 1.34, 1.4]],
+        [0.1, 0.12, 0.18, 2.0],
+    )
     ra, rb = reflectance(a, "km", ill), reflectance(b, "km", ill)
     for f in ("diffuse", "specular", "transmittance"):
         torch.testing.assert_close(getattr(ra, f), getattr(rb, f), rtol=1e-12, atol=1e-15)

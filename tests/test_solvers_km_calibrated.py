@@ -81,6 +81,7 @@ def _props_npz(z, idx):
 def test_heldout_training_error_as_recorded():
     # the self-generated held-out stacks (never fitted): the recorded error is what the module constants give
     import importlib.util
+
     spec = importlib.util.spec_from_file_location("kmfit", REPO / "benchmarks" / "km_calibration_fit.py")
     kmfit = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(kmfit)
@@ -114,21 +115,31 @@ def test_gradcheck(ill):
 
 def test_gradcheck_params():
     # the fit differentiates through the coefficients
-    p = OpticalProperties.from_tensors(torch.tensor([[2.0, 20.0, 0.1]], dtype=F64),
-                                       torch.tensor([[100.0, 60.0, 30.0]], dtype=F64),
-                                       torch.tensor([[0.9, 0.8, 0.8]], dtype=F64),
-                                       torch.tensor([[1.53, 1.4, 1.4]], dtype=F64),
-                                       torch.tensor([0.02, 0.08, math.inf], dtype=F64), 1.0, 1.0)
-    th = (torch.tensor(CALIBRATED_PARAMS, dtype=F64) + torch.tensor([0, 0, 0, 0.1, 0, 0, 0], dtype=F64)).requires_grad_()
+    p = OpticalProperties.from_tensors(
+        torch.tensor([[2.0, 20.0, 0.1]], dtype=F64),
+        torch.tensor([[100.0, 60.0, 30.0]], dtype=F64),
+        torch.tensor([[0.9, 0.8, 0.8]], dtype=F64),
+        torch.tensor([[1.53, 1.4, 1.4]], dtype=F64),
+        torch.tensor([0.02, 0.08, math.inf], dtype=F64),
+        1.0,
+        1.0,
+    )
+    th = (
+        torch.tensor(CALIBRATED_PARAMS, dtype=F64) + torch.tensor([0, 0, 0, 0.1, 0, 0, 0], dtype=F64)
+    ).requires_grad_()
     assert torch.autograd.gradcheck(lambda t: reflectance(p, "km", mapping="calibrated", params=t).diffuse, (th,))
 
 
 def test_float32():
-    p = OpticalProperties.from_tensors(torch.tensor([[0.02, 25.0, 0.07]], dtype=F64),
-                                       torch.tensor([[100.0, 45.0, 20.0]], dtype=F64),
-                                       torch.tensor([[0.9, 0.85, 0.76]], dtype=F64),
-                                       torch.tensor([[1.53, 1.34, 1.4]], dtype=F64),
-                                       torch.tensor([0.02, 0.08, 1.5], dtype=F64), 1.0, 1.0)
+    p = OpticalProperties.from_tensors(
+        torch.tensor([[0.02, 25.0, 0.07]], dtype=F64),
+        torch.tensor([[100.0, 45.0, 20.0]], dtype=F64),
+        torch.tensor([[0.9, 0.85, 0.76]], dtype=F64),
+        torch.tensor([[1.53, 1.34, 1.4]], dtype=F64),
+        torch.tensor([0.02, 0.08, 1.5], dtype=F64),
+        1.0,
+        1.0,
+    )
     a = reflectance(p, "km", mapping="calibrated").diffuse
     b = reflectance(p.to(torch.float32), "km", mapping="calibrated").diffuse
     assert b.dtype == torch.float32 and abs(float(b) - float(a)) < 1e-6
@@ -138,7 +149,9 @@ def test_dev_set_calibrated_beats_star(shared_dir):
     # external MCML stacks as a test set (nothing was fitted to them): better median and p95 than Star's mapping
     cases = load_mcml_dev(shared_dir)
     mc = np.array([c["diffuse_reflectance"] for c in cases])
-    err = {m: np.abs(np.array([float(reflectance(mcml_case_props(c), "km", mapping=m).diffuse) for c in cases]) / mc - 1)
-           for m in ("star", "calibrated")}
+    err = {
+        m: np.abs(np.array([float(reflectance(mcml_case_props(c), "km", mapping=m).diffuse) for c in cases]) / mc - 1)
+        for m in ("star", "calibrated")
+    }
     assert np.median(err["calibrated"]) < np.median(err["star"])
     assert np.percentile(err["calibrated"], 95) < np.percentile(err["star"], 95)

@@ -37,8 +37,9 @@ def test_label_follows_from_the_measured_dev_set_error(shared_dir, method):
     lab = SOLVER_LABELS[method]
     med, p95 = dev_errors(shared_dir, method)
     # the recorded numbers are the measured ones (same code, same data: only rounding to 4 digits differs)
-    assert med == pytest.approx(lab.dev_median, abs=6e-4) and p95 == pytest.approx(lab.dev_p95, abs=6e-4), \
+    assert med == pytest.approx(lab.dev_median, abs=6e-4) and p95 == pytest.approx(lab.dev_p95, abs=6e-4), (
         f"{method}: measured {med:.4f}/{p95:.4f}, recorded {lab.dev_median}/{lab.dev_p95}"
+    )
     meets = med <= lab.bar_median and p95 <= lab.bar_p95
     if meets:
         assert lab.status == MEETS

@@ -25,6 +25,7 @@ def _solve(p, method, ill):
     m, opt = _VARIANTS.get(method, (method, {}))
     return reflectance(p, m, ill, **opt)
 
+
 ILLUMINATIONS = ["collimated", "diffuse"]
 SETTINGS = dict(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -54,8 +55,15 @@ def random_stack(seed: int, B: int, L: int, N: int, inf_last: bool) -> OpticalPr
     return OpticalProperties.from_tensors(mua, mus, g, n, d, n_above, n_below)
 
 
-sizes = dict(seed=st.integers(0, 2**31 - 1), B=st.integers(1, 2), L=st.integers(1, 100), N=st.integers(1, 12),
-             inf_last=st.booleans(), method=st.sampled_from(METHODS), ill=st.sampled_from(ILLUMINATIONS))
+sizes = dict(
+    seed=st.integers(0, 2**31 - 1),
+    B=st.integers(1, 2),
+    L=st.integers(1, 100),
+    N=st.integers(1, 12),
+    inf_last=st.booleans(),
+    method=st.sampled_from(METHODS),
+    ill=st.sampled_from(ILLUMINATIONS),
+)
 
 
 @settings(**SETTINGS)
@@ -98,8 +106,9 @@ def test_layer_split_invariance(seed, B, L, N, inf_last, method, ill, layer, fra
     d = p.thickness[..., idx].clone()
     d[..., i] = p.thickness[..., i] * frac
     d[..., i + 1] = p.thickness[..., i] * (1 - frac)
-    q = OpticalProperties.from_tensors(p.mua[..., idx], p.mus[..., idx], p.g[..., idx], p.n[..., idx], d,
-                                       p.n_above, p.n_below)
+    q = OpticalProperties.from_tensors(
+        p.mua[..., idx], p.mus[..., idx], p.g[..., idx], p.n[..., idx], d, p.n_above, p.n_below
+    )
     a, b = _solve(p, method, ill), _solve(q, method, ill)
     torch.testing.assert_close(b.diffuse, a.diffuse, rtol=1e-9, atol=1e-12)
     torch.testing.assert_close(b.transmittance, a.transmittance, rtol=1e-9, atol=1e-12)
@@ -156,9 +165,13 @@ def test_select_layers_equals_index_select():
 
     g = torch.Generator().manual_seed(1)
     shape = (4, 3, 6)
-    props = OpticalProperties.from_tensors(torch.rand(shape, generator=g), 5 + torch.rand(shape, generator=g),
-                                           0.8 * torch.rand(shape, generator=g), 1.3 + torch.rand(shape, generator=g),
-                                           torch.rand(6, generator=g))
+    props = OpticalProperties.from_tensors(
+        torch.rand(shape, generator=g),
+        5 + torch.rand(shape, generator=g),
+        0.8 * torch.rand(shape, generator=g),
+        1.3 + torch.rand(shape, generator=g),
+        torch.rand(6, generator=g),
+    )
     for index in ([0, 1, 2, 4, 5], [3], [5, 0, 1], [-1, -2]):
         sel = props.select_layers(index)
         t = torch.tensor([i % 6 for i in index])

@@ -5,7 +5,6 @@ profile integrates to its total. The slow test holds the adding-doubling referen
 targets (median ≤ 3 %, p95 ≤ 8 %); KM and diffusion miss those targets (docs/accuracy.md) and are not asserted.
 """
 
-
 import numpy as np
 import pytest
 import torch
@@ -24,7 +23,7 @@ def test_dev_stacks_valid(shared_dir):
         for m in ("km", "diffusion"):
             r = reflectance(p, m)
             assert 0 < float(r.diffuse) < 1
-            assert abs(float(r.specular) - c["specular"]) < 1e-6   # MCML's specular: normal-incidence Fresnel
+            assert abs(float(r.specular) - c["specular"]) < 1e-6  # MCML's specular: normal-incidence Fresnel
 
 
 def test_dev_radial_profile_total(shared_dir):
@@ -38,7 +37,11 @@ def test_dev_radial_profile_total(shared_dir):
 @pytest.mark.slow
 def test_adding_doubling_meets_targets(shared_dir):
     cases = load_mcml_dev(shared_dir)
-    err = np.array([float(reflectance(mcml_case_props(c), "adding-doubling").diffuse) / c["diffuse_reflectance"] - 1
-                    for c in cases])
+    err = np.array(
+        [
+            float(reflectance(mcml_case_props(c), "adding-doubling").diffuse) / c["diffuse_reflectance"] - 1
+            for c in cases
+        ]
+    )
     a = np.abs(err)
     assert np.median(a) <= 0.03 and np.percentile(a, 95) <= 0.08

@@ -1,6 +1,5 @@
 """Spectra: hand-computed values from the published tables and laws, unit conversions, ranges, gradients."""
 
-
 import pytest
 import torch
 
@@ -91,9 +90,9 @@ def test_reduced_scattering_law():
     w = wl(500.0, 600.0, 800.0)
     musp = spectra.reduced_scattering(w, 4.6, 0.0, 1.421)  # Jacques 2013 generic skin
     assert float(musp[0]) == pytest.approx(4.6)
-    assert float(musp[1]) == pytest.approx(4.6 * 1.2 ** -1.421, rel=1e-12)
+    assert float(musp[1]) == pytest.approx(4.6 * 1.2**-1.421, rel=1e-12)
     ray = spectra.reduced_scattering(w, 2.0, 1.0, 1.0)
-    assert float(ray[2]) == pytest.approx(2.0 * 1.6 ** -4, rel=1e-12)
+    assert float(ray[2]) == pytest.approx(2.0 * 1.6**-4, rel=1e-12)
     assert float(spectra.scattering_from_reduced(torch.tensor(10.0), 0.9)) == pytest.approx(100.0)
 
 
@@ -136,8 +135,10 @@ def test_differentiable_in_concentration():
     assert float(c.grad) == pytest.approx(float(spectra.blood(w, 0.8).sum()))
 
 
-@pytest.mark.parametrize("law,table,tol", [(spectra.eumelanin, "eumelanin_sarna.csv", 0.15),
-                                           (spectra.pheomelanin, "pheomelanin_sarna.csv", 0.35)])
+@pytest.mark.parametrize(
+    "law,table,tol",
+    [(spectra.eumelanin, "eumelanin_sarna.csv", 0.15), (spectra.pheomelanin, "pheomelanin_sarna.csv", 0.35)],
+)
 def test_melanin_law_shape_matches_sarna_measurement(law, table, tol):
     """Independent check: the Jacques power laws follow the spectral shape of Sarna & Swartz's measured synthetic
     melanins (normalised at 600 nm) over 400–700 nm. The tolerance is the scatter between the two sources in the

@@ -22,7 +22,7 @@ from skinoptics.tissue.layers import VOLUME_FRACTIONS
 
 REPO = Path(__file__).resolve().parents[1]
 
-SCRIPT = textwrap.dedent('''
+SCRIPT = textwrap.dedent("""
     import math, sys, types
     pkg = types.ModuleType("skinoptics")           # import skinoptics.spectra without the package __init__,
     pkg.__path__ = [sys.argv[1] + "/skinoptics"]   # which imports the tissue layer before we can register
@@ -58,7 +58,7 @@ SCRIPT = textwrap.dedent('''
     else:
         raise AssertionError("negative concentration accepted")
     print("OK")
-''')
+""")
 
 
 def test_one_registry_entry_adds_a_chromophore_everywhere():

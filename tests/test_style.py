@@ -23,8 +23,13 @@ def _ruff() -> list[str]:
 
 
 def test_ruff_check():
-    r = subprocess.run([*_ruff(), "check", "--no-cache", "--output-format", "concise", "."], cwd=REPO,
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [*_ruff(), "check", "--no-cache", "--output-format", "concise", "."],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, f"ruff check found problems (fix them, or `ruff check --fix`):\n{r.stdout}{r.stderr}"
 
 
@@ -32,6 +37,7 @@ def test_ruff_format_when_the_tree_is_formatted():
     cfg = tomllib.loads((REPO / "pyproject.toml").read_text())
     if not cfg["tool"]["skinoptics"]["style"]["format-checked"]:
         pytest.skip("tree not formatted yet: [tool.skinoptics.style] format-checked = false in pyproject.toml")
-    r = subprocess.run([*_ruff(), "format", "--check", "--no-cache", "."], cwd=REPO, capture_output=True, text=True,
-                       timeout=120)
+    r = subprocess.run(
+        [*_ruff(), "format", "--check", "--no-cache", "."], cwd=REPO, capture_output=True, text=True, timeout=120
+    )
     assert r.returncode == 0, f"run `ruff format .`:\n{r.stdout}{r.stderr}"

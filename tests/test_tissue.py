@@ -14,12 +14,27 @@ W = torch.tensor([450.0, 550.0, 600.0, 650.0], dtype=torch.float64)
 
 
 def two_layer(**kw):
-    top = Layer("top", 0.1, n=1.4, g=0.8, scattering=ScatteringLaw(5.0, 0.3, 0.7), melanin=0.05,
-                eumelanin_ratio=0.7, beta_carotene_g_per_L=1e-3, **kw)
+    top = Layer(
+        "top",
+        0.1,
+        n=1.4,
+        g=0.8,
+        scattering=ScatteringLaw(5.0, 0.3, 0.7),
+        melanin=0.05,
+        eumelanin_ratio=0.7,
+        beta_carotene_g_per_L=1e-3,
+        **kw,
+    )
     bot = Layer("bottom", 1.0, n=1.38, g=0.85, mus_per_mm=20.0, blood=0.04, so2=0.6, baseline=1.0, water=0.6)
     les = Lesion("lesion", 0.3, n=1.6, g=0.8, mus_per_mm=15.0, melanin=0.2)
-    return SkinModel("test", (top, bot), lesion=les, n_above=1.0, n_below=1.45,
-                     map_aliases={"melanin": ("top.melanin",), "blood": ("bottom.blood",)})
+    return SkinModel(
+        "test",
+        (top, bot),
+        lesion=les,
+        n_above=1.0,
+        n_below=1.45,
+        map_aliases={"melanin": ("top.melanin",), "blood": ("bottom.blood",)},
+    )
 
 
 def test_mua_is_the_sum_of_chromophores():
@@ -27,7 +42,7 @@ def test_mua_is_the_sum_of_chromophores():
     p = m.optical_properties(W)
     assert p.mua.shape == (4, 2) and p.mua.dtype == torch.float64
     top = 0.05 * (0.7 * spectra.eumelanin(W) + 0.3 * spectra.pheomelanin(W)) + 1e-3 * spectra.beta_carotene(W)
-    bot = (0.04 * spectra.blood(W, 0.6) + spectra.skin_baseline(W) + 0.6 * spectra.water(W))
+    bot = 0.04 * spectra.blood(W, 0.6) + spectra.skin_baseline(W) + 0.6 * spectra.water(W)
     assert torch.allclose(p.mua[:, 0], top, rtol=1e-12)
     assert torch.allclose(p.mua[:, 1], bot, rtol=1e-12)
     assert torch.allclose(p.mus[:, 0], spectra.reduced_scattering(W, 5.0, 0.3, 0.7) / 0.2, rtol=1e-12)
@@ -106,12 +121,21 @@ def test_lesion_properties():
 
 
 # ---------------------------------------------------------------- bad input
-@pytest.mark.parametrize("field,value,match", [
-    ("thickness_mm", -0.1, "thickness_mm"), ("thickness_mm", math.nan, "thickness_mm"),
-    ("g", 1.0, r"\(-1, 1\)"), ("g", -1.2, "'g'"), ("n", 0.9, "'n'"),
-    ("melanin", 1.2, r"\[0, 1\]"), ("blood", -0.01, "'blood'"), ("so2", 1.5, "'so2'"),
-    ("water", 2.0, "'water'"), ("eumelanin_ratio", -0.1, "eumelanin_ratio"),
-])
+@pytest.mark.parametrize(
+    "field,value,match",
+    [
+        ("thickness_mm", -0.1, "thickness_mm"),
+        ("thickness_mm", math.nan, "thickness_mm"),
+        ("g", 1.0, r"\(-1, 1\)"),
+        ("g", -1.2, "'g'"),
+        ("n", 0.9, "'n'"),
+        ("melanin", 1.2, r"\[0, 1\]"),
+        ("blood", -0.01, "'blood'"),
+        ("so2", 1.5, "'so2'"),
+        ("water", 2.0, "'water'"),
+        ("eumelanin_ratio", -0.1, "eumelanin_ratio"),
+    ],
+)
 def test_layer_rejects_bad_values(field, value, match):
     kw = dict(name="epi", thickness_mm=0.1, n=1.4, g=0.8, mus_per_mm=10.0)
     kw[field] = value

@@ -18,8 +18,17 @@ from skinoptics.tissue.lesion_types import (
 )
 
 HOST = "fitzpatrick-ii"
-LIBRARY = {"junctional-nevus-dense", "junctional-nevus-light", "compound-nevus", "dermal-nevus", "blue-nevus",
-           "superficial-spreading-melanoma", "stratum-corneum-melanin", "regression", "vascular-lesion"}
+LIBRARY = {
+    "junctional-nevus-dense",
+    "junctional-nevus-light",
+    "compound-nevus",
+    "dermal-nevus",
+    "blue-nevus",
+    "superficial-spreading-melanoma",
+    "stratum-corneum-melanin",
+    "regression",
+    "vascular-lesion",
+}
 
 
 @pytest.fixture(scope="module")
@@ -55,16 +64,19 @@ def test_cli_lists_lesion_types(capsys):
     assert all(name in out for name in LIBRARY)
 
 
-@pytest.mark.parametrize("change, field, text", [
-    (dict(melanin=1.5), "melanin", "[0, 1]"),
-    (dict(melanin=0.3, melanin_range=[0.05, 0.2]), "melanin", "[0.05, 0.2]"),
-    (dict(anchor="nowhere"), "anchor", "landmark"),
-    (dict(colour="brown"), "colour", "a component field"),
-    (dict(profile={"structure": "spirals"}), "profile.structure", "pigment_network"),
-    (dict(profile={"structure": "dots_globules", "target": "hue"}), "profile.target", "density"),
-    (dict(grow="sideways"), "grow", "'down' or 'up'"),
-    (dict(melanin=0.7, blood=0.5), "melanin+blood", "sum"),
-])
+@pytest.mark.parametrize(
+    "change, field, text",
+    [
+        (dict(melanin=1.5), "melanin", "[0, 1]"),
+        (dict(melanin=0.3, melanin_range=[0.05, 0.2]), "melanin", "[0.05, 0.2]"),
+        (dict(anchor="nowhere"), "anchor", "landmark"),
+        (dict(colour="brown"), "colour", "a component field"),
+        (dict(profile={"structure": "spirals"}), "profile.structure", "pigment_network"),
+        (dict(profile={"structure": "dots_globules", "target": "hue"}), "profile.target", "density"),
+        (dict(grow="sideways"), "grow", "'down' or 'up'"),
+        (dict(melanin=0.7, blood=0.5), "melanin+blood", "sum"),
+    ],
+)
 def test_bad_definition_names_file_component_field_value_range(change, field, text):
     with pytest.raises(ValidationError) as exc:
         lesion_type_from_dict(base(**change), "models/lesions/bad.toml")
@@ -80,16 +92,30 @@ def test_bad_file_and_parameter(tmp_path):
     with pytest.raises(ValidationError, match=r"breslow_mm.*5.*cited range"):
         compose_lesion(HOST, "superficial-spreading-melanoma", breslow_mm=5.0)
     with pytest.raises(ValidationError, match="do not overlap"):
-        compose_lesion(HOST, lesion_type_from_dict({"lesion": {"name": "o"}, "components": [
-            dict(name="a", anchor="papillary_dermis.top", thickness_mm=0.1, melanin=0.1),
-            dict(name="b", anchor="papillary_dermis.top", offset_mm=0.05, thickness_mm=0.1, melanin=0.1)]}, "o.toml"))
+        compose_lesion(
+            HOST,
+            lesion_type_from_dict(
+                {
+                    "lesion": {"name": "o"},
+                    "components": [
+                        dict(name="a", anchor="papillary_dermis.top", thickness_mm=0.1, melanin=0.1),
+                        dict(name="b", anchor="papillary_dermis.top", offset_mm=0.05, thickness_mm=0.1, melanin=0.1),
+                    ],
+                },
+                "o.toml",
+            ),
+        )
 
 
 def test_composition_keeps_depths_and_is_exact_outside_the_lesion():
     host = load_phantom(HOST)
     mask = torch.tensor([[[1.0, 0.5, 0.0]]], dtype=torch.float64)
-    comp = compose_lesion(host, "superficial-spreading-melanoma", mask,
-                          profiles={c: torch.ones_like(mask) for c in ("junctional_melanin", "invasive_tumour")})
+    comp = compose_lesion(
+        host,
+        "superficial-spreading-melanoma",
+        mask,
+        profiles={c: torch.ones_like(mask) for c in ("junctional_melanin", "invasive_tumour")},
+    )
     wl = torch.tensor([450.0, 550.0, 650.0], dtype=torch.float64)
     props = comp.model.optical_properties(wl, comp.maps)
     total = props.thickness[..., 0, :].sum(-1)
@@ -100,15 +126,28 @@ def test_composition_keeps_depths_and_is_exact_outside_the_lesion():
     granular = host.layers[0].thickness_mm
     dej = sum(layer.thickness_mm for layer in host.layers if layer.group == "epidermis")  # DEJ: below the epidermis
     assert float(tumour) == pytest.approx(granular + 0.5 - dej, abs=1e-12)
-    deeper = compose_lesion(host, "superficial-spreading-melanoma", mask, breslow_mm=1.0,
-                            profiles={c: torch.ones_like(mask) for c in ("junctional_melanin", "invasive_tumour")})
+    deeper = compose_lesion(
+        host,
+        "superficial-spreading-melanoma",
+        mask,
+        breslow_mm=1.0,
+        profiles={c: torch.ones_like(mask) for c in ("junctional_melanin", "invasive_tumour")},
+    )
     p2 = deeper.model.optical_properties(wl, deeper.maps)
     t2 = sum(p2.thickness[0, 0, 0, 0, i] for i, n in enumerate(p2.layer_names) if n.endswith("+invasive_tumour"))
     assert float(t2 - tumour) == pytest.approx(0.5, abs=1e-12)
     # Outside the lesion (mask 0) the composed stack reflects exactly as the host.
     r = reflectance_image(comp.model, wl, comp.maps, method="km-calibrated").diffuse[0, :, 0, 2]
-    ref = reflectance_image(host, wl, {"living_epidermis.melanin": torch.full((1, 1, 1), host.layer(
-        "living_epidermis").melanin, dtype=torch.float64)}, method="km-calibrated").diffuse[0, :, 0, 0]
+    ref = reflectance_image(
+        host,
+        wl,
+        {
+            "living_epidermis.melanin": torch.full(
+                (1, 1, 1), host.layer("living_epidermis").melanin, dtype=torch.float64
+            )
+        },
+        method="km-calibrated",
+    ).diffuse[0, :, 0, 0]
     torch.testing.assert_close(r, ref, rtol=1e-12, atol=1e-12)
 
 
@@ -120,8 +159,14 @@ def test_table2_lesion_untouched():
     assert m.lesion.n == 1.7 and m.lesion.thickness_mm == 1.0
 
 
-MELANIN_TYPES = ["junctional-nevus-dense", "junctional-nevus-light", "compound-nevus", "dermal-nevus",
-                 "stratum-corneum-melanin", "blue-nevus"]
+MELANIN_TYPES = [
+    "junctional-nevus-dense",
+    "junctional-nevus-light",
+    "compound-nevus",
+    "dermal-nevus",
+    "stratum-corneum-melanin",
+    "blue-nevus",
+]
 
 
 @pytest.mark.parametrize("name", MELANIN_TYPES)
@@ -133,8 +178,10 @@ def test_melanin_core_hue_in_red_orange_range(cores, name):
 def test_melanoma_hue_turns_blue_with_breslow_depth(cam):
     # Physics says otherwise for the invasive melanoma core: dermal melanin under the scattering dermis shifts the
     # hue out of 20-80 deg towards blue-grey as the Breslow depth grows (b* falls monotonically).
-    b = [core_colour(HOST, "superficial-spreading-melanoma", camera=cam, breslow_mm=d)["lab"][2]
-         for d in (0.15, 0.4, 0.8, 1.6)]
+    b = [
+        core_colour(HOST, "superficial-spreading-melanoma", camera=cam, breslow_mm=d)["lab"][2]
+        for d in (0.15, 0.4, 0.8, 1.6)
+    ]
     assert all(x > y for x, y in zip(b, b[1:])), b
 
 
@@ -146,9 +193,10 @@ def test_depth_order_of_melanin_colours(cores):
     assert cores["junctional-nevus-dense"]["lab"][0] < cores["junctional-nevus-light"]["lab"][0]
 
 
-@pytest.mark.parametrize("name, want", [("junctional-nevus-light", "light brown"),
-                                        ("stratum-corneum-melanin", "black"),
-                                        ("blue-nevus", "blue-grey")])
+@pytest.mark.parametrize(
+    "name, want",
+    [("junctional-nevus-light", "light brown"), ("stratum-corneum-melanin", "black"), ("blue-nevus", "blue-grey")],
+)
 def test_reader_names_core(cores, name, want):
     assert cores[name]["reader"] == want, (name, cores[name]["lab"])
 
@@ -178,11 +226,29 @@ def test_gallery_command_writes_everything_atomically(tmp_path):
     from skinoptics.cli import main
 
     out = tmp_path / "g"
-    argv = ["--threads", "1", "gallery", "--out", str(out), "--phantoms", HOST, "--lesions", "stratum-corneum-melanin",
-            "--pixels", "32"]
+    argv = [
+        "--threads",
+        "1",
+        "gallery",
+        "--out",
+        str(out),
+        "--phantoms",
+        HOST,
+        "--lesions",
+        "stratum-corneum-melanin",
+        "--pixels",
+        "32",
+    ]
     assert main(argv) == 0
-    names = {"gallery.png", "structures.png", "core_colours.csv", "core_colours.md", "realistic_sweep.png",
-             "realistic_sweep.csv", "summary.json"}
+    names = {
+        "gallery.png",
+        "structures.png",
+        "core_colours.csv",
+        "core_colours.md",
+        "realistic_sweep.png",
+        "realistic_sweep.csv",
+        "summary.json",
+    }
     assert names == {p.name for p in out.iterdir()}
     import json
 

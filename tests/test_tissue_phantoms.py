@@ -20,7 +20,9 @@ LESION = dict(thickness_um=1000, n=1.70, mua=1 / 0.1)  # absorption depth 0.1 mm
 
 def test_builtins_listed():
     names = list_phantoms()
-    for n in ["vct-derma-model1", "vct-derma-model2"] + [f"fitzpatrick-{r}" for r in ("i", "ii", "iii", "iv", "v", "vi")]:
+    for n in ["vct-derma-model1", "vct-derma-model2"] + [
+        f"fitzpatrick-{r}" for r in ("i", "ii", "iii", "iv", "v", "vi")
+    ]:
         assert n in names and names[n]
 
 
@@ -72,22 +74,33 @@ mus_per_mm = 10.0
 """
 
 
-@pytest.mark.parametrize("body,match", [
-    (GOOD_LAYER.replace("thickness_mm = 0.1", "thickness_mm = -0.1"), r"layer 'epi': field 'thickness_mm': value -0\.1"),
-    (GOOD_LAYER.replace("thickness_mm = 0.1", "thickness_mm = nan"), r"field 'thickness_mm': value nan"),
-    (GOOD_LAYER.replace("g = 0.8", "g = 1.2"), r"field 'g': value 1\.2.*\(-1, 1\)"),
-    (GOOD_LAYER.replace("n = 1.4", "n = 0.8"), r"field 'n': value 0\.8.*\[1, inf\)"),
-    (GOOD_LAYER + "melanin = 1.5\n", r"field 'melanin': value 1\.5.*\[0, 1\]"),
-    (GOOD_LAYER + "melanin = 0.6\nblood = 0.6\n", r"sum ≤ 1"),
-    (GOOD_LAYER + "melanine = 0.1\n", r"field 'melanine'.*unknown"),
-    (GOOD_LAYER + "[maps]\nm = ['nolayer.melanin']\n", r"nolayer"),
-    (GOOD_LAYER.replace("mus_per_mm = 10.0", "scattering = { a_prime_per_mm = 1.0, f_ray = 1.5, b_mie = 1.0 }"),
-     r"scattering\.f_ray"),
-    ("[phantom]\nextends = 'vct-derma-model2'\n[overrides.dermiss]\nblood = 0.1\n", r"overrides.*dermiss"),
-    ("[phantom]\nextends = 'vct-derma-model2'\n[overrides.dermis]\nblood = 2.0\n", r"layer 'dermis': field 'blood'"),
-    ("[[layers]]\nname = 'x'\n", r"thickness_mm.*required"),
-    ("[layerz]\n", r"layerz"),
-])
+@pytest.mark.parametrize(
+    "body,match",
+    [
+        (
+            GOOD_LAYER.replace("thickness_mm = 0.1", "thickness_mm = -0.1"),
+            r"layer 'epi': field 'thickness_mm': value -0\.1",
+        ),
+        (GOOD_LAYER.replace("thickness_mm = 0.1", "thickness_mm = nan"), r"field 'thickness_mm': value nan"),
+        (GOOD_LAYER.replace("g = 0.8", "g = 1.2"), r"field 'g': value 1\.2.*\(-1, 1\)"),
+        (GOOD_LAYER.replace("n = 1.4", "n = 0.8"), r"field 'n': value 0\.8.*\[1, inf\)"),
+        (GOOD_LAYER + "melanin = 1.5\n", r"field 'melanin': value 1\.5.*\[0, 1\]"),
+        (GOOD_LAYER + "melanin = 0.6\nblood = 0.6\n", r"sum ≤ 1"),
+        (GOOD_LAYER + "melanine = 0.1\n", r"field 'melanine'.*unknown"),
+        (GOOD_LAYER + "[maps]\nm = ['nolayer.melanin']\n", r"nolayer"),
+        (
+            GOOD_LAYER.replace("mus_per_mm = 10.0", "scattering = { a_prime_per_mm = 1.0, f_ray = 1.5, b_mie = 1.0 }"),
+            r"scattering\.f_ray",
+        ),
+        ("[phantom]\nextends = 'vct-derma-model2'\n[overrides.dermiss]\nblood = 0.1\n", r"overrides.*dermiss"),
+        (
+            "[phantom]\nextends = 'vct-derma-model2'\n[overrides.dermis]\nblood = 2.0\n",
+            r"layer 'dermis': field 'blood'",
+        ),
+        ("[[layers]]\nname = 'x'\n", r"thickness_mm.*required"),
+        ("[layerz]\n", r"layerz"),
+    ],
+)
 def test_loader_errors_name_file_layer_field(tmp_path, body, match):
     f = tmp_path / "bad_phantom.toml"
     f.write_text(body)

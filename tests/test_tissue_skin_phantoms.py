@@ -57,7 +57,9 @@ def ita(lab) -> float:
 
 def test_listed():
     names = list_phantoms()
-    for n in ["skin-physiological", "skin-caucasian", "skin-chinese", "skin-african"] + [f"fitzpatrick-{r}" for r in ROMAN]:
+    for n in ["skin-physiological", "skin-caucasian", "skin-chinese", "skin-african"] + [
+        f"fitzpatrick-{r}" for r in ROMAN
+    ]:
         assert n in names
 
 
@@ -104,7 +106,9 @@ def test_fitzpatrick_colour_inside_the_issa_class_range(shared_dir):
         assert np.all((ph >= p_lo) & (ph <= p_hi)), (roman, ph, p_lo, p_hi)
 
 
-@pytest.mark.parametrize("name", ["skin-caucasian", "skin-chinese", "skin-african"] + [f"fitzpatrick-{r}" for r in ROMAN])
+@pytest.mark.parametrize(
+    "name", ["skin-caucasian", "skin-chinese", "skin-african"] + [f"fitzpatrick-{r}" for r in ROMAN]
+)
 def test_calibrated_concentrations_inside_cited_ranges(name):
     """Every chromophore of the calibrated phantoms is inside its registry range (the papillary-dermis blood inside
     Jacques 2013's 0.2–7 % dermal average), and the scattering inside the cited law ranges."""
@@ -134,8 +138,11 @@ def test_bad_definitions_name_file_and_field(tmp_path):
         ('[phantom]\nextends = "skin-physiological"\n[overrides.living_epidermis]\nmelanin = 1.5\n', "melanin"),
         ('[phantom]\nextends = "skin-physiological"\n[overrides.papillary_dermis]\nso2 = -0.1\n', "so2"),
         ('[phantom]\nextends = "skin-physiological"\ncolour = "pink"\n', "colour"),
-        ('[phantom]\nname = "x"\n[[layers]]\nname = "a"\nthickness_mm = 0.1\nmus_per_mm = 1.0\n'
-         'beta_carotene_g_per_L = -1.0\n', "beta_carotene_g_per_L"),
+        (
+            '[phantom]\nname = "x"\n[[layers]]\nname = "a"\nthickness_mm = 0.1\nmus_per_mm = 1.0\n'
+            "beta_carotene_g_per_L = -1.0\n",
+            "beta_carotene_g_per_L",
+        ),
     ]
     for text, field in cases:
         with pytest.raises(ValidationError) as exc:

@@ -42,7 +42,7 @@ def _period_px(m):
     h, w = x.shape
     fy = torch.fft.fftfreq(h).view(-1, 1)
     fx = torch.fft.fftfreq(w).view(1, -1)
-    f = torch.sqrt(fx ** 2 + fy ** 2)
+    f = torch.sqrt(fx**2 + fy**2)
     bins = (f * h).round().long().flatten()
     power = torch.zeros(int(bins.max()) + 1, dtype=p.dtype).index_add_(0, bins, p.flatten())
     k = int(power[2:].argmax()) + 2

@@ -66,8 +66,9 @@ def test_manifest_is_deterministic_and_seeds_are_hashes(tmp_path):
     assert tc["lesion_depth_mm"].to_pylist() != ta["lesion_depth_mm"].to_pylist()
 
 
-@pytest.mark.parametrize("sampling, expect", [("random", 5), ("sobol", 5), ("grid", 2 * (3 * 3 + 3 * 3 * 3)),
-                                               ("table", 2)])
+@pytest.mark.parametrize(
+    "sampling, expect", [("random", 5), ("sobol", 5), ("grid", 2 * (3 * 3 + 3 * 3 * 3)), ("table", 2)]
+)
 def test_sampling_modes(sampling, expect):
     raw = tiny_raw(patients=5)
     raw["population"]["sampling"] = sampling
@@ -75,8 +76,10 @@ def test_sampling_modes(sampling, expect):
         del raw["population"]["patients"]
     if sampling == "table":
         del raw["population"]["patients"]
-        raw["population"]["cases"] = [dict(phantom="fitzpatrick-ii", lesion="junctional", depth_mm=0.03),
-                                      dict(phantom="fitzpatrick-v", lesion="dermal", radius_mm=1.6)]
+        raw["population"]["cases"] = [
+            dict(phantom="fitzpatrick-ii", lesion="junctional", depth_mm=0.03),
+            dict(phantom="fitzpatrick-v", lesion="dermal", radius_mm=1.6),
+        ]
     spec = spec_from_dict(raw, "s.toml")
     from skinoptics.trials.population import sample_patients
 
@@ -102,15 +105,23 @@ def _bad(raw_edit):
 BAD = {
     "unknown top key": (lambda r: r.update(extra={}), "field 'extra'"),
     "unknown device key": (lambda r: r["devices"][0].update(lens="x"), "devices[0].lens"),
-    "unknown lesion key": (lambda r: r["population"]["lesions"]["dermal"].update(colour="blue"),
-                           "population.lesions.dermal.colour"),
-    "missing phantom": (lambda r: r["population"]["mix"].update({"fitzpatrick-vii": 1}),
-                        "population.mix.fitzpatrick-vii"),
+    "unknown lesion key": (
+        lambda r: r["population"]["lesions"]["dermal"].update(colour="blue"),
+        "population.lesions.dermal.colour",
+    ),
+    "missing phantom": (
+        lambda r: r["population"]["mix"].update({"fitzpatrick-vii": 1}),
+        "population.mix.fitzpatrick-vii",
+    ),
     "missing phantom file": (lambda r: r["population"]["mix"].update({"nothere.toml": 1}), "population.mix.nothere"),
-    "impossible depth range": (lambda r: r["population"]["lesions"]["junctional"].update(depth_mm=[0.08, 0.02]),
-                               "population.lesions.junctional.depth_mm"),
-    "radius outside the field": (lambda r: r["population"]["lesions"]["dermal"].update(radius_mm=[1.0, 6.0]),
-                                 "population.lesions.dermal.radius_mm"),
+    "impossible depth range": (
+        lambda r: r["population"]["lesions"]["junctional"].update(depth_mm=[0.08, 0.02]),
+        "population.lesions.junctional.depth_mm",
+    ),
+    "radius outside the field": (
+        lambda r: r["population"]["lesions"]["dermal"].update(radius_mm=[1.0, 6.0]),
+        "population.lesions.dermal.radius_mm",
+    ),
     "negative exposure": (lambda r: r["devices"][1].update(exposure=-1.0), "devices[1].exposure"),
     "unknown illuminant": (lambda r: r["devices"][0].update(illuminant="LED-Z9"), "devices[0]"),
     "unknown jitter alias": (lambda r: r["population"]["jitter"].update(tan=[1, 2]), "population.jitter.tan"),
@@ -199,9 +210,27 @@ def test_killed_driver_then_resume(tmp_path, serial_run):
     run = tmp_path / "run"
     env = dict(os.environ, OMP_NUM_THREADS="1")
     cli = "import sys; from skinoptics.cli import main; sys.exit(main(sys.argv[1:]))"
-    proc = subprocess.Popen([sys.executable, "-c", cli, "--threads", "1", "trial", "run", str(p), "--run",
-                             str(run), "--engine", "serial", "--quiet"], env=env, start_new_session=True,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            cli,
+            "--threads",
+            "1",
+            "trial",
+            "run",
+            str(p),
+            "--run",
+            str(run),
+            "--engine",
+            "serial",
+            "--quiet",
+        ],
+        env=env,
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     deadline = time.time() + 60
     while time.time() < deadline and not list((run / "parts").glob("part-*.parquet")):
         if proc.poll() is not None:
@@ -248,8 +277,15 @@ def test_report_files(serial_run, tmp_path):
     r = write_report(run)
     folder = Path(r["folder"])
     assert folder.parent == run.resolve()
-    for f in ("summary.md", "metrics_by_device.png", "by_skin_type.png", "by_lesion_type.png", "contact_sheet.png",
-              "best_device.json", "results.csv"):
+    for f in (
+        "summary.md",
+        "metrics_by_device.png",
+        "by_skin_type.png",
+        "by_lesion_type.png",
+        "contact_sheet.png",
+        "best_device.json",
+        "results.csv",
+    ):
         assert (folder / f).is_file(), f
     md = (folder / "summary.md").read_text()
     assert "Best device per subgroup" in md and "fitzpatrick-v" in md
@@ -257,7 +293,6 @@ def test_report_files(serial_run, tmp_path):
     b = best[("all", "all")]
     lo, hi = b["ci"][b["best"]]
     assert lo <= b["mean"][b["best"]] <= hi and b["patients"] == 6
-
 
 
 def test_report_of_a_run_whose_cases_all_failed_says_so(tmp_path, monkeypatch):
@@ -274,6 +309,7 @@ def test_report_of_a_run_whose_cases_all_failed_says_so(tmp_path, monkeypatch):
     with pytest.raises(SkinOpticsError, match="every one of the 4 finished cases failed.*simulated solver failure"):
         write_report(tmp_path / "run")
     assert not (tmp_path / "run" / "report").exists()
+
 
 def test_best_device_bootstrap_on_known_data():
     """Device B is better by 1.0 on every patient: it wins with P(best) = 1 and a gap CI of exactly [1, 1]."""
@@ -310,8 +346,9 @@ def test_sweep_trial_reproduces_sweep(tmp_path):
     res = run_sweep(tmp_path / "sweep", SweepConfig(depths_mm=depths, pixels=64), progress=False)
     assert len(t) == len(res["rows"]) == 4
     for row in res["rows"]:
-        mine = [r for r in t
-                if r["phantom"] == row["model"] and abs(r["lesion_depth_mm"] * 1000 - row["depth_um"]) < 1e-6]
+        mine = [
+            r for r in t if r["phantom"] == row["model"] and abs(r["lesion_depth_mm"] * 1000 - row["depth_um"]) < 1e-6
+        ]
         assert len(mine) == 1, row["model"]
         m = mine[0]
         assert m["mean_grey"] == pytest.approx(row["mean_grey"], abs=1e-9)
@@ -348,8 +385,9 @@ def test_cli_plan_run_status_report_on_a_partial_run(tmp_path, capsys):
     p = write_spec(tmp_path, tiny_text(patients=3))
     run = tmp_path / "run"
     assert main(["trial", "plan", str(p), "--run", str(run)]) == 0
-    assert main(["trial", "run", str(p), "--run", str(run), "--engine", "serial", "--quiet",
-                 "--limit-shards", "1"]) == 0
+    assert (
+        main(["trial", "run", str(p), "--run", str(run), "--engine", "serial", "--quiet", "--limit-shards", "1"]) == 0
+    )
     capsys.readouterr()
     assert main(["trial", "status", str(run), "--json"]) == 0
     st = json.loads(capsys.readouterr().out)
@@ -370,8 +408,9 @@ def test_issa_sampler_builds_the_skin_samplers_patients():
     from skinoptics.trials.population import build_patient, derive_seed, sample_patients
 
     raw = tiny_raw()
-    raw["population"] = dict(sampler="issa", sampling="random", patients=4, groups={"caucasian": 1},
-                             lesions=raw["population"]["lesions"])
+    raw["population"] = dict(
+        sampler="issa", sampling="random", patients=4, groups={"caucasian": 1}, lesions=raw["population"]["lesions"]
+    )
     spec = spec_from_dict(raw, "issa.toml")
     rows = sample_patients(spec.population, 4, 11)
     ref = draw("caucasian", 4, derive_seed(11, "issa", "caucasian") >> 1)
@@ -381,4 +420,3 @@ def test_issa_sampler_builds_the_skin_samplers_patients():
     raw["population"]["groups"] = {"martian": 1}
     with pytest.raises(SpecError, match="population.groups.martian"):
         spec_from_dict(raw, "issa.toml")
-

@@ -119,9 +119,11 @@ def _notebook_pages(app):
         (out / f"{name}.rst").write_text(
             f"{title}\n{'=' * len(title)}\n\n``notebooks/{name}.py`` (open with ``jupyter lab notebooks/``, or run "
             f"``python notebooks/{name}.py``; ``tests/test_notebooks.py`` executes it with its checks).\n\n"
-            f".. literalinclude:: {name}.py\n   :language: python\n")
-    (out / "index.rst").write_text("Notebooks\n=========\n\n.. toctree::\n   :maxdepth: 1\n\n"
-                                   + "".join(f"   {n}\n" for n in names))
+            f".. literalinclude:: {name}.py\n   :language: python\n"
+        )
+    (out / "index.rst").write_text(
+        "Notebooks\n=========\n\n.. toctree::\n   :maxdepth: 1\n\n" + "".join(f"   {n}\n" for n in names)
+    )
 
 
 def setup(app):

@@ -40,8 +40,10 @@ __all__ = ["compare_images", "parse_roi", "format_report", "add_parser", "run"]
 
 _ROI_RE = re.compile(r"^\s*(-?\d+)\s*:\s*(-?\d+)\s*,\s*(-?\d+)\s*:\s*(-?\d+)\s*$")
 _ROI_ALLOWED = "'x0:x1,y0:y1' with integers 0 <= x0 < x1 <= width, 0 <= y0 < y1 <= height [pixels]"
-METHOD = ("CIEDE2000 (colour-science colour.delta_E, method 'CIE 2000'); sRGB -> XYZ -> CIELAB, D65, 2 deg "
-          "observer; mean colour = mean XYZ over the ROI")
+METHOD = (
+    "CIEDE2000 (colour-science colour.delta_E, method 'CIE 2000'); sRGB -> XYZ -> CIELAB, D65, 2 deg "
+    "observer; mean colour = mean XYZ over the ROI"
+)
 
 
 def parse_roi(roi, *, field: str = "roi") -> tuple[int, int, int, int]:
@@ -104,8 +106,9 @@ def _load(image, name: str) -> tuple[np.ndarray, str]:
     arr = np.asarray(arr)
     if arr.ndim == 4:
         if arr.shape[0] != 1:
-            raise ShapeError(f"compare: image {name} must be a single image (1, 3, H, W) or (3, H, W), "
-                             f"got batch shape {arr.shape}")
+            raise ShapeError(
+                f"compare: image {name} must be a single image (1, 3, H, W) or (3, H, W), got batch shape {arr.shape}"
+            )
         arr = arr[0]
     if arr.ndim != 3 or arr.shape[0] != 3:
         raise ShapeError(f"compare: image {name} must have shape (3, H, W) or (1, 3, H, W), got {arr.shape}")
@@ -113,12 +116,15 @@ def _load(image, name: str) -> tuple[np.ndarray, str]:
         raise TypeError(f"compare: image {name} must be floating sRGB in [0, 1], got dtype {arr.dtype}")
     arr = arr.astype(np.float64)
     if not np.isfinite(arr).all():
-        raise ValidationError(f"image {name}", f"{int((~np.isfinite(arr)).sum())} non-finite values",
-                              "finite sRGB values in [0, 1]", source="compare")
+        raise ValidationError(
+            f"image {name}",
+            f"{int((~np.isfinite(arr)).sum())} non-finite values",
+            "finite sRGB values in [0, 1]",
+            source="compare",
+        )
     lo, hi = float(arr.min()), float(arr.max())
     if lo < 0.0 or hi > 1.0:
-        raise ValidationError(f"image {name}", f"range [{lo:.6g}, {hi:.6g}]", "sRGB values in [0, 1]",
-                              source="compare")
+        raise ValidationError(f"image {name}", f"range [{lo:.6g}, {hi:.6g}]", "sRGB values in [0, 1]", source="compare")
     return np.ascontiguousarray(arr.transpose(1, 2, 0)), label
 
 
@@ -130,8 +136,12 @@ def _crop(img: np.ndarray, roi, field: str) -> tuple[np.ndarray, tuple[int, int,
         bounds = parse_roi(roi, field=field)
         x0, x1, y0, y1 = bounds
         if x1 > w or y1 > h:
-            raise ValidationError(field, roi, f"within the image: x1 <= {w}, y1 <= {h} (width x height "
-                                  f"{w} x {h} pixels)", source="compare")
+            raise ValidationError(
+                field,
+                roi,
+                f"within the image: x1 <= {w}, y1 <= {h} (width x height {w} x {h} pixels)",
+                source="compare",
+            )
     x0, x1, y0, y1 = bounds
     return img[y0:y1, x0:x1], bounds
 
@@ -210,11 +220,18 @@ def compare_images(a, b, roi_a=None, roi_b=None) -> dict:
     }
     if crop_a.shape == crop_b.shape:
         de = delta_e2000_array(xyz_to_lab_array(xyz_a), xyz_to_lab_array(xyz_b)).reshape(-1)
-        out["per_pixel"] = {"n": int(de.size), "mean": float(de.mean()), "median": float(np.median(de)),
-                            "p95": float(np.percentile(de, 95)), "max": float(de.max())}
+        out["per_pixel"] = {
+            "n": int(de.size),
+            "mean": float(de.mean()),
+            "median": float(np.median(de)),
+            "p95": float(np.percentile(de, 95)),
+            "max": float(de.max()),
+        }
     else:
-        out["per_pixel_note"] = (f"ROI sizes differ ({crop_a.shape[1]}x{crop_a.shape[0]} vs "
-                                 f"{crop_b.shape[1]}x{crop_b.shape[0]} pixels): no per-pixel statistics")
+        out["per_pixel_note"] = (
+            f"ROI sizes differ ({crop_a.shape[1]}x{crop_a.shape[0]} vs "
+            f"{crop_b.shape[1]}x{crop_b.shape[0]} pixels): no per-pixel statistics"
+        )
     return out
 
 
@@ -224,9 +241,18 @@ def format_report(result: dict) -> str:
     for key in ("a", "b"):
         lab = result[f"mean_lab_{key}"]
         rgb8 = tuple(int(round(255 * v)) for v in result[f"mean_srgb_{key}"])
-        rows.append([key.upper(), result[f"source_{key}"], _roi_text(result[f"roi_{key}"]),
-                     str(result[f"pixels_{key}"]), f"{lab[0]:.2f}", f"{lab[1]:.2f}", f"{lab[2]:.2f}",
-                     "({}, {}, {})".format(*rgb8)])
+        rows.append(
+            [
+                key.upper(),
+                result[f"source_{key}"],
+                _roi_text(result[f"roi_{key}"]),
+                str(result[f"pixels_{key}"]),
+                f"{lab[0]:.2f}",
+                f"{lab[1]:.2f}",
+                f"{lab[2]:.2f}",
+                "({}, {}, {})".format(*rgb8),
+            ]
+        )
     heads = ["", "image", "ROI x0:x1,y0:y1", "pixels", "L*", "a*", "b*", "mean sRGB (0-255)"]
     widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(heads)]
     line = lambda cells: "  ".join(c.ljust(w) if i < 3 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))  # noqa: E731
@@ -235,8 +261,10 @@ def format_report(result: dict) -> str:
     lines += ["", f"ΔE00 of the mean colours: {result['delta_e2000']:.3f}"]
     pp = result.get("per_pixel")
     if pp:
-        lines.append(f"per-pixel ΔE00 over {pp['n']} pixel pairs: mean {pp['mean']:.3f}  median {pp['median']:.3f}"
-                     f"  p95 {pp['p95']:.3f}  max {pp['max']:.3f}")
+        lines.append(
+            f"per-pixel ΔE00 over {pp['n']} pixel pairs: mean {pp['mean']:.3f}  median {pp['median']:.3f}"
+            f"  p95 {pp['p95']:.3f}  max {pp['max']:.3f}"
+        )
     else:
         lines.append(f"per-pixel ΔE00: {result.get('per_pixel_note', 'not available')}")
     return "\n".join(lines)
@@ -245,11 +273,13 @@ def format_report(result: dict) -> str:
 def add_parser(subparsers):
     """Register ``skinoptics compare`` on an argparse sub-parser collection."""
     p = subparsers.add_parser(
-        "compare", help="CIEDE2000 between regions of two images",
+        "compare",
+        help="CIEDE2000 between regions of two images",
         description="CIEDE2000 colour difference (colour-science; sRGB -> XYZ -> CIELAB, D65) between the mean "
-                    "colours of a region of image A and a region of image B, with per-pixel ΔE00 statistics "
-                    "(mean, median, p95, max) when the regions have the same size. ROIs are 'x0:x1,y0:y1' in "
-                    "pixels (half-open, x = column, y = row); default: the whole image.")
+        "colours of a region of image A and a region of image B, with per-pixel ΔE00 statistics "
+        "(mean, median, p95, max) when the regions have the same size. ROIs are 'x0:x1,y0:y1' in "
+        "pixels (half-open, x = column, y = row); default: the whole image.",
+    )
     p.add_argument("image_a", metavar="A.png", help="first image (8-bit sRGB PNG)")
     p.add_argument("image_b", metavar="B.png", help="second image (8-bit sRGB PNG)")
     p.add_argument("--roi", metavar="X0:X1,Y0:Y1", help="ROI for both images (overridden by --roi-a/--roi-b)")

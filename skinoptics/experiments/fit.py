@@ -54,24 +54,40 @@ def read_spectra_csv(path) -> tuple[np.ndarray, np.ndarray]:
 def add_parser(subparsers):
     """Register ``skinoptics fit`` on an argparse sub-parser collection."""
     p = subparsers.add_parser(
-        "fit", help="recover chromophore maps from an image or spectra",
+        "fit",
+        help="recover chromophore maps from an image or spectra",
         description="Invert the layered skin model (skinoptics.inversion): a PNG (camera image, e.g. from "
-                    "`skinoptics render`) gives per-pixel maps (.npz); a CSV of reflectance spectra gives one row "
-                    "per spectrum (.csv). Parameters not freed keep the phantom's values.")
+        "`skinoptics render`) gives per-pixel maps (.npz); a CSV of reflectance spectra gives one row "
+        "per spectrum (.csv). Parameters not freed keep the phantom's values.",
+    )
     p.add_argument("input", metavar="INPUT.png|INPUT.csv", help="8-bit sRGB PNG or CSV of spectra")
-    p.add_argument("-o", "--output", required=True, metavar="OUT.npz|OUT.csv",
-                   help="output: .npz of maps for a PNG, .csv for spectra")
+    p.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        metavar="OUT.npz|OUT.csv",
+        help="output: .npz of maps for a PNG, .csv for spectra",
+    )
     p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.add_argument("--phantom", default="vct-derma-model2", help="phantom name or .toml (default vct-derma-model2)")
-    p.add_argument("--free", default=None, metavar="A,B,...",
-                   help="free parameters (default: epidermal_melanin,blood for images; "
-                        "epidermal_melanin,blood,so2 for spectra)")
-    p.add_argument("--solver", choices=solvers.image_solvers(), default="km",
-                   help="analytic solver (default km): " + solvers.describe_solvers(solvers.image_solvers()))
+    p.add_argument(
+        "--free",
+        default=None,
+        metavar="A,B,...",
+        help="free parameters (default: epidermal_melanin,blood for images; epidermal_melanin,blood,so2 for spectra)",
+    )
+    p.add_argument(
+        "--solver",
+        choices=solvers.image_solvers(),
+        default="km",
+        help="analytic solver (default km): " + solvers.describe_solvers(solvers.image_solvers()),
+    )
     p.add_argument("--illumination", choices=("collimated", "diffuse"), default="collimated")
-    p.add_argument("--specular", default=None,
-                   help="excluded | included | polarised | weight in [0,1] (default: polarised for images, "
-                        "excluded for spectra)")
+    p.add_argument(
+        "--specular",
+        default=None,
+        help="excluded | included | polarised | weight in [0,1] (default: polarised for images, excluded for spectra)",
+    )
     p.add_argument("--noise-sigma", type=float, default=None, help="data noise std (reflectance or image units)")
     p.add_argument("--starts", type=int, default=2, help="look-up starts per sample (default 2)")
     p.add_argument("--max-iter", type=int, default=30)
@@ -118,8 +134,14 @@ def run(args) -> int:
         if not out.parent.is_dir():
             raise ValidationError("--output", str(out), "a path in an existing folder", source=_SRC)
         model = load_phantom(args.phantom)
-        common = dict(method=args.solver, illumination=args.illumination, noise_sigma=args.noise_sigma,
-                      n_starts=args.starts, max_iter=args.max_iter, progress=args.progress)
+        common = dict(
+            method=args.solver,
+            illumination=args.illumination,
+            noise_sigma=args.noise_sigma,
+            n_starts=args.starts,
+            max_iter=args.max_iter,
+            progress=args.progress,
+        )
         suffix = src.suffix.lower()
         if suffix == ".png":
             if out.suffix.lower() != ".npz":
@@ -131,13 +153,24 @@ def run(args) -> int:
             img = read_png(src)
             wl = wavelength_grid(args.wavelengths, source=_SRC)
             sens = args.camera or DEFAULT_SENSITIVITIES
-            cam = Camera(wl, illuminant=args.illuminant or DEFAULT_ILLUMINANT, sensitivities=sens,
-                         exposure=args.exposure, response=args.response,
-                         colour_correction=not args.no_colour_correction and not sens.lower().startswith("cie"))
+            cam = Camera(
+                wl,
+                illuminant=args.illuminant or DEFAULT_ILLUMINANT,
+                sensitivities=sens,
+                exposure=args.exposure,
+                response=args.response,
+                colour_correction=not args.no_colour_correction and not sens.lower().startswith("cie"),
+            )
             # 8-bit quantisation: σ = 1/255/√12 per value unless given
-            res = fit_image(img, model, camera=cam, free=_free(args, ("epidermal_melanin", "blood")),
-                            specular=_specular(args, "polarised"), tv_weight=args.tv_weight,
-                            **{**common, "noise_sigma": args.noise_sigma or 1.0 / 255.0 / 12 ** 0.5})
+            res = fit_image(
+                img,
+                model,
+                camera=cam,
+                free=_free(args, ("epidermal_melanin", "blood")),
+                specular=_specular(args, "polarised"),
+                tv_weight=args.tv_weight,
+                **{**common, "noise_sigma": args.noise_sigma or 1.0 / 255.0 / 12**0.5},
+            )
             arrays = {k: v[0].numpy() for k, v in res.params.items()}
             arrays.update({f"std_{k}": v[0].numpy() for k, v in res.std.items()})
             arrays.update({f"identifiable_{k}": v[0].numpy() for k, v in res.identifiable.items()})
@@ -148,24 +181,34 @@ def run(args) -> int:
             if out.suffix.lower() != ".csv":
                 raise ValidationError("--output", str(out), "a .csv path for a CSV input", source=_SRC)
             wl, spectra = read_spectra_csv(src)
-            res = fit_spectra(torch.tensor(spectra), torch.tensor(wl), model,
-                              _free(args, ("epidermal_melanin", "blood", "so2")), specular=_specular(args, "excluded"),
-                              **common)
+            res = fit_spectra(
+                torch.tensor(spectra),
+                torch.tensor(wl),
+                model,
+                _free(args, ("epidermal_melanin", "blood", "so2")),
+                specular=_specular(args, "excluded"),
+                **common,
+            )
             names = list(res.names)
             with open(out, "w", newline="") as fh:
                 wr = csv.writer(fh)
                 wr.writerow(names + [f"std_{k}" for k in names] + [f"identifiable_{k}" for k in names] + ["rmse"])
                 for i in range(spectra.shape[0]):
-                    wr.writerow([f"{float(res.params[k][i]):.6g}" for k in names] +
-                                [f"{float(res.std[k][i]):.4g}" for k in names] +
-                                [int(bool(res.identifiable[k][i])) for k in names] + [f"{float(res.rmse[i]):.4g}"])
+                    wr.writerow(
+                        [f"{float(res.params[k][i]):.6g}" for k in names]
+                        + [f"{float(res.std[k][i]):.4g}" for k in names]
+                        + [int(bool(res.identifiable[k][i])) for k in names]
+                        + [f"{float(res.rmse[i]):.4g}"]
+                    )
         else:
             raise ValidationError("input", str(src), "a .png or .csv file", source=_SRC)
     except (SkinOpticsError, OSError) as exc:
         print(f"skinoptics: error: {exc}", file=sys.stderr)
         return 2
-    print(f"fitted {res.rmse.numel()} {'pixels' if suffix == '.png' else 'spectra'} of {src.name} "
-          f"({res.info['seconds_total']:.1f} s); RMSE median {float(res.rmse.median()):.4g}")
+    print(
+        f"fitted {res.rmse.numel()} {'pixels' if suffix == '.png' else 'spectra'} of {src.name} "
+        f"({res.info['seconds_total']:.1f} s); RMSE median {float(res.rmse.median()):.4g}"
+    )
     print(f"{'parameter':<26} {'median':>10} {'median std':>11} {'identifiable':>12}")
     for k, s in res.summary().items():
         print(f"{k:<26} {s['median']:>10.4g} {s['median_std']:>11.3g} {100 * s['identifiable_fraction']:>11.0f}%")

@@ -36,8 +36,16 @@ import numpy as np
 
 from ..errors import SkinOpticsError, ValidationError
 
-__all__ = ["default_camera", "core_colour", "render_lesion_type", "run_gallery", "realistic_sweep", "add_parser",
-           "GALLERY_PHANTOMS", "SWEEP_LESION"]
+__all__ = [
+    "default_camera",
+    "core_colour",
+    "render_lesion_type",
+    "run_gallery",
+    "realistic_sweep",
+    "add_parser",
+    "GALLERY_PHANTOMS",
+    "SWEEP_LESION",
+]
 
 #: Skin phantoms of the default gallery (regenerate on the calibrated skin with ``--phantoms``).
 GALLERY_PHANTOMS = ("fitzpatrick-i", "fitzpatrick-iii", "fitzpatrick-v")
@@ -56,11 +64,24 @@ def default_camera(pixels=(2, 1), field_of_view_mm: float = 1.0, wavelengths: in
     from .lesion_image import CAMERA_GRID_RANGE_NM
 
     h, w = pixels
-    wl = camera_matched_wavelengths(wavelengths, illuminant=DEFAULT_ILLUMINANT, sensitivities=DEFAULT_SENSITIVITIES,
-                                    spectral_range_nm=CAMERA_GRID_RANGE_NM, dtype=dtype or torch.float64)
+    wl = camera_matched_wavelengths(
+        wavelengths,
+        illuminant=DEFAULT_ILLUMINANT,
+        sensitivities=DEFAULT_SENSITIVITIES,
+        spectral_range_nm=CAMERA_GRID_RANGE_NM,
+        dtype=dtype or torch.float64,
+    )
     geo = CameraGeometry(float(field_of_view_mm), (h, w), 6.0)
-    return Camera(wl, illuminant=DEFAULT_ILLUMINANT, sensitivities=DEFAULT_SENSITIVITIES, response="srgb",
-                  geometry=geo, colour_correction=True, quadrature="projected", spectral_range_nm=CAMERA_GRID_RANGE_NM)
+    return Camera(
+        wl,
+        illuminant=DEFAULT_ILLUMINANT,
+        sensitivities=DEFAULT_SENSITIVITIES,
+        response="srgb",
+        geometry=geo,
+        colour_correction=True,
+        quadrature="projected",
+        spectral_range_nm=CAMERA_GRID_RANGE_NM,
+    )
 
 
 def _scope(camera, method="km-calibrated"):
@@ -80,8 +101,9 @@ def _hue(lab) -> float:
     return float(math.degrees(math.atan2(lab[2], lab[1])) % 360.0)
 
 
-def core_colour(phantom, lesion_type, *, camera=None, method: str = "km-calibrated", components=None,
-                **parameters) -> dict:
+def core_colour(
+    phantom, lesion_type, *, camera=None, method: str = "km-calibrated", components=None, **parameters
+) -> dict:
     """Lesion-core and skin colour of a lesion type on a phantom, and the reader's name of the core.
 
     Parameters
@@ -112,8 +134,10 @@ def core_colour(phantom, lesion_type, *, camera=None, method: str = "km-calibrat
     lt = load_lesion_type(lesion_type) if isinstance(lesion_type, str) else lesion_type
     cam = camera or default_camera()
     mask = torch.tensor([[[1.0], [0.0]]], dtype=torch.float64)  # (1, 2, 1): core pixel, skin pixel
-    ones = {c.name: torch.ones_like(mask) if components is None or c.name in components else torch.zeros_like(mask)
-            for c in lt.components}
+    ones = {
+        c.name: torch.ones_like(mask) if components is None or c.name in components else torch.zeros_like(mask)
+        for c in lt.components
+    }
     comp = compose_lesion(model, lt, mask, profiles=ones, **parameters)
     res = _scope(cam, method).render(comp.model, comp.maps)
     img = res.image.detach()
@@ -125,17 +149,36 @@ def core_colour(phantom, lesion_type, *, camera=None, method: str = "km-calibrat
     from .. import imaging
 
     de = float(imaging.delta_e2000(torch.tensor(lab[0]), torch.tensor(lab[1]), dim=-1))
-    return dict(phantom=model.name, lesion_type=lt.name, lab=[float(v) for v in lab[0]],
-                skin_lab=[float(v) for v in lab[1]], hue_deg=_hue(lab[0]), chroma=float(math.hypot(lab[0][1], lab[0][2])),
-                delta_e00=de, srgb=[int(round(255 * float(v))) for v in rgb[0]],
-                skin_srgb=[int(round(255 * float(v))) for v in rgb[1]],
-                reader=names[0] if names else "unclassified", expected=list(lt.expected_colours),
-                grey=float(grey[0]), skin_grey=float(grey[1]),
-                melanin_lesion=lt.melanin_lesion)
+    return dict(
+        phantom=model.name,
+        lesion_type=lt.name,
+        lab=[float(v) for v in lab[0]],
+        skin_lab=[float(v) for v in lab[1]],
+        hue_deg=_hue(lab[0]),
+        chroma=float(math.hypot(lab[0][1], lab[0][2])),
+        delta_e00=de,
+        srgb=[int(round(255 * float(v))) for v in rgb[0]],
+        skin_srgb=[int(round(255 * float(v))) for v in rgb[1]],
+        reader=names[0] if names else "unclassified",
+        expected=list(lt.expected_colours),
+        grey=float(grey[0]),
+        skin_grey=float(grey[1]),
+        melanin_lesion=lt.melanin_lesion,
+    )
 
 
-def render_lesion_type(phantom, lesion_type, *, pixels: int = 96, field_of_view_mm: float = 6.0, seed: int = 0,
-                       camera=None, method: str = "km-calibrated", min_fraction: float = 0.05, **parameters) -> dict:
+def render_lesion_type(
+    phantom,
+    lesion_type,
+    *,
+    pixels: int = 96,
+    field_of_view_mm: float = 6.0,
+    seed: int = 0,
+    camera=None,
+    method: str = "km-calibrated",
+    min_fraction: float = 0.05,
+    **parameters,
+) -> dict:
     """Render one lesion type on a phantom and read its colours.
 
     Parameters
@@ -183,9 +226,16 @@ def render_lesion_type(phantom, lesion_type, *, pixels: int = 96, field_of_view_
     read = classify_colours(img, mask, skin=ring, min_fraction=min_fraction)
     rgb = img[0].permute(1, 2, 0).numpy()
     lab = _lab(rgb)
-    return dict(image=img, mask=mask, reader=read, core_lab=[float(v) for v in lab[core.numpy()].mean(0)],
-                skin_lab=[float(v) for v in lab[(ring[0, 0] > 0.5).numpy()].mean(0)], pixel_pitch_mm=pitch,
-                lesion_type=lt, phantom=model.name)
+    return dict(
+        image=img,
+        mask=mask,
+        reader=read,
+        core_lab=[float(v) for v in lab[core.numpy()].mean(0)],
+        skin_lab=[float(v) for v in lab[(ring[0, 0] > 0.5).numpy()].mean(0)],
+        pixel_pitch_mm=pitch,
+        lesion_type=lt,
+        phantom=model.name,
+    )
 
 
 def _atomic_write(path: Path, write) -> None:
@@ -205,8 +255,9 @@ def _short(names) -> str:
     return "+".join(abbrev[n] for n in names) or "-"
 
 
-def realistic_sweep(phantom: str = "fitzpatrick-ii", *, depths_mm=None, camera=None, lesion=None,
-                    method: str = "km-calibrated") -> list[dict]:
+def realistic_sweep(
+    phantom: str = "fitzpatrick-ii", *, depths_mm=None, camera=None, lesion=None, method: str = "km-calibrated"
+) -> list[dict]:
     """The VCT-Derma depth sweep with a realistic patient and lesion (1-D core columns, default render path).
 
     A pigmented nest (:data:`SWEEP_LESION`: 0.1 mm thick, 5 % melanosomes, eu/pheo 0.9, a dermal-nevus-like nest
@@ -235,21 +286,45 @@ def realistic_sweep(phantom: str = "fitzpatrick-ii", *, depths_mm=None, camera=N
     mask = disk_mask((npx, npx), fov / npx, radius)
     rows = []
     for d in depths:
-        lt = lesion_type_from_dict({"lesion": {"name": f"nest@{d * 1000:.1f}um"}, "components": [
-            dict(name="nest", anchor="surface", offset_mm=float(d), **spec)]}, "realistic sweep")
+        lt = lesion_type_from_dict(
+            {
+                "lesion": {"name": f"nest@{d * 1000:.1f}um"},
+                "components": [dict(name="nest", anchor="surface", offset_mm=float(d), **spec)],
+            },
+            "realistic sweep",
+        )
         c = core_colour(model, lt, camera=cam, method=method)
         comp = compose_lesion(model, lt, mask, pixel_pitch_mm=fov / npx)
         img = _scope(cam_img, method).render(comp.model, comp.maps)
         crop = measure_lesion(img.linear, fov / npx, radius)["mean_grey"]
-        rows.append(dict(depth_um=round(d * 1000, 1), crop_grey=crop, grey=c["grey"], skin_grey=c["skin_grey"],
-                         lab=c["lab"],
-                         hue_deg=c["hue_deg"], chroma=c["chroma"], delta_e00=c["delta_e00"], reader=c["reader"]))
+        rows.append(
+            dict(
+                depth_um=round(d * 1000, 1),
+                crop_grey=crop,
+                grey=c["grey"],
+                skin_grey=c["skin_grey"],
+                lab=c["lab"],
+                hue_deg=c["hue_deg"],
+                chroma=c["chroma"],
+                delta_e00=c["delta_e00"],
+                reader=c["reader"],
+            )
+        )
     return rows
 
 
-def run_gallery(out_dir, *, phantoms=GALLERY_PHANTOMS, lesion_types=None, pixels: int = 96,
-                field_of_view_mm: float = 6.0, seed: int = 0, sweep_phantom: str | None = None,
-                force: bool = False, progress: bool = True) -> dict:
+def run_gallery(
+    out_dir,
+    *,
+    phantoms=GALLERY_PHANTOMS,
+    lesion_types=None,
+    pixels: int = 96,
+    field_of_view_mm: float = 6.0,
+    seed: int = 0,
+    sweep_phantom: str | None = None,
+    force: bool = False,
+    progress: bool = True,
+) -> dict:
     """Write the gallery, the core-colour table, the realistic sweep and a summary into ``out_dir``.
 
     Returns the summary dict (also written as ``summary.json``).
@@ -266,8 +341,15 @@ def run_gallery(out_dir, *, phantoms=GALLERY_PHANTOMS, lesion_types=None, pixels
     if out.exists() and not out.is_dir():
         raise ValidationError("--out", str(out), "a folder", source=_SRC)
     out.mkdir(parents=True, exist_ok=True)
-    names = ["gallery.png", "structures.png", "core_colours.csv", "core_colours.md", "realistic_sweep.png", "realistic_sweep.csv",
-             "summary.json"]
+    names = [
+        "gallery.png",
+        "structures.png",
+        "core_colours.csv",
+        "core_colours.md",
+        "realistic_sweep.png",
+        "realistic_sweep.csv",
+        "summary.json",
+    ]
     existing = [n for n in names if (out / n).exists()]
     if existing and not force:
         raise ValidationError("--out", str(out / existing[0]), "a new file (pass --force to replace)", source=_SRC)
@@ -278,8 +360,7 @@ def run_gallery(out_dir, *, phantoms=GALLERY_PHANTOMS, lesion_types=None, pixels
     tiles, rows = {}, []
     for ph in phantoms:
         for lt in types:
-            r = render_lesion_type(ph, lt, pixels=pixels, field_of_view_mm=field_of_view_mm, seed=seed,
-                                   camera=cam_img)
+            r = render_lesion_type(ph, lt, pixels=pixels, field_of_view_mm=field_of_view_mm, seed=seed, camera=cam_img)
             c = core_colour(ph, lt, camera=cam_core)
             parts = {}
             for (tname, comps), _ in READER_TARGETS.items():
@@ -289,19 +370,38 @@ def run_gallery(out_dir, *, phantoms=GALLERY_PHANTOMS, lesion_types=None, pixels
                     parts[f"core_lab:{'+'.join(comps)}"] = " ".join(f"{v:.1f}" for v in cc["lab"])
             tiles[(ph, lt)] = r
             rd = r["reader"]
-            rows.append(dict(lesion_type=lt, phantom=r["phantom"], core_L=c["lab"][0], core_a=c["lab"][1],
-                             core_b=c["lab"][2], core_hue_deg=c["hue_deg"], core_chroma=c["chroma"],
-                             core_reader=c["reader"], skin_L=c["skin_lab"][0], skin_a=c["skin_lab"][1],
-                             skin_b=c["skin_lab"][2], delta_e00=c["delta_e00"],
-                             image_core_L=r["core_lab"][0], image_core_a=r["core_lab"][1],
-                             image_core_b=r["core_lab"][2],
-                             image_core_hue_deg=_hue(r["core_lab"]),
-                             image_colours=" + ".join(rd.colours(0)), colour_count=int(rd.count[0]),
-                             expected=" + ".join(c["expected"]), melanin_lesion=c["melanin_lesion"], **parts))
+            rows.append(
+                dict(
+                    lesion_type=lt,
+                    phantom=r["phantom"],
+                    core_L=c["lab"][0],
+                    core_a=c["lab"][1],
+                    core_b=c["lab"][2],
+                    core_hue_deg=c["hue_deg"],
+                    core_chroma=c["chroma"],
+                    core_reader=c["reader"],
+                    skin_L=c["skin_lab"][0],
+                    skin_a=c["skin_lab"][1],
+                    skin_b=c["skin_lab"][2],
+                    delta_e00=c["delta_e00"],
+                    image_core_L=r["core_lab"][0],
+                    image_core_a=r["core_lab"][1],
+                    image_core_b=r["core_lab"][2],
+                    image_core_hue_deg=_hue(r["core_lab"]),
+                    image_colours=" + ".join(rd.colours(0)),
+                    colour_count=int(rd.count[0]),
+                    expected=" + ".join(c["expected"]),
+                    melanin_lesion=c["melanin_lesion"],
+                    **parts,
+                )
+            )
             if progress:
-                print(f"  {ph:>16s} {lt:<32s} core L*a*b* ({c['lab'][0]:5.1f}, {c['lab'][1]:5.1f}, "
-                      f"{c['lab'][2]:5.1f}) h {c['hue_deg']:5.1f}°  core: {c['reader']:<11s} image: "
-                      f"{', '.join(rd.colours(0))}", flush=True)
+                print(
+                    f"  {ph:>16s} {lt:<32s} core L*a*b* ({c['lab'][0]:5.1f}, {c['lab'][1]:5.1f}, "
+                    f"{c['lab'][2]:5.1f}) h {c['hue_deg']:5.1f}°  core: {c['reader']:<11s} image: "
+                    f"{', '.join(rd.colours(0))}",
+                    flush=True,
+                )
     # gallery figure
     nr, nc = len(types), len(phantoms)
     fig, axes = plt.subplots(nr, nc, figsize=(2.3 * nc, 2.45 * nr), squeeze=False)
@@ -319,8 +419,11 @@ def run_gallery(out_dir, *, phantoms=GALLERY_PHANTOMS, lesion_types=None, pixels
             if j == 0:
                 ax.set_ylabel(lt.replace("-", "\n", 1), fontsize=7)
     fig.tight_layout(rect=(0, 0, 1, 1 - 0.5 / (2.45 * nr)))
-    fig.suptitle("lesion library, km-calibrated, camera:12, polarised\nreader: W white, R red, LB light brown, "
-                 "DB dark brown, BG blue-grey, K black", fontsize=7)
+    fig.suptitle(
+        "lesion library, km-calibrated, camera:12, polarised\nreader: W white, R red, LB light brown, "
+        "DB dark brown, BG blue-grey, K black",
+        fontsize=7,
+    )
     _atomic_write(out / "gallery.png", lambda p: fig.savefig(p, dpi=110, format="png"))
     plt.close(fig)
     _structures_figure(out / "structures.png", seed)
@@ -335,12 +438,17 @@ def run_gallery(out_dir, *, phantoms=GALLERY_PHANTOMS, lesion_types=None, pixels
                 w.writerow({k: (f"{v:.2f}" if isinstance(v, float) else v) for k, v in row.items()})
 
     _atomic_write(out / "core_colours.csv", write_csv)
-    md = ["| lesion type | phantom | core L* | a* | b* | h_ab [°] | C* | reader (core) | reader (image, ≥5 %) | "
-          "count | expected |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    md = [
+        "| lesion type | phantom | core L* | a* | b* | h_ab [°] | C* | reader (core) | reader (image, ≥5 %) | "
+        "count | expected |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        md.append(f"| {r['lesion_type']} | {r['phantom']} | {r['core_L']:.1f} | {r['core_a']:.1f} | {r['core_b']:.1f}"
-                  f" | {r['core_hue_deg']:.1f} | {r['core_chroma']:.1f} | {r['core_reader']} | {r['image_colours']}"
-                  f" | {r['colour_count']} | {r['expected']} |")
+        md.append(
+            f"| {r['lesion_type']} | {r['phantom']} | {r['core_L']:.1f} | {r['core_a']:.1f} | {r['core_b']:.1f}"
+            f" | {r['core_hue_deg']:.1f} | {r['core_chroma']:.1f} | {r['core_reader']} | {r['image_colours']}"
+            f" | {r['colour_count']} | {r['expected']} |"
+        )
         for k in r:
             if k.startswith("core_reader:"):
                 part = k.split(":", 1)[1]
@@ -365,8 +473,12 @@ def run_gallery(out_dir, *, phantoms=GALLERY_PHANTOMS, lesion_types=None, pixels
         srgb = np.clip(_srgb_of_lab(r["lab"]), 0, 1)
         a2.add_patch(matplotlib.patches.Rectangle((k / len(sweep), 0.45), 1 / len(sweep) * 0.9, 0.4, color=srgb))
         a2.text(k / len(sweep), 0.38, f"{r['depth_um']:.0f}", fontsize=6)
-        a2.text(k / len(sweep), 0.3 - 0.08 * (k % 2), _short([r["reader"]]) if r["reader"] != "unclassified" else "?",
-                fontsize=6)
+        a2.text(
+            k / len(sweep),
+            0.3 - 0.08 * (k % 2),
+            _short([r["reader"]]) if r["reader"] != "unclassified" else "?",
+            fontsize=6,
+        )
     a2.set_title("core colour vs depth (reader: LB/DB/BG/K), nest 0.1 mm, 5 % melanosomes", fontsize=8)
     fig.tight_layout()
     _atomic_write(out / "realistic_sweep.png", lambda p: fig.savefig(p, dpi=110, format="png"))
@@ -375,37 +487,85 @@ def run_gallery(out_dir, *, phantoms=GALLERY_PHANTOMS, lesion_types=None, pixels
     def write_sweep(p):
         with open(p, "w", newline="") as fh:
             w = csv.writer(fh)
-            w.writerow(["depth_um", "paper_table3", "paper_table4", "crop_grey", "core_grey", "skin_grey", "L", "a", "b",
-                        "hue_deg", "chroma", "delta_e00", "reader"])
+            w.writerow(
+                [
+                    "depth_um",
+                    "paper_table3",
+                    "paper_table4",
+                    "crop_grey",
+                    "core_grey",
+                    "skin_grey",
+                    "L",
+                    "a",
+                    "b",
+                    "hue_deg",
+                    "chroma",
+                    "delta_e00",
+                    "reader",
+                ]
+            )
             for k, r in enumerate(sweep):
-                w.writerow([r["depth_um"], PAPER_TABLE3[k], PAPER_TABLE4[k], f"{r['crop_grey']:.2f}", f"{r['grey']:.2f}",
-                            f"{r['skin_grey']:.2f}",
-                            *(f"{v:.2f}" for v in r["lab"]), f"{r['hue_deg']:.1f}", f"{r['chroma']:.2f}",
-                            f"{r['delta_e00']:.2f}", r["reader"]])
+                w.writerow(
+                    [
+                        r["depth_um"],
+                        PAPER_TABLE3[k],
+                        PAPER_TABLE4[k],
+                        f"{r['crop_grey']:.2f}",
+                        f"{r['grey']:.2f}",
+                        f"{r['skin_grey']:.2f}",
+                        *(f"{v:.2f}" for v in r["lab"]),
+                        f"{r['hue_deg']:.1f}",
+                        f"{r['chroma']:.2f}",
+                        f"{r['delta_e00']:.2f}",
+                        r["reader"],
+                    ]
+                )
 
     _atomic_write(out / "realistic_sweep.csv", write_sweep)
-    summary = dict(phantoms=list(phantoms), lesion_types=types, pixels=pixels, field_of_view_mm=field_of_view_mm,
-                   seed=seed, seconds=round(time.time() - t0, 1), rows=rows, sweep_phantom=sph, sweep=sweep,
-                   sweep_crop_grey_std=float(np.std([r["crop_grey"] for r in sweep])),
-                   sweep_core_grey_std=float(np.std([r["grey"] for r in sweep])),
-                   paper_std={"table3": float(np.std(PAPER_TABLE3)), "table4": float(np.std(PAPER_TABLE4))},
-                   targets=_targets(rows))
+    summary = dict(
+        phantoms=list(phantoms),
+        lesion_types=types,
+        pixels=pixels,
+        field_of_view_mm=field_of_view_mm,
+        seed=seed,
+        seconds=round(time.time() - t0, 1),
+        rows=rows,
+        sweep_phantom=sph,
+        sweep=sweep,
+        sweep_crop_grey_std=float(np.std([r["crop_grey"] for r in sweep])),
+        sweep_core_grey_std=float(np.std([r["grey"] for r in sweep])),
+        paper_std={"table3": float(np.std(PAPER_TABLE3)), "table4": float(np.std(PAPER_TABLE4))},
+        targets=_targets(rows),
+    )
     _atomic_write(out / "summary.json", lambda p: p.write_text(json.dumps(summary, indent=1), encoding="utf-8"))
     return summary
 
 
 #: Issue 12 reader targets: lesion type → the colour the reader must name on the core.
 #: ``(lesion type, components in the core column or None for all) → colour``.
-READER_TARGETS = {("junctional-nevus-dense", None): "dark brown", ("junctional-nevus-light", None): "light brown",
-                  ("stratum-corneum-melanin", None): "black", ("blue-nevus", None): "blue-grey",
-                  ("vascular-lesion", None): "red", ("regression", ("fibrosis",)): "white",
-                  ("regression", ("melanophages",)): "blue-grey"}
+READER_TARGETS = {
+    ("junctional-nevus-dense", None): "dark brown",
+    ("junctional-nevus-light", None): "light brown",
+    ("stratum-corneum-melanin", None): "black",
+    ("blue-nevus", None): "blue-grey",
+    ("vascular-lesion", None): "red",
+    ("regression", ("fibrosis",)): "white",
+    ("regression", ("melanophages",)): "blue-grey",
+}
 
 
 def _targets(rows) -> dict:
-    hue = [dict(lesion_type=r["lesion_type"], phantom=r["phantom"], hue_deg=round(r["core_hue_deg"], 1),
-                chroma=round(r["core_chroma"], 1), ok=20.0 <= r["core_hue_deg"] <= 80.0)
-           for r in rows if r["melanin_lesion"]]
+    hue = [
+        dict(
+            lesion_type=r["lesion_type"],
+            phantom=r["phantom"],
+            hue_deg=round(r["core_hue_deg"], 1),
+            chroma=round(r["core_chroma"], 1),
+            ok=20.0 <= r["core_hue_deg"] <= 80.0,
+        )
+        for r in rows
+        if r["melanin_lesion"]
+    ]
     names = []
     for r in rows:
         for (lt, comps), want in READER_TARGETS.items():
@@ -413,12 +573,29 @@ def _targets(rows) -> dict:
                 continue
             core = r["core_reader"] if comps is None else r[f"core_reader:{'+'.join(comps)}"]
             got_image = r["image_colours"].split(" + ") if r["image_colours"] else []
-            names.append(dict(lesion_type=lt, components=comps or "all", phantom=r["phantom"], want=want, core=core,
-                              image=got_image, ok_core=core == want, ok_image=want in got_image))
+            names.append(
+                dict(
+                    lesion_type=lt,
+                    components=comps or "all",
+                    phantom=r["phantom"],
+                    want=want,
+                    core=core,
+                    image=got_image,
+                    ok_core=core == want,
+                    ok_image=want in got_image,
+                )
+            )
     produced = sorted({n for r in rows for n in (r["image_colours"].split(" + ") if r["image_colours"] else [])})
-    return dict(hue_in_20_80=hue, hue_pass=sum(h["ok"] for h in hue), hue_total=len(hue), reader=names,
-                reader_core_pass=sum(n["ok_core"] for n in names), reader_image_pass=sum(n["ok_image"] for n in names),
-                reader_total=len(names), abcd_colours_produced=produced)
+    return dict(
+        hue_in_20_80=hue,
+        hue_pass=sum(h["ok"] for h in hue),
+        hue_total=len(hue),
+        reader=names,
+        reader_core_pass=sum(n["ok_core"] for n in names),
+        reader_image_pass=sum(n["ok_image"] for n in names),
+        reader_total=len(names),
+        abcd_colours_produced=produced,
+    )
 
 
 def _structures_figure(path: Path, seed: int) -> None:
@@ -456,14 +633,21 @@ def _srgb_of_lab(lab) -> np.ndarray:
 def add_parser(subparsers) -> None:
     """Register ``skinoptics gallery`` and ``skinoptics lesions``."""
     p = subparsers.add_parser(
-        "gallery", help="render the lesion library on skin phantoms, read its colours, and the realistic sweep",
+        "gallery",
+        help="render the lesion library on skin phantoms, read its colours, and the realistic sweep",
         description="Render every lesion type (models/lesions/*.toml) on each skin phantom with the default render "
-                    "path (Dermatoscope, km-calibrated, camera:12), name the colours with the ABCD reader (white "
-                    "against the surrounding skin), and run the realistic VCT-Derma depth sweep. Writes gallery.png, "
-                    "core_colours.csv/.md, realistic_sweep.png/.csv and summary.json into --out.")
+        "path (Dermatoscope, km-calibrated, camera:12), name the colours with the ABCD reader (white "
+        "against the surrounding skin), and run the realistic VCT-Derma depth sweep. Writes gallery.png, "
+        "core_colours.csv/.md, realistic_sweep.png/.csv and summary.json into --out.",
+    )
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
-    p.add_argument("--phantoms", nargs="+", default=list(GALLERY_PHANTOMS), metavar="NAME",
-                   help="skin phantoms, names or .toml paths (default: %(default)s)")
+    p.add_argument(
+        "--phantoms",
+        nargs="+",
+        default=list(GALLERY_PHANTOMS),
+        metavar="NAME",
+        help="skin phantoms, names or .toml paths (default: %(default)s)",
+    )
     p.add_argument("--lesions", nargs="+", metavar="TYPE", help="lesion types (default: all built-in)")
     p.add_argument("--pixels", type=int, default=96, help="tile size [pixels] (default 96)")
     p.add_argument("--field-of-view-mm", type=float, default=6.0, metavar="MM", help="tile width [mm] (default 6)")
@@ -471,8 +655,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--sweep-phantom", metavar="NAME", help="patient of the realistic sweep (default: first phantom)")
     p.add_argument("--force", action="store_true", help="replace existing outputs")
     p.set_defaults(func=_run_cli)
-    q = subparsers.add_parser("lesions", help="list the built-in lesion types",
-                              description="List the lesion types of models/lesions/*.toml.")
+    q = subparsers.add_parser(
+        "lesions", help="list the built-in lesion types", description="List the lesion types of models/lesions/*.toml."
+    )
     q.set_defaults(func=_run_lesions)
 
 
@@ -485,14 +670,23 @@ def _run_lesions(args) -> int:
 
 def _run_cli(args) -> int:
     try:
-        s = run_gallery(args.out, phantoms=tuple(args.phantoms), lesion_types=args.lesions, pixels=args.pixels,
-                        field_of_view_mm=args.field_of_view_mm, seed=args.seed, sweep_phantom=args.sweep_phantom,
-                        force=args.force)
+        s = run_gallery(
+            args.out,
+            phantoms=tuple(args.phantoms),
+            lesion_types=args.lesions,
+            pixels=args.pixels,
+            field_of_view_mm=args.field_of_view_mm,
+            seed=args.seed,
+            sweep_phantom=args.sweep_phantom,
+            force=args.force,
+        )
     except SkinOpticsError as exc:
         print(f"error: {exc}")
         return 2
     t = s["targets"]
-    print(f"hue 20-80°: {t['hue_pass']}/{t['hue_total']}; reader names (core): {t['reader_core_pass']}/"
-          f"{t['reader_total']}, (image): {t['reader_image_pass']}/{t['reader_total']}; ABCD colours produced: "
-          f"{', '.join(t['abcd_colours_produced'])}; {s['seconds']} s -> {args.out}")
+    print(
+        f"hue 20-80°: {t['hue_pass']}/{t['hue_total']}; reader names (core): {t['reader_core_pass']}/"
+        f"{t['reader_total']}, (image): {t['reader_image_pass']}/{t['reader_total']}; ABCD colours produced: "
+        f"{', '.join(t['abcd_colours_produced'])}; {s['seconds']} s -> {args.out}"
+    )
     return 0

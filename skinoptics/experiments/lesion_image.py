@@ -45,8 +45,13 @@ def _camera_grid(text: str, illuminant, sensitivities, dtype=None):
     n = text.split(":", 1)[1]
     if not n.isdigit() or int(n) < 2:
         raise ValidationError("wavelengths", text, "'camera:N' with N >= 2 nodes, e.g. camera:12", source=_SRC)
-    return camera_matched_wavelengths(int(n), illuminant=illuminant, sensitivities=sensitivities,
-                                      spectral_range_nm=CAMERA_GRID_RANGE_NM, dtype=dtype or torch.float64)
+    return camera_matched_wavelengths(
+        int(n),
+        illuminant=illuminant,
+        sensitivities=sensitivities,
+        spectral_range_nm=CAMERA_GRID_RANGE_NM,
+        dtype=dtype or torch.float64,
+    )
 
 
 #: The default patient and lesion of ``skinoptics render``: the ISSA-calibrated Caucasian skin phantom with a compound
@@ -55,18 +60,38 @@ DEFAULT_PHANTOM = "skin-caucasian"
 DEFAULT_LESION_TYPE = "compound-nevus"
 
 
-def render_lesion_image(phantom: str = DEFAULT_PHANTOM, *, lesion_type: str | None = None, shape: str = "disk",
-                        radius_mm: float = 1.0,
-                        semi_axes_mm=None, angle_deg: float = 0.0, irregularity: float = 0.25, seed: int = 0,
-                        depth_mm: float | None = None, thickness_mm: float | None = None, pixels=(256, 256),
-                        pixel_pitch_mm: float | None = None, field_of_view_mm: float | None = None,
-                        working_distance_mm: float = 6.0, method: str = solvers.DEFAULT_IMAGE_SOLVER,
-                        sensitivities: str | None = None,
-                        illuminant: str | None = None, colour_correction: bool = True, polarised: bool = True,
-                        contact_plate: bool = False, exposure: float = 1.0, blur_sigma_mm: float | None = None,
-                        lateral: bool = True, wavelengths="camera:12", response: str = "srgb",
-                        noise: bool = False, noise_seed: int = 0, edge_width_px: float = 1.0,
-                        quadrature: str | None = None):
+def render_lesion_image(
+    phantom: str = DEFAULT_PHANTOM,
+    *,
+    lesion_type: str | None = None,
+    shape: str = "disk",
+    radius_mm: float = 1.0,
+    semi_axes_mm=None,
+    angle_deg: float = 0.0,
+    irregularity: float = 0.25,
+    seed: int = 0,
+    depth_mm: float | None = None,
+    thickness_mm: float | None = None,
+    pixels=(256, 256),
+    pixel_pitch_mm: float | None = None,
+    field_of_view_mm: float | None = None,
+    working_distance_mm: float = 6.0,
+    method: str = solvers.DEFAULT_IMAGE_SOLVER,
+    sensitivities: str | None = None,
+    illuminant: str | None = None,
+    colour_correction: bool = True,
+    polarised: bool = True,
+    contact_plate: bool = False,
+    exposure: float = 1.0,
+    blur_sigma_mm: float | None = None,
+    lateral: bool = True,
+    wavelengths="camera:12",
+    response: str = "srgb",
+    noise: bool = False,
+    noise_seed: int = 0,
+    edge_width_px: float = 1.0,
+    quadrature: str | None = None,
+):
     """Render one lesion image.
 
     Parameters
@@ -133,15 +158,17 @@ def render_lesion_image(phantom: str = DEFAULT_PHANTOM, *, lesion_type: str | No
     if shape not in SHAPES:
         raise ValidationError("shape", shape, "one of " + ", ".join(SHAPES), source=_SRC)
     if pixel_pitch_mm is not None and field_of_view_mm is not None:
-        raise ValidationError("pixel_pitch_mm", pixel_pitch_mm, "either a pixel pitch or a field of view, not both",
-                              source=_SRC)
+        raise ValidationError(
+            "pixel_pitch_mm", pixel_pitch_mm, "either a pixel pitch or a field of view, not both", source=_SRC
+        )
     h, w = (pixels, pixels) if isinstance(pixels, int) else tuple(pixels)
     if pixel_pitch_mm is not None:
         if not (pixel_pitch_mm > 0 and np.isfinite(pixel_pitch_mm)):
             raise ValidationError("pixel_pitch_mm", pixel_pitch_mm, "(0, inf) mm/pixel", source=_SRC)
         field_of_view_mm = pixel_pitch_mm * w
-    geometry = CameraGeometry(10.0 if field_of_view_mm is None else float(field_of_view_mm), (h, w),
-                              working_distance_mm)
+    geometry = CameraGeometry(
+        10.0 if field_of_view_mm is None else float(field_of_view_mm), (h, w), working_distance_mm
+    )
     pitch = geometry.pixel_pitch_mm
     model = load_phantom(phantom)
     if lesion_type is None and model.lesion is None:
@@ -149,8 +176,9 @@ def render_lesion_image(phantom: str = DEFAULT_PHANTOM, *, lesion_type: str | No
     if lesion_type is not None:
         for name, value in (("depth_mm", depth_mm), ("thickness_mm", thickness_mm)):
             if value is not None:
-                raise ValidationError(name, value, f"unset with a lesion type ('{lesion_type}' sets its own depths)",
-                                      source=_SRC)
+                raise ValidationError(
+                    name, value, f"unset with a lesion type ('{lesion_type}' sets its own depths)", source=_SRC
+                )
         depth = None
     else:
         depth = model.lesion.default_depth_mm if depth_mm is None else float(depth_mm)
@@ -159,8 +187,9 @@ def render_lesion_image(phantom: str = DEFAULT_PHANTOM, *, lesion_type: str | No
     spectral_range = None
     if isinstance(wavelengths, str) and wavelengths.startswith("camera:"):
         if quadrature not in (None, "projected"):
-            raise ValidationError("quadrature", quadrature, "'projected' with camera-matched wavelengths "
-                                  f"({wavelengths})", source=_SRC)
+            raise ValidationError(
+                "quadrature", quadrature, f"'projected' with camera-matched wavelengths ({wavelengths})", source=_SRC
+            )
         wl = _camera_grid(wavelengths, light, sens)
         quadrature, spectral_range = "projected", CAMERA_GRID_RANGE_NM
     else:
@@ -169,23 +198,39 @@ def render_lesion_image(phantom: str = DEFAULT_PHANTOM, *, lesion_type: str | No
     if quadrature not in ("trapezoid", "projected"):
         raise ValidationError("quadrature", quadrature, "'trapezoid' or 'projected'", source=_SRC)
     correct = colour_correction and not sens.lower().startswith("cie")
-    cam = Camera(wl, illuminant=light, sensitivities=sens, exposure=exposure,
-                 response=response, blur_sigma_mm=blur_sigma_mm, geometry=geometry, noise=noise,
-                 colour_correction=correct, quadrature=quadrature, spectral_range_nm=spectral_range)
+    cam = Camera(
+        wl,
+        illuminant=light,
+        sensitivities=sens,
+        exposure=exposure,
+        response=response,
+        blur_sigma_mm=blur_sigma_mm,
+        geometry=geometry,
+        noise=noise,
+        colour_correction=correct,
+        quadrature=quadrature,
+        spectral_range_nm=spectral_range,
+    )
     if shape == "disk":
         mask = disk_mask((h, w), pitch, radius_mm, edge_width_px=edge_width_px, dtype=wl.dtype)
     elif shape == "ellipse":
         axes = tuple(semi_axes_mm) if semi_axes_mm is not None else (radius_mm, radius_mm / 2)
         mask = ellipse_mask((h, w), pitch, axes, angle_deg=angle_deg, edge_width_px=edge_width_px, dtype=wl.dtype)
     else:
-        mask = irregular_mask((h, w), pitch, radius_mm, irregularity=irregularity, seed=seed,
-                              edge_width_px=edge_width_px, dtype=wl.dtype)
+        mask = irregular_mask(
+            (h, w), pitch, radius_mm, irregularity=irregularity, seed=seed, edge_width_px=edge_width_px, dtype=wl.dtype
+        )
     mask = mask[:, 0]
     maps = {"lesion_mask": mask}
     if thickness_mm is not None:
         maps["lesion_thickness_mm"] = torch.full_like(mask, float(thickness_mm))
-    scope = Dermatoscope(cam, method=method, polarised=polarised, lateral=lateral,
-                         contact_plate=ContactPlate() if contact_plate else None)
+    scope = Dermatoscope(
+        cam,
+        method=method,
+        polarised=polarised,
+        lateral=lateral,
+        contact_plate=ContactPlate() if contact_plate else None,
+    )
     gen = torch.Generator().manual_seed(int(noise_seed)) if noise else None
     if lesion_type is not None:
         from ..tissue.lesion_types import compose_lesion
@@ -196,13 +241,23 @@ def render_lesion_image(phantom: str = DEFAULT_PHANTOM, *, lesion_type: str | No
     else:
         result = scope.render(model, maps, lesion_depth_mm=depth, generator=gen)
     saved = {k: v[0].detach().cpu().numpy() for k, v in maps.items()}
-    saved.update(lesion_depth_mm=np.float64(np.nan if depth is None else depth), pixel_pitch_mm=np.float64(pitch),
-                 lesion_type=np.str_(lesion_type or "phantom [lesion]"),
-                 field_of_view_mm=np.float64(geometry.field_of_view_mm),
-                 working_distance_mm=np.float64(working_distance_mm), wavelengths_nm=wl.cpu().numpy(),
-                 phantom=np.str_(model.name), shape=np.str_(shape), seed=np.int64(seed), method=np.str_(method),
-                 sensitivities=np.str_(sens), illuminant=np.str_(cam.illuminant_name),
-                 polarised=np.bool_(polarised), exposure=np.float64(exposure), quadrature=np.str_(quadrature))
+    saved.update(
+        lesion_depth_mm=np.float64(np.nan if depth is None else depth),
+        pixel_pitch_mm=np.float64(pitch),
+        lesion_type=np.str_(lesion_type or "phantom [lesion]"),
+        field_of_view_mm=np.float64(geometry.field_of_view_mm),
+        working_distance_mm=np.float64(working_distance_mm),
+        wavelengths_nm=wl.cpu().numpy(),
+        phantom=np.str_(model.name),
+        shape=np.str_(shape),
+        seed=np.int64(seed),
+        method=np.str_(method),
+        sensitivities=np.str_(sens),
+        illuminant=np.str_(cam.illuminant_name),
+        polarised=np.bool_(polarised),
+        exposure=np.float64(exposure),
+        quadrature=np.str_(quadrature),
+    )
     return result, saved
 
 
@@ -257,66 +312,120 @@ def _write_all(paths: dict[str, Path | None], result, maps) -> list[Path]:
 def add_parser(subparsers):
     """Register ``skinoptics render`` on an argparse sub-parser collection."""
     p = subparsers.add_parser(
-        "render", help="render a dermoscopy image of a lesion",
+        "render",
+        help="render a dermoscopy image of a lesion",
         description="Render a lesion of a phantom into a dermoscopy image: per-pixel maps -> analytic spectral "
-                    "reflectance -> depth-dependent lateral spread -> camera (illuminant, sensitivities, white "
-                    "balance, blur, response) -> 8-bit sRGB PNG. Optionally also writes the linear float image "
-                    "(.npy or .tif) and the maps used (.npz). Refuses to overwrite files without --force; on an "
-                    "error nothing is written. Units: mm, nm.")
+        "reflectance -> depth-dependent lateral spread -> camera (illuminant, sensitivities, white "
+        "balance, blur, response) -> 8-bit sRGB PNG. Optionally also writes the linear float image "
+        "(.npy or .tif) and the maps used (.npz). Refuses to overwrite files without --force; on an "
+        "error nothing is written. Units: mm, nm.",
+    )
     p.add_argument("-o", "--output", required=True, metavar="IMAGE.png", help="output PNG (8-bit sRGB)")
     p.add_argument("--linear", metavar="FILE.npy|.tif", help="also write the linear float image (1, 3, H, W)")
     p.add_argument("--maps", metavar="FILE.npz", help="also write the maps and settings used")
     p.add_argument("--force", action="store_true", help="replace existing output files")
     g = p.add_argument_group("scene")
-    g.add_argument("--phantom", default=DEFAULT_PHANTOM, help="built-in phantom name or .toml path "
-                   f"(default {DEFAULT_PHANTOM}; see `skinoptics phantoms`)")
-    g.add_argument("--lesion", dest="lesion_type", metavar="TYPE",
-                   help=f"lesion type (see `skinoptics lesions`; default: the phantom's own [lesion] table if it has "
-                        f"one, e.g. vct-derma-model2's Table 2 lesion, else {DEFAULT_LESION_TYPE})")
+    g.add_argument(
+        "--phantom",
+        default=DEFAULT_PHANTOM,
+        help=f"built-in phantom name or .toml path (default {DEFAULT_PHANTOM}; see `skinoptics phantoms`)",
+    )
+    g.add_argument(
+        "--lesion",
+        dest="lesion_type",
+        metavar="TYPE",
+        help=f"lesion type (see `skinoptics lesions`; default: the phantom's own [lesion] table if it has "
+        f"one, e.g. vct-derma-model2's Table 2 lesion, else {DEFAULT_LESION_TYPE})",
+    )
     g.add_argument("--shape", choices=SHAPES, default="disk", help="lesion outline (default disk)")
-    g.add_argument("--radius-mm", type=float, default=1.0, metavar="MM",
-                   help="disk radius / irregular mean radius [mm] (default 1)")
-    g.add_argument("--semi-axes-mm", type=float, nargs=2, metavar=("A", "B"),
-                   help="ellipse semi-axes [mm] (default RADIUS, RADIUS/2)")
+    g.add_argument(
+        "--radius-mm",
+        type=float,
+        default=1.0,
+        metavar="MM",
+        help="disk radius / irregular mean radius [mm] (default 1)",
+    )
+    g.add_argument(
+        "--semi-axes-mm",
+        type=float,
+        nargs=2,
+        metavar=("A", "B"),
+        help="ellipse semi-axes [mm] (default RADIUS, RADIUS/2)",
+    )
     g.add_argument("--angle-deg", type=float, default=0.0, metavar="DEG", help="ellipse rotation [deg]")
-    g.add_argument("--irregularity", type=float, default=0.25, help="irregular border: max relative radius "
-                   "deviation in [0, 1) (default 0.25)")
+    g.add_argument(
+        "--irregularity",
+        type=float,
+        default=0.25,
+        help="irregular border: max relative radius deviation in [0, 1) (default 0.25)",
+    )
     g.add_argument("--seed", type=int, default=0, help="irregular border seed (default 0)")
     g.add_argument("--depth-mm", type=float, metavar="MM", help="lesion top depth [mm] (default: the phantom's)")
     g.add_argument("--thickness-mm", type=float, metavar="MM", help="lesion thickness [mm] (default: the phantom's)")
     g = p.add_argument_group("geometry")
-    g.add_argument("--size", type=int, nargs="+", default=[256], metavar="N",
-                   help="image size in pixels: N (square) or H W (default 256)")
+    g.add_argument(
+        "--size",
+        type=int,
+        nargs="+",
+        default=[256],
+        metavar="N",
+        help="image size in pixels: N (square) or H W (default 256)",
+    )
     x = g.add_mutually_exclusive_group()
     x.add_argument("--pitch-mm", type=float, metavar="MM", help="pixel pitch at the skin [mm/pixel]")
     x.add_argument("--fov-mm", type=float, metavar="MM", help="imaged width [mm] (default 10)")
     g.add_argument("--working-distance-mm", type=float, default=6.0, metavar="MM", help="default 6")
     g = p.add_argument_group("optics and camera")
-    g.add_argument("--solver", choices=solvers.image_solvers(), default=solvers.DEFAULT_IMAGE_SOLVER,
-                   help=f"analytic solver (default {solvers.DEFAULT_IMAGE_SOLVER}): "
-                        + solvers.describe_solvers(solvers.image_solvers()))
-    g.add_argument("--camera", metavar="NAME", help="camera sensitivities (colour-science name, e.g. "
-                   "'Nikon 5100 (NPL)', the default) or 'cie1931' (XYZ -> sRGB)")
+    g.add_argument(
+        "--solver",
+        choices=solvers.image_solvers(),
+        default=solvers.DEFAULT_IMAGE_SOLVER,
+        help=f"analytic solver (default {solvers.DEFAULT_IMAGE_SOLVER}): "
+        + solvers.describe_solvers(solvers.image_solvers()),
+    )
+    g.add_argument(
+        "--camera",
+        metavar="NAME",
+        help="camera sensitivities (colour-science name, e.g. "
+        "'Nikon 5100 (NPL)', the default) or 'cie1931' (XYZ -> sRGB)",
+    )
     g.add_argument("--illuminant", metavar="NAME", help="illuminant (colour-science name; default LED-B3, or D65 …)")
-    g.add_argument("--no-colour-correction", action="store_true",
-                   help="keep white-balanced camera RGB (no ColorChecker correction to sRGB)")
+    g.add_argument(
+        "--no-colour-correction",
+        action="store_true",
+        help="keep white-balanced camera RGB (no ColorChecker correction to sRGB)",
+    )
     x = g.add_mutually_exclusive_group()
-    x.add_argument("--polarised", dest="polarised", action="store_true", default=True,
-                   help="cross-polarised dermoscopy: specular removed (default)")
-    x.add_argument("--non-polarised", dest="polarised", action="store_false",
-                   help="non-polarised dermoscopy: specular glare added")
+    x.add_argument(
+        "--polarised",
+        dest="polarised",
+        action="store_true",
+        default=True,
+        help="cross-polarised dermoscopy: specular removed (default)",
+    )
+    x.add_argument(
+        "--non-polarised", dest="polarised", action="store_false", help="non-polarised dermoscopy: specular glare added"
+    )
     g.add_argument("--contact-plate", action="store_true", help="contact plate with immersion fluid")
     g.add_argument("--exposure", type=float, default=1.0, help="linear value of a white diffuser (default 1)")
     g.add_argument("--blur-sigma-mm", type=float, metavar="MM", help="Gaussian lens blur [mm at the skin]")
     g.add_argument("--response", choices=("srgb", "gamma", "linear"), default="srgb", help="default srgb")
     g.add_argument("--no-lateral", action="store_true", help="skip the lateral light spread")
-    g.add_argument("--wavelengths", default="camera:12", metavar="START:STOP:COUNT|camera:N",
-                   help="wavelength grid [nm]: uniform START:STOP:COUNT, or camera:N, N nodes matched to the camera "
-                        "over 400-700 nm (default camera:12, the configuration skinoptics bench recommends)")
-    g.add_argument("--quadrature", choices=("trapezoid", "projected"), default=None,
-                   help="spectral quadrature of the camera: trapezoid on the grid, or projected (camera curves on a "
-                        "1 nm grid against the interpolated reflectance; see skinoptics bench for when it is the "
-                        "more accurate). Default: projected for camera:N, else trapezoid")
+    g.add_argument(
+        "--wavelengths",
+        default="camera:12",
+        metavar="START:STOP:COUNT|camera:N",
+        help="wavelength grid [nm]: uniform START:STOP:COUNT, or camera:N, N nodes matched to the camera "
+        "over 400-700 nm (default camera:12, the configuration skinoptics bench recommends)",
+    )
+    g.add_argument(
+        "--quadrature",
+        choices=("trapezoid", "projected"),
+        default=None,
+        help="spectral quadrature of the camera: trapezoid on the grid, or projected (camera curves on a "
+        "1 nm grid against the interpolated reflectance; see skinoptics bench for when it is the "
+        "more accurate). Default: projected for camera:N, else trapezoid",
+    )
     g.add_argument("--noise", action="store_true", help="add shot and read noise")
     g.add_argument("--noise-seed", type=int, default=0, help="noise seed (default 0)")
     p.set_defaults(func=run)
@@ -325,22 +434,46 @@ def add_parser(subparsers):
 
 def run(args) -> int:
     """Run ``skinoptics render``; returns the exit status (0 ok, 2 bad input)."""
-    paths = {"output": Path(args.output), "linear": Path(args.linear) if args.linear else None,
-             "maps": Path(args.maps) if args.maps else None}
+    paths = {
+        "output": Path(args.output),
+        "linear": Path(args.linear) if args.linear else None,
+        "maps": Path(args.maps) if args.maps else None,
+    }
     try:
         if len(args.size) not in (1, 2):
             raise ValidationError("--size", args.size, "N or H W [pixels]", source=_SRC)
         size = tuple(args.size) if len(args.size) == 2 else (args.size[0], args.size[0])
         _check_outputs(paths, args.force)
         result, maps = render_lesion_image(
-            args.phantom, lesion_type=args.lesion_type, shape=args.shape, radius_mm=args.radius_mm, semi_axes_mm=args.semi_axes_mm,
-            angle_deg=args.angle_deg, irregularity=args.irregularity, seed=args.seed, depth_mm=args.depth_mm,
-            thickness_mm=args.thickness_mm, pixels=size, pixel_pitch_mm=args.pitch_mm, field_of_view_mm=args.fov_mm,
-            working_distance_mm=args.working_distance_mm, method=args.solver, sensitivities=args.camera,
-            illuminant=args.illuminant, colour_correction=not args.no_colour_correction, polarised=args.polarised,
-            contact_plate=args.contact_plate, exposure=args.exposure, blur_sigma_mm=args.blur_sigma_mm,
-            lateral=not args.no_lateral, wavelengths=args.wavelengths, response=args.response, noise=args.noise,
-            noise_seed=args.noise_seed, quadrature=args.quadrature)
+            args.phantom,
+            lesion_type=args.lesion_type,
+            shape=args.shape,
+            radius_mm=args.radius_mm,
+            semi_axes_mm=args.semi_axes_mm,
+            angle_deg=args.angle_deg,
+            irregularity=args.irregularity,
+            seed=args.seed,
+            depth_mm=args.depth_mm,
+            thickness_mm=args.thickness_mm,
+            pixels=size,
+            pixel_pitch_mm=args.pitch_mm,
+            field_of_view_mm=args.fov_mm,
+            working_distance_mm=args.working_distance_mm,
+            method=args.solver,
+            sensitivities=args.camera,
+            illuminant=args.illuminant,
+            colour_correction=not args.no_colour_correction,
+            polarised=args.polarised,
+            contact_plate=args.contact_plate,
+            exposure=args.exposure,
+            blur_sigma_mm=args.blur_sigma_mm,
+            lateral=not args.no_lateral,
+            wavelengths=args.wavelengths,
+            response=args.response,
+            noise=args.noise,
+            noise_seed=args.noise_seed,
+            quadrature=args.quadrature,
+        )
         written = _write_all(paths, result, maps)
     except (SkinOpticsError, OSError) as exc:
         print(f"skinoptics: error: {exc}", file=sys.stderr)
@@ -349,9 +482,11 @@ def run(args) -> int:
     depth = float(maps["lesion_depth_mm"])
     where = f"at depth {depth:.4g} mm" if np.isfinite(depth) else f"({maps['lesion_type']})"
     solved = st["with_lesion"]["columns_solved"] if "with_lesion" in st else st.get("columns_solved", "?")
-    print(f"rendered {maps['shape']} lesion of {maps['phantom']} {where}: "
-          f"{size[0]}x{size[1]} px, pitch {float(maps['pixel_pitch_mm']):.4g} mm/px, "
-          f"{st['wavelengths_solved']}/{st['wavelengths']} wavelengths, {solved} columns solved")
+    print(
+        f"rendered {maps['shape']} lesion of {maps['phantom']} {where}: "
+        f"{size[0]}x{size[1]} px, pitch {float(maps['pixel_pitch_mm']):.4g} mm/px, "
+        f"{st['wavelengths_solved']}/{st['wavelengths']} wavelengths, {solved} columns solved"
+    )
     for f in written:
         print(f"wrote {f}")
     return 0

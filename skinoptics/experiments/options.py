@@ -37,8 +37,9 @@ def wavelength_grid(text: str, *, source: str, dtype=None):
         if len(parts) != 3:
             raise ValueError
     except (ValueError, IndexError):
-        raise ValidationError("wavelengths", text, "'START:STOP:COUNT' [nm], e.g. 400:700:31, or 'camera:N'",
-                              source=source) from None
+        raise ValidationError(
+            "wavelengths", text, "'START:STOP:COUNT' [nm], e.g. 400:700:31, or 'camera:N'", source=source
+        ) from None
     if not (0 < start < stop and count >= 2):
         raise ValidationError("wavelengths", text, "0 < START < STOP [nm] and COUNT >= 2", source=source)
     return torch.linspace(start, stop, count, dtype=dtype or torch.float64)

@@ -45,10 +45,38 @@ __all__ = ["SweepConfig", "run_sweep", "PAPER_TABLE3", "PAPER_TABLE4", "DEFAULT_
 #: Lesion top depths [mm]: 25.8, 45.8, …, 285.8 µm (the paper writes "nm").
 DEFAULT_DEPTHS_MM = tuple(round((25.8 + 20 * k) / 1000, 6) for k in range(14))
 #: Paper Table 3 (Model 1) and Table 4 (Model 2): mean grey value of the lesion crop per depth.
-PAPER_TABLE3 = (148.54, 151.42, 151.32, 151.06, 148.39, 150.31, 150.31, 150.32, 150.28, 148.71, 150.03, 149.96,
-                149.92, 149.59)
-PAPER_TABLE4 = (147.12, 146.79, 146.93, 146.89, 147.17, 147.29, 147.33, 147.22, 147.44, 147.65, 147.33, 147.46,
-                147.72, 147.88)
+PAPER_TABLE3 = (
+    148.54,
+    151.42,
+    151.32,
+    151.06,
+    148.39,
+    150.31,
+    150.31,
+    150.32,
+    150.28,
+    148.71,
+    150.03,
+    149.96,
+    149.92,
+    149.59,
+)
+PAPER_TABLE4 = (
+    147.12,
+    146.79,
+    146.93,
+    146.89,
+    147.17,
+    147.29,
+    147.33,
+    147.22,
+    147.44,
+    147.65,
+    147.33,
+    147.46,
+    147.72,
+    147.88,
+)
 PAPER = {"vct-derma-model1": (PAPER_TABLE3, 0.92, "Table 3"), "vct-derma-model2": (PAPER_TABLE4, 0.31, "Table 4")}
 
 
@@ -81,8 +109,12 @@ class SweepConfig:
             if not (0 <= d < 2.0):
                 raise ValidationError("depths_mm", d, "[0, 2) mm (inside the phantom)", source=src)
         if not (0 < self.lesion_radius_mm < self.field_of_view_mm / 2):
-            raise ValidationError("lesion_radius_mm", self.lesion_radius_mm,
-                                  f"(0, {self.field_of_view_mm / 2:g}) mm (inside the field of view)", source=src)
+            raise ValidationError(
+                "lesion_radius_mm",
+                self.lesion_radius_mm,
+                f"(0, {self.field_of_view_mm / 2:g}) mm (inside the field of view)",
+                source=src,
+            )
         if not (16 <= self.pixels <= 2048):
             raise ValidationError("pixels", self.pixels, "[16, 2048]", source=src)
         if not (self.field_of_view_mm > 0):
@@ -113,13 +145,22 @@ def measure_lesion(linear: torch.Tensor, pitch_mm: float, radius_mm: float, crop
     les_srgb, skin_srgb = encode_srgb_array(les_lin), encode_srgb_array(skin_lin)
     les_lab, skin_lab = srgb_to_lab_array(les_srgb), srgb_to_lab_array(skin_srgb)
     hue = math.degrees(math.atan2(les_lab[2], les_lab[1])) % 360.0
-    return dict(mean_grey=float(crop.mean()), crop_grey_std=float(crop.std()),
-                lesion_srgb=[float(v * 255) for v in les_srgb], skin_srgb=[float(v * 255) for v in skin_srgb],
-                lesion_L=float(les_lab[0]), lesion_a=float(les_lab[1]), lesion_b=float(les_lab[2]),
-                lesion_chroma=float(math.hypot(les_lab[1], les_lab[2])), lesion_hue_deg=hue,
-                skin_L=float(skin_lab[0]), skin_a=float(skin_lab[1]), skin_b=float(skin_lab[2]),
-                contrast=float(1.0 - relative_luminance(les_lin) / relative_luminance(skin_lin)),
-                delta_e00_lesion_skin=float(delta_e2000_array(les_lab, skin_lab)))
+    return dict(
+        mean_grey=float(crop.mean()),
+        crop_grey_std=float(crop.std()),
+        lesion_srgb=[float(v * 255) for v in les_srgb],
+        skin_srgb=[float(v * 255) for v in skin_srgb],
+        lesion_L=float(les_lab[0]),
+        lesion_a=float(les_lab[1]),
+        lesion_b=float(les_lab[2]),
+        lesion_chroma=float(math.hypot(les_lab[1], les_lab[2])),
+        lesion_hue_deg=hue,
+        skin_L=float(skin_lab[0]),
+        skin_a=float(skin_lab[1]),
+        skin_b=float(skin_lab[2]),
+        contrast=float(1.0 - relative_luminance(les_lin) / relative_luminance(skin_lin)),
+        delta_e00_lesion_skin=float(delta_e2000_array(les_lab, skin_lab)),
+    )
 
 
 def _reader_colours(image_srgb: torch.Tensor, mask: torch.Tensor):
@@ -165,9 +206,14 @@ def run_sweep(out_dir, config: SweepConfig | None = None, *, force: bool = False
     models = {m: load_phantom(m) for m in cfg.models}
     t0 = time.perf_counter()
     wl = torch.linspace(cfg.wavelengths_nm[0], cfg.wavelengths_nm[1], int(cfg.wavelengths_nm[2]), dtype=torch.float64)
-    cam = Camera(wl, illuminant=cfg.illuminant, sensitivities=cfg.sensitivities, response=cfg.response,
-                 colour_correction=not cfg.sensitivities.lower().startswith("cie"),
-                 geometry=CameraGeometry(cfg.field_of_view_mm, (cfg.pixels, cfg.pixels), cfg.working_distance_mm))
+    cam = Camera(
+        wl,
+        illuminant=cfg.illuminant,
+        sensitivities=cfg.sensitivities,
+        response=cfg.response,
+        colour_correction=not cfg.sensitivities.lower().startswith("cie"),
+        geometry=CameraGeometry(cfg.field_of_view_mm, (cfg.pixels, cfg.pixels), cfg.working_distance_mm),
+    )
     scope = Dermatoscope(cam, method=cfg.method, polarised=cfg.polarised, lateral=cfg.lateral)
     pitch = cam.pixel_pitch_mm
     mask = disk_mask((cfg.pixels, cfg.pixels), pitch, cfg.lesion_radius_mm)[:, 0]
@@ -176,8 +222,11 @@ def run_sweep(out_dir, config: SweepConfig | None = None, *, force: bool = False
     jobs = [(m, d) for m in cfg.models for d in cfg.depths_mm]
     for name, depth in tqdm(jobs, desc="sweep", disable=not progress, unit="image"):
         res = scope.render(models[name], {"lesion_mask": mask}, lesion_depth_mm=depth)
-        row = dict(model=name, depth_um=round(depth * 1000, 3),
-                   **measure_lesion(res.linear, pitch, cfg.lesion_radius_mm, cfg.crop_factor))
+        row = dict(
+            model=name,
+            depth_um=round(depth * 1000, 3),
+            **measure_lesion(res.linear, pitch, cfg.lesion_radius_mm, cfg.crop_factor),
+        )
         display = srgb_encode(res.linear.clamp(0, 1))
         row["abcd_colours"], row["abcd_count"] = _reader_colours(display, core)
         rows.append(row)
@@ -185,9 +234,12 @@ def run_sweep(out_dir, config: SweepConfig | None = None, *, force: bool = False
     summary = {}
     for name in cfg.models:
         grey = np.array([r["mean_grey"] for r in rows if r["model"] == name])
-        summary[name] = dict(mean_grey_mean=float(grey.mean()),
-                             mean_grey_std=float(grey.std(ddof=1)) if len(grey) > 1 else 0.0,
-                             mean_grey_min=float(grey.min()), mean_grey_max=float(grey.max()))
+        summary[name] = dict(
+            mean_grey_mean=float(grey.mean()),
+            mean_grey_std=float(grey.std(ddof=1)) if len(grey) > 1 else 0.0,
+            mean_grey_min=float(grey.min()),
+            mean_grey_max=float(grey.max()),
+        )
     tyndall = tyndall_shift(rows, cfg.models)
     analytic_seconds = time.perf_counter() - t0
     mc_rows = _mc_overlay(cfg, models, cam, pitch, progress) if cfg.mc_depths_mm else []
@@ -195,16 +247,34 @@ def run_sweep(out_dir, config: SweepConfig | None = None, *, force: bool = False
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=out.name + ".tmp-", dir=out.parent))
     try:
-        files = write_report(tmp, cfg, rows, summary, tyndall, images, mc_rows, analytic_seconds, seconds,
-                             paper_tables=PAPER, paper_depths_mm=DEFAULT_DEPTHS_MM)
+        files = write_report(
+            tmp,
+            cfg,
+            rows,
+            summary,
+            tyndall,
+            images,
+            mc_rows,
+            analytic_seconds,
+            seconds,
+            paper_tables=PAPER,
+            paper_depths_mm=DEFAULT_DEPTHS_MM,
+        )
         if out.exists():
             shutil.rmtree(out)
         tmp.rename(out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return dict(rows=rows, summary=summary, tyndall=tyndall, mc=mc_rows, seconds=seconds,
-                analytic_seconds=analytic_seconds, files=[str(out / f) for f in files])
+    return dict(
+        rows=rows,
+        summary=summary,
+        tyndall=tyndall,
+        mc=mc_rows,
+        seconds=seconds,
+        analytic_seconds=analytic_seconds,
+        files=[str(out / f) for f in files],
+    )
 
 
 def tyndall_shift(rows: list[dict], models) -> dict:
@@ -215,10 +285,17 @@ def tyndall_shift(rows: list[dict], models) -> dict:
         rs = [r for r in rows if r["model"] == name]
         bs = [r["lesion_b"] for r in rs]
         crossing = next((r["depth_um"] for r in rs if r["lesion_b"] < 0), None)
-        out[name] = dict(b_first=bs[0], b_last=bs[-1], hue_first=rs[0]["lesion_hue_deg"],
-                         hue_last=rs[-1]["lesion_hue_deg"], chroma_first=rs[0]["lesion_chroma"],
-                         chroma_last=rs[-1]["lesion_chroma"], blue_from_depth_um=crossing,
-                         abcd_first=rs[0].get("abcd_colours"), abcd_last=rs[-1].get("abcd_colours"))
+        out[name] = dict(
+            b_first=bs[0],
+            b_last=bs[-1],
+            hue_first=rs[0]["lesion_hue_deg"],
+            hue_last=rs[-1]["lesion_hue_deg"],
+            chroma_first=rs[0]["lesion_chroma"],
+            chroma_last=rs[-1]["lesion_chroma"],
+            blue_from_depth_um=crossing,
+            abcd_first=rs[0].get("abcd_colours"),
+            abcd_last=rs[-1].get("abcd_colours"),
+        )
     return out
 
 
@@ -238,35 +315,69 @@ def _mc_overlay(cfg, models, cam, pitch, progress) -> list[dict]:
         bg = model.optical_properties(wl)
         les = model.lesion_properties(wl)
         for depth in cfg.mc_depths_mm:
-            cyl = Cylinder(radius_mm=cfg.lesion_radius_mm, top_mm=depth, thickness_mm=model.lesion.thickness_mm,
-                           mua=les.mua[:, 0], mus=les.mus[:, 0], g=les.g[:, 0], n=les.n[:, 0])
-            res = simulate(bg, cfg.mc_photons, source="wide", inclusion=cyl, image=ImageGrid(cfg.field_of_view_mm, n_mc),
-                           footprint_mm=cfg.field_of_view_mm + 4.0, progress=progress)
-            up = torch.nn.functional.interpolate(res.image.reshape(1, len(wl), n_mc, n_mc), size=(cfg.pixels, cfg.pixels),
-                                                 mode="nearest")
+            cyl = Cylinder(
+                radius_mm=cfg.lesion_radius_mm,
+                top_mm=depth,
+                thickness_mm=model.lesion.thickness_mm,
+                mua=les.mua[:, 0],
+                mus=les.mus[:, 0],
+                g=les.g[:, 0],
+                n=les.n[:, 0],
+            )
+            res = simulate(
+                bg,
+                cfg.mc_photons,
+                source="wide",
+                inclusion=cyl,
+                image=ImageGrid(cfg.field_of_view_mm, n_mc),
+                footprint_mm=cfg.field_of_view_mm + 4.0,
+                progress=progress,
+            )
+            up = torch.nn.functional.interpolate(
+                res.image.reshape(1, len(wl), n_mc, n_mc), size=(cfg.pixels, cfg.pixels), mode="nearest"
+            )
             if not cfg.polarised:
                 up = up + res.specular.reshape(1, -1, 1, 1)
             linear = cam.linear(up.clamp_min(0))
-            rows.append(dict(model=name, depth_um=round(depth * 1000, 3), photons=cfg.mc_photons,
-                             **measure_lesion(linear, pitch, cfg.lesion_radius_mm, cfg.crop_factor)))
+            rows.append(
+                dict(
+                    model=name,
+                    depth_um=round(depth * 1000, 3),
+                    photons=cfg.mc_photons,
+                    **measure_lesion(linear, pitch, cfg.lesion_radius_mm, cfg.crop_factor),
+                )
+            )
     return rows
 
 
 def add_parser(subparsers) -> None:
     """Register ``skinoptics sweep``."""
     p = subparsers.add_parser(
-        "sweep", help="the VCT-Derma lesion-depth sweep (Model 1 vs Model 2): images, tables, plots",
+        "sweep",
+        help="the VCT-Derma lesion-depth sweep (Model 1 vs Model 2): images, tables, plots",
         description="Lower a 1 mm melanin lesion from 25.8 to 285.8 µm in 20 µm steps under a virtual dermatoscope "
-                    "and report mean grey, colour, contrast and the Tyndall shift per depth, beside the paper's "
-                    "Tables 3 and 4. Writes a report folder (images, figure grids, CSV/Markdown tables, plots).")
+        "and report mean grey, colour, contrast and the Tyndall shift per depth, beside the paper's "
+        "Tables 3 and 4. Writes a report folder (images, figure grids, CSV/Markdown tables, plots).",
+    )
     p.add_argument("--out", default="vct-derma-sweep", help="output folder (default: ./vct-derma-sweep)")
     p.add_argument("--force", action="store_true", help="replace the output folder if it exists")
-    p.add_argument("--models", default=",".join(SweepConfig.models), help="comma-separated phantom names or .toml paths")
-    p.add_argument("--depths-um", type=float_list, default=None, help="comma-separated lesion top depths [µm] (default 25.8, 45.8 … 285.8)")
+    p.add_argument(
+        "--models", default=",".join(SweepConfig.models), help="comma-separated phantom names or .toml paths"
+    )
+    p.add_argument(
+        "--depths-um",
+        type=float_list,
+        default=None,
+        help="comma-separated lesion top depths [µm] (default 25.8, 45.8 … 285.8)",
+    )
     names = solvers.image_solvers()
-    p.add_argument("--method", default=solvers.DEFAULT_IMAGE_SOLVER, choices=names,
-                   help=f"analytic solver (default {solvers.DEFAULT_IMAGE_SOLVER}; 2.6 %% median Rd error on the "
-                        "external MCML dev stacks): " + solvers.describe_solvers(names).replace("%", "%%"))
+    p.add_argument(
+        "--method",
+        default=solvers.DEFAULT_IMAGE_SOLVER,
+        choices=names,
+        help=f"analytic solver (default {solvers.DEFAULT_IMAGE_SOLVER}; 2.6 %% median Rd error on the "
+        "external MCML dev stacks): " + solvers.describe_solvers(names).replace("%", "%%"),
+    )
     p.add_argument("--pixels", type=int, default=128, help="image side [pixels] (default 128)")
     p.add_argument("--fov-mm", type=float, default=10.0, help="field of view [mm] (default 10)")
     p.add_argument("--radius-mm", type=float, default=2.0, help="lesion radius [mm] (default 2)")
@@ -274,26 +385,38 @@ def add_parser(subparsers) -> None:
     p.add_argument("--camera", default="Nikon 5100 (NPL)", help="camera sensitivities (colour-science name or cie1931)")
     p.add_argument("--polarised", action="store_true", help="cross-polarised dermoscopy (default non-polarised)")
     p.add_argument("--no-lateral", action="store_true", help="turn the lateral light spread off (1-D columns only)")
-    p.add_argument("--mc-depths-um", type=float_list, default="", help="also run the Monte Carlo reference at these depths [µm]")
+    p.add_argument(
+        "--mc-depths-um", type=float_list, default="", help="also run the Monte Carlo reference at these depths [µm]"
+    )
     p.add_argument("--mc-photons", type=int, default=100_000, help="photons per wavelength for --mc-depths-um")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_cli)
 
 
 def _run_cli(args) -> int:
-    cfg = SweepConfig(models=name_list(args.models),
-                      depths_mm=tuple(d / 1000 for d in args.depths_um) if args.depths_um else DEFAULT_DEPTHS_MM,
-                      method=args.method, pixels=args.pixels, field_of_view_mm=args.fov_mm,
-                      lesion_radius_mm=args.radius_mm, illuminant=args.illuminant, sensitivities=args.camera,
-                      polarised=args.polarised, lateral=not args.no_lateral,
-                      mc_depths_mm=tuple(d / 1000 for d in args.mc_depths_um), mc_photons=args.mc_photons)
+    cfg = SweepConfig(
+        models=name_list(args.models),
+        depths_mm=tuple(d / 1000 for d in args.depths_um) if args.depths_um else DEFAULT_DEPTHS_MM,
+        method=args.method,
+        pixels=args.pixels,
+        field_of_view_mm=args.fov_mm,
+        lesion_radius_mm=args.radius_mm,
+        illuminant=args.illuminant,
+        sensitivities=args.camera,
+        polarised=args.polarised,
+        lateral=not args.no_lateral,
+        mc_depths_mm=tuple(d / 1000 for d in args.mc_depths_um),
+        mc_photons=args.mc_photons,
+    )
     res = run_sweep(args.out, cfg, force=args.force, progress=not args.quiet)
     print((Path(args.out) / "grey_vs_depth.md").read_text())
     for m, s in res["summary"].items():
         print(f"{m}: mean grey {s['mean_grey_mean']:.2f}, std over depths {s['mean_grey_std']:.2f}")
     for m, t in res["tyndall"].items():
         where = f"b* < 0 from {t['blue_from_depth_um']} µm" if t["blue_from_depth_um"] is not None else "b* stays ≥ 0"
-        print(f"{m}: lesion b* {t['b_first']:.1f} → {t['b_last']:.1f}, hue {t['hue_first']:.0f}° → "
-              f"{t['hue_last']:.0f}° ({where})")
+        print(
+            f"{m}: lesion b* {t['b_first']:.1f} → {t['b_last']:.1f}, hue {t['hue_first']:.0f}° → "
+            f"{t['hue_last']:.0f}° ({where})"
+        )
     print(f"report: {args.out}/ ({len(res['files'])} files; {res['seconds']:.1f} s)")
     return 0

@@ -17,8 +17,20 @@ import numpy as np
 __all__ = ["write_report", "grey_table", "summary_markdown"]
 
 
-def write_report(folder: Path, cfg, rows, summary, tyndall, images, mc_rows, analytic_seconds, seconds, *,
-                 paper_tables: dict, paper_depths_mm) -> list[str]:
+def write_report(
+    folder: Path,
+    cfg,
+    rows,
+    summary,
+    tyndall,
+    images,
+    mc_rows,
+    analytic_seconds,
+    seconds,
+    *,
+    paper_tables: dict,
+    paper_depths_mm,
+) -> list[str]:
     """Write the report into ``folder`` (which must exist and be empty); returns the file names relative to it.
 
     Parameters
@@ -53,12 +65,23 @@ def write_report(folder: Path, cfg, rows, summary, tyndall, images, mc_rows, ana
         csv.writer(fh).writerows(grey_csv)
     _plot_grey_vs_depth(folder / "grey_vs_depth.png", cfg, rows, mc_rows, paper_tables, default_grid, plt)
     _plot_hue_lightness(folder / "hue_lightness_vs_depth.png", cfg, rows, plt)
-    (folder / "summary.md").write_text(summary_markdown(cfg, rows, grey_md, tyndall, mc_rows, analytic_seconds,
-                                                        seconds))
-    (folder / "sweep.json").write_text(json.dumps(dict(config=asdict(cfg), rows=rows, summary=summary,
-                                                       tyndall=tyndall, mc=mc_rows, seconds=seconds), indent=1))
-    return files + ["sweep.csv", "grey_vs_depth.md", "grey_vs_depth.csv", "grey_vs_depth.png",
-                    "hue_lightness_vs_depth.png", "summary.md", "sweep.json"]
+    (folder / "summary.md").write_text(
+        summary_markdown(cfg, rows, grey_md, tyndall, mc_rows, analytic_seconds, seconds)
+    )
+    (folder / "sweep.json").write_text(
+        json.dumps(
+            dict(config=asdict(cfg), rows=rows, summary=summary, tyndall=tyndall, mc=mc_rows, seconds=seconds), indent=1
+        )
+    )
+    return files + [
+        "sweep.csv",
+        "grey_vs_depth.md",
+        "grey_vs_depth.csv",
+        "grey_vs_depth.png",
+        "hue_lightness_vs_depth.png",
+        "summary.md",
+        "sweep.json",
+    ]
 
 
 def _write_images(folder: Path, images) -> list[str]:
@@ -87,8 +110,10 @@ def _figure_grids(folder: Path, cfg, images, plt) -> list[str]:
         for ax, d in zip(axes.flat, ds):
             ax.imshow(np.clip(images[(name, d)], 0, 1), interpolation="nearest")
             ax.set_title(f"{d * 1000:.1f} µm", fontsize=9)
-        fig.suptitle(f"{name}: lesion top depth ({cfg.field_of_view_mm:g} mm field; sRGB display of the linear camera)",
-                     fontsize=10)
+        fig.suptitle(
+            f"{name}: lesion top depth ({cfg.field_of_view_mm:g} mm field; sRGB display of the linear camera)",
+            fontsize=10,
+        )
         f = f"figure_grid_{name}.png"
         _save(fig, folder / f, plt, dpi=110)
         files.append(f)
@@ -102,9 +127,14 @@ def _write_rows_csv(path: Path, rows) -> None:
         w = csv.writer(fh)
         w.writerow(scalar_keys + ["lesion_srgb", "skin_srgb", "abcd_colours"])
         for r in rows:
-            w.writerow([r[k] for k in scalar_keys] + [" ".join(f"{v:.2f}" for v in r["lesion_srgb"]),
-                                                       " ".join(f"{v:.2f}" for v in r["skin_srgb"]),
-                                                       " ".join(r["abcd_colours"] or [])])
+            w.writerow(
+                [r[k] for k in scalar_keys]
+                + [
+                    " ".join(f"{v:.2f}" for v in r["lesion_srgb"]),
+                    " ".join(f"{v:.2f}" for v in r["skin_srgb"]),
+                    " ".join(r["abcd_colours"] or []),
+                ]
+            )
 
 
 def grey_table(cfg, rows, summary, paper_tables: dict, default_grid: bool) -> tuple[str, list[list]]:
@@ -146,12 +176,25 @@ def _plot_grey_vs_depth(path: Path, cfg, rows, mc_rows, paper_tables: dict, defa
         rs = [r for r in rows if r["model"] == m]
         ax.plot([r["depth_um"] for r in rs], [r["mean_grey"] for r in rs], "o-", color=col, label=f"{m} (ours)")
         if m in paper_tables and default_grid:
-            ax.plot([d * 1000 for d in cfg.depths_mm], paper_tables[m][0], "s--", color=col, alpha=0.6,
-                    label=f"{m} (paper {paper_tables[m][2]})")
+            ax.plot(
+                [d * 1000 for d in cfg.depths_mm],
+                paper_tables[m][0],
+                "s--",
+                color=col,
+                alpha=0.6,
+                label=f"{m} (paper {paper_tables[m][2]})",
+            )
         mc = [r for r in mc_rows if r["model"] == m]
         if mc:
-            ax.plot([r["depth_um"] for r in mc], [r["mean_grey"] for r in mc], "x", ms=10, mew=2, color=col,
-                    label=f"{m} (Monte Carlo)")
+            ax.plot(
+                [r["depth_um"] for r in mc],
+                [r["mean_grey"] for r in mc],
+                "x",
+                ms=10,
+                mew=2,
+                color=col,
+                label=f"{m} (Monte Carlo)",
+            )
     ax.set_xlabel("lesion top depth [µm]")
     ax.set_ylabel("mean grey of the lesion crop [0–255]")
     ax.set_title("Mean grey vs lesion depth")
@@ -191,24 +234,43 @@ def _save(fig, path: Path, plt, dpi: int = 120) -> None:
 def summary_markdown(cfg, rows, grey_md: str, tyndall, mc_rows, analytic_seconds: float, seconds: float) -> str:
     """The report's ``summary.md``: timing, configuration, grey table, lesion colours, Tyndall shift, MC overlay."""
     cfg_d = asdict(cfg)
-    md = ["# VCT-Derma depth sweep\n",
-          f"Simulation and measurement: {analytic_seconds:.1f} s analytic" +
-          (f", {seconds - analytic_seconds:.1f} s Monte Carlo" if mc_rows else "") + ".\n",
-          f"Configuration: `{json.dumps(cfg_d)}`\n", "## Mean grey of the lesion crop vs depth\n", grey_md, "",
-          "## Lesion colour vs depth\n",
-          "| model | depth [µm] | sRGB | L* | a* | b* | hue [°] | contrast | ΔE00 vs skin | ABCD colours |",
-          "|---|---|---|---|---|---|---|---|---|---|"]
+    md = [
+        "# VCT-Derma depth sweep\n",
+        f"Simulation and measurement: {analytic_seconds:.1f} s analytic"
+        + (f", {seconds - analytic_seconds:.1f} s Monte Carlo" if mc_rows else "")
+        + ".\n",
+        f"Configuration: `{json.dumps(cfg_d)}`\n",
+        "## Mean grey of the lesion crop vs depth\n",
+        grey_md,
+        "",
+        "## Lesion colour vs depth\n",
+        "| model | depth [µm] | sRGB | L* | a* | b* | hue [°] | contrast | ΔE00 vs skin | ABCD colours |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        md.append(f"| {r['model']} | {r['depth_um']:.1f} | {' '.join(f'{v:.0f}' for v in r['lesion_srgb'])} | "
-                  f"{r['lesion_L']:.1f} | {r['lesion_a']:.1f} | {r['lesion_b']:.1f} | {r['lesion_hue_deg']:.0f} | "
-                  f"{r['contrast']:.3f} | {r['delta_e00_lesion_skin']:.1f} | {', '.join(r['abcd_colours'] or []) or '–'} |")
-    md += ["", "## Tyndall shift (lesion b* and hue from the shallowest to the deepest lesion)\n", "```json",
-           json.dumps(tyndall, indent=1), "```"]
+        md.append(
+            f"| {r['model']} | {r['depth_um']:.1f} | {' '.join(f'{v:.0f}' for v in r['lesion_srgb'])} | "
+            f"{r['lesion_L']:.1f} | {r['lesion_a']:.1f} | {r['lesion_b']:.1f} | {r['lesion_hue_deg']:.0f} | "
+            f"{r['contrast']:.3f} | {r['delta_e00_lesion_skin']:.1f} | {', '.join(r['abcd_colours'] or []) or '–'} |"
+        )
+    md += [
+        "",
+        "## Tyndall shift (lesion b* and hue from the shallowest to the deepest lesion)\n",
+        "```json",
+        json.dumps(tyndall, indent=1),
+        "```",
+    ]
     if mc_rows:
-        md += ["", "## Monte Carlo overlay\n", "| model | depth [µm] | photons | mean grey (MC) | mean grey (analytic) |",
-               "|---|---|---|---|---|"]
+        md += [
+            "",
+            "## Monte Carlo overlay\n",
+            "| model | depth [µm] | photons | mean grey (MC) | mean grey (analytic) |",
+            "|---|---|---|---|---|",
+        ]
         for r in mc_rows:
-            ours = next((x["mean_grey"] for x in rows if x["model"] == r["model"] and x["depth_um"] == r["depth_um"]),
-                        float("nan"))
+            ours = next(
+                (x["mean_grey"] for x in rows if x["model"] == r["model"] and x["depth_um"] == r["depth_um"]),
+                float("nan"),
+            )
             md.append(f"| {r['model']} | {r['depth_um']:.1f} | {r['photons']} | {r['mean_grey']:.2f} | {ours:.2f} |")
     return "\n".join(md) + "\n"

@@ -84,11 +84,23 @@ def _grid(models, wavelengths, depths, grey_model, grey_wavelength, dtype):
             yield grey_model, float(d), m.optical_properties(wl, lesion_depth_mm=float(d))
 
 
-def run_validation(*, models=("vct-derma-model2",), wavelengths=None, n_wavelengths: int = 8,
-                   depths_mm=DEFAULT_DEPTHS_MM, grey_model: str | None = "vct-derma-model1",
-                   grey_wavelength_nm: float = 600.0, n_photons: int = 10_000, methods=None, seed: int = 0,
-                   out_dir: str | Path | None = "validate_out", plot: bool = True, progress: bool = True,
-                   compile: bool = False, verbose: bool = True) -> ValidationReport:
+def run_validation(
+    *,
+    models=("vct-derma-model2",),
+    wavelengths=None,
+    n_wavelengths: int = 8,
+    depths_mm=DEFAULT_DEPTHS_MM,
+    grey_model: str | None = "vct-derma-model1",
+    grey_wavelength_nm: float = 600.0,
+    n_photons: int = 10_000,
+    methods=None,
+    seed: int = 0,
+    out_dir: str | Path | None = "validate_out",
+    plot: bool = True,
+    progress: bool = True,
+    compile: bool = False,
+    verbose: bool = True,
+) -> ValidationReport:
     """Compare every analytic solver with the Monte Carlo reference on a small grid of stacks.
 
     Parameters
@@ -156,25 +168,53 @@ def run_validation(*, models=("vct-derma-model2",), wavelengths=None, n_waveleng
             ref, se = float(mc.diffuse_reflectance[j]), float(mc.diffuse_reflectance_se[j])
             for m in methods:
                 rd = float(an[m][j]) if an[m] is not None else math.nan
-                rows.append(dict(model=name, lesion_depth_mm="" if depth is None else depth, wavelength_nm=wl,
-                                 method=m, rd=rd, mc_rd=ref, mc_rd_se=se,
-                                 rel_error=(rd - ref) / ref if ref > 0 else math.nan,
-                                 z=(rd - ref) / se if se > 0 else math.nan, note=notes.get(m, "")))
+                rows.append(
+                    dict(
+                        model=name,
+                        lesion_depth_mm="" if depth is None else depth,
+                        wavelength_nm=wl,
+                        method=m,
+                        rd=rd,
+                        mc_rd=ref,
+                        mc_rd_se=se,
+                        rel_error=(rd - ref) / ref if ref > 0 else math.nan,
+                        z=(rd - ref) / se if se > 0 else math.nan,
+                        note=notes.get(m, ""),
+                    )
+                )
         if verbose:
             label = "no lesion" if depth is None else f"lesion at {depth:g} mm"
-            print(f"[{k + 1}/{len(stacks)}] {name}, {label}: MC {mc.elapsed_s:.1f} s "
-                  f"({mc.photons_per_second:.3g} photons/s)", flush=True)
+            print(
+                f"[{k + 1}/{len(stacks)}] {name}, {label}: MC {mc.elapsed_s:.1f} s "
+                f"({mc.photons_per_second:.3g} photons/s)",
+                flush=True,
+            )
     summary = {}
     for m in methods:
         errs = [abs(r["rel_error"]) for r in rows if r["method"] == m and math.isfinite(r["rel_error"])]
         failed = sum(1 for r in rows if r["method"] == m and r["note"])
-        summary[m] = dict(failed_rows=failed, mean_abs_rel_error=sum(errs) / len(errs) if errs else math.nan,
-                          max_abs_rel_error=max(errs) if errs else math.nan,
-                          analytic_seconds=t_an[m], mc_over_analytic=t_mc / max(t_an[m], 1e-12))
-    report = ValidationReport(rows=rows, mc_seconds=t_mc, analytic_seconds=t_an, summary=summary,
-                              config=dict(models=list(models), wavelengths=list(wavelengths), depths_mm=list(depths),
-                                          grey_model=grey_model, n_photons=n_photons, methods=list(methods),
-                                          seed=seed))
+        summary[m] = dict(
+            failed_rows=failed,
+            mean_abs_rel_error=sum(errs) / len(errs) if errs else math.nan,
+            max_abs_rel_error=max(errs) if errs else math.nan,
+            analytic_seconds=t_an[m],
+            mc_over_analytic=t_mc / max(t_an[m], 1e-12),
+        )
+    report = ValidationReport(
+        rows=rows,
+        mc_seconds=t_mc,
+        analytic_seconds=t_an,
+        summary=summary,
+        config=dict(
+            models=list(models),
+            wavelengths=list(wavelengths),
+            depths_mm=list(depths),
+            grey_model=grey_model,
+            n_photons=n_photons,
+            methods=list(methods),
+            seed=seed,
+        ),
+    )
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
@@ -232,23 +272,38 @@ def format_summary(report: ValidationReport) -> str:
         k = (r["model"], r["lesion_depth_mm"])
         if k not in keys:
             keys.append(k)
-    head = f"{'model':<18} {'lesion [mm]':>11} " + " ".join(f"{m + ' mean|e|':>15} {m + ' max|e|':>14}" for m in methods)
-    lines += ["Relative diffuse-reflectance error (analytic − MC)/MC, pencil beam, specular excluded", head,
-              "-" * len(head)]
+    head = f"{'model':<18} {'lesion [mm]':>11} " + " ".join(
+        f"{m + ' mean|e|':>15} {m + ' max|e|':>14}" for m in methods
+    )
+    lines += [
+        "Relative diffuse-reflectance error (analytic − MC)/MC, pencil beam, specular excluded",
+        head,
+        "-" * len(head),
+    ]
     for model, depth in keys:
         cells = []
         for m in methods:
-            e = [abs(r["rel_error"]) for r in report.rows if r["model"] == model and r["lesion_depth_mm"] == depth
-                 and r["method"] == m and math.isfinite(r["rel_error"])]
+            e = [
+                abs(r["rel_error"])
+                for r in report.rows
+                if r["model"] == model
+                and r["lesion_depth_mm"] == depth
+                and r["method"] == m
+                and math.isfinite(r["rel_error"])
+            ]
             cells.append(f"{100 * sum(e) / len(e):>14.2f}% {100 * max(e):>13.2f}%" if e else f"{'n/a':>15} {'n/a':>14}")
         lines.append(f"{model:<18} {'none' if depth == '' else f'{depth:g}':>11} " + " ".join(cells))
     lines.append("-" * len(head))
     for m, s in report.summary.items():
-        lines.append(f"{m}: mean |e| {100 * s['mean_abs_rel_error']:.2f} %, max |e| {100 * s['max_abs_rel_error']:.2f} %, "
-                     f"time {s['analytic_seconds']:.3g} s; MC/analytic run-time ratio {s['mc_over_analytic']:.3g}"
-                     + (f"; not run on {s['failed_rows']} rows (see the CSV 'note')" if s.get("failed_rows") else ""))
-    lines.append(f"MC: {report.mc_seconds:.1f} s for {len(set((r['model'], r['lesion_depth_mm']) for r in report.rows))} "
-                 f"stacks at {report.config.get('n_photons')} photons each")
+        lines.append(
+            f"{m}: mean |e| {100 * s['mean_abs_rel_error']:.2f} %, max |e| {100 * s['max_abs_rel_error']:.2f} %, "
+            f"time {s['analytic_seconds']:.3g} s; MC/analytic run-time ratio {s['mc_over_analytic']:.3g}"
+            + (f"; not run on {s['failed_rows']} rows (see the CSV 'note')" if s.get("failed_rows") else "")
+        )
+    lines.append(
+        f"MC: {report.mc_seconds:.1f} s for {len(set((r['model'], r['lesion_depth_mm']) for r in report.rows))} "
+        f"stacks at {report.config.get('n_photons')} photons each"
+    )
     if report.csv_path:
         lines.append(f"wrote {report.csv_path}" + (f" and {report.plot_path}" if report.plot_path else ""))
     return "\n".join(lines)
@@ -258,29 +313,44 @@ def format_summary(report: ValidationReport) -> str:
 def add_parser(subparsers):
     """Register ``skinoptics validate`` (CLI contract: ``run(args) -> int``)."""
     p = subparsers.add_parser(
-        "validate", help="compare the analytic solvers with the Monte Carlo reference",
+        "validate",
+        help="compare the analytic solvers with the Monte Carlo reference",
         description="Run every analytic solver and the Monte Carlo reference on a small grid (VCT-Derma Model 2 at "
-                    "several wavelengths × lesion depths, with and without the lesion, plus the grey Model 1), "
-                    "write a CSV and a plot of the relative Rd error, and print a summary with the MC/analytic "
-                    "run-time ratio.")
+        "several wavelengths × lesion depths, with and without the lesion, plus the grey Model 1), "
+        "write a CSV and a plot of the relative Rd error, and print a summary with the MC/analytic "
+        "run-time ratio.",
+    )
     p.add_argument("--photons", type=int, default=10_000, help="photons per stack (default 10000)")
-    p.add_argument("--wavelengths", type=float_list, default=None, metavar="NM,...",
-                   help="wavelength list [nm] (default: --n-wavelengths points over 400-700 nm)")
+    p.add_argument(
+        "--wavelengths",
+        type=float_list,
+        default=None,
+        metavar="NM,...",
+        help="wavelength list [nm] (default: --n-wavelengths points over 400-700 nm)",
+    )
     p.add_argument("--n-wavelengths", type=int, default=8, help="number of wavelengths over 400-700 nm (default 8)")
-    p.add_argument("--depths", type=float_list, default=list(DEFAULT_DEPTHS_MM), metavar="MM,...",
-                   help="lesion top depths [mm] (default 0.0258,0.0858,0.1458,0.2858); the lesion-free stack is "
-                        "always included")
+    p.add_argument(
+        "--depths",
+        type=float_list,
+        default=list(DEFAULT_DEPTHS_MM),
+        metavar="MM,...",
+        help="lesion top depths [mm] (default 0.0258,0.0858,0.1458,0.2858); the lesion-free stack is always included",
+    )
     p.add_argument("--models", default="vct-derma-model2", help="comma-separated phantoms (default vct-derma-model2)")
     p.add_argument("--grey-model", default="vct-derma-model1", help="grey phantom at 600 nm ('none' to skip)")
-    p.add_argument("--methods", default=None,
-                   help="comma-separated analytic methods (default: all): " + solvers.describe_solvers())
+    p.add_argument(
+        "--methods", default=None, help="comma-separated analytic methods (default: all): " + solvers.describe_solvers()
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="validate_out", help="output directory (default ./validate_out)")
     p.add_argument("--no-plot", action="store_true", help="skip the plot")
     p.add_argument("--compile", action="store_true", help="use the torch.compile MC kernel")
-    p.add_argument("--images", action="store_true",
-                   help="also compare whole dermoscopy images of a finite lesion (analytic pipeline with lateral "
-                        "spread vs Monte Carlo images; CIEDE2000), see skinoptics.experiments.validate_images")
+    p.add_argument(
+        "--images",
+        action="store_true",
+        help="also compare whole dermoscopy images of a finite lesion (analytic pipeline with lateral "
+        "spread vs Monte Carlo images; CIEDE2000), see skinoptics.experiments.validate_images",
+    )
     p.add_argument("--image-photons", type=int, default=100_000, help="photons per depth for --images (default 1e5)")
     p.set_defaults(func=run)
     return p
@@ -288,17 +358,26 @@ def add_parser(subparsers):
 
 def run(args) -> int:
     """Entry point of ``skinoptics validate``."""
-    run_validation(models=name_list(args.models),
-                   wavelengths=args.wavelengths, n_wavelengths=args.n_wavelengths, depths_mm=args.depths,
-                   grey_model=None if str(args.grey_model).lower() == "none" else args.grey_model,
-                   n_photons=args.photons,
-                   methods=None if args.methods is None else list(name_list(args.methods)),
-                   seed=args.seed, out_dir=args.out, plot=not args.no_plot, compile=args.compile)
+    run_validation(
+        models=name_list(args.models),
+        wavelengths=args.wavelengths,
+        n_wavelengths=args.n_wavelengths,
+        depths_mm=args.depths,
+        grey_model=None if str(args.grey_model).lower() == "none" else args.grey_model,
+        n_photons=args.photons,
+        methods=None if args.methods is None else list(name_list(args.methods)),
+        seed=args.seed,
+        out_dir=args.out,
+        plot=not args.no_plot,
+        compile=args.compile,
+    )
     if args.images:
         from .validate_images import ImageValidationConfig, run_image_validation
 
         depths = tuple(d for d in args.depths if d > 0) or ImageValidationConfig.depths_mm
         methods = name_list(args.methods) if args.methods else ImageValidationConfig.methods
-        run_image_validation(ImageValidationConfig(depths_mm=depths, photons=args.image_photons, methods=methods,
-                                                   seed=args.seed), out_dir=args.out)
+        run_image_validation(
+            ImageValidationConfig(depths_mm=depths, photons=args.image_photons, methods=methods, seed=args.seed),
+            out_dir=args.out,
+        )
     return 0

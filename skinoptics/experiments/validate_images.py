@@ -50,14 +50,16 @@ class ImageValidationConfig:
     photons: int = 100_000
     #: The image solvers of the registry, the default one first.
     methods: tuple[str, ...] = (solvers.DEFAULT_IMAGE_SOLVER,) + tuple(
-        s for s in solvers.image_solvers() if s != solvers.DEFAULT_IMAGE_SOLVER)
+        s for s in solvers.image_solvers() if s != solvers.DEFAULT_IMAGE_SOLVER
+    )
     seed: int = 0
 
     def validate(self) -> "ImageValidationConfig":
         src = "ImageValidationConfig"
         if not (0 < self.lesion_radius_mm < self.field_of_view_mm / 2):
-            raise ValidationError("lesion_radius_mm", self.lesion_radius_mm,
-                                  f"(0, {self.field_of_view_mm / 2:g}) mm", source=src)
+            raise ValidationError(
+                "lesion_radius_mm", self.lesion_radius_mm, f"(0, {self.field_of_view_mm / 2:g}) mm", source=src
+            )
         if self.photons < 1000:
             raise ValidationError("photons", self.photons, "≥ 1000", source=src)
         if len(self.wavelengths_nm) < 3:
@@ -65,8 +67,14 @@ class ImageValidationConfig:
         return self
 
 
-def run_image_validation(config: ImageValidationConfig | None = None, *, out_dir=None, progress: bool = True,
-                         verbose: bool = True, mc_cache=None) -> dict:
+def run_image_validation(
+    config: ImageValidationConfig | None = None,
+    *,
+    out_dir=None,
+    progress: bool = True,
+    verbose: bool = True,
+    mc_cache=None,
+) -> dict:
     """Render the validation lesion analytically and by Monte Carlo and compare the images.
 
     ``mc_cache``: optional path of a ``.pt`` file holding the MC images of this exact configuration; it is read when
@@ -90,8 +98,12 @@ def run_image_validation(config: ImageValidationConfig | None = None, *, out_dir
     cfg = (config or ImageValidationConfig()).validate()
     model = load_phantom(cfg.model)
     wl = torch.tensor(cfg.wavelengths_nm, dtype=torch.float64)
-    cam = Camera(wl, response="linear", colour_correction=True,
-                 geometry=CameraGeometry(cfg.field_of_view_mm, (cfg.pixels, cfg.pixels)))
+    cam = Camera(
+        wl,
+        response="linear",
+        colour_correction=True,
+        geometry=CameraGeometry(cfg.field_of_view_mm, (cfg.pixels, cfg.pixels)),
+    )
     pitch = cam.pixel_pitch_mm
     n = cfg.pixels
     yy, xx = np.mgrid[0:n, 0:n]
@@ -101,23 +113,44 @@ def run_image_validation(config: ImageValidationConfig | None = None, *, out_dir
     bg = model.optical_properties(wl)
     les = model.lesion_properties(wl)
     rows, analytic_seconds, mc_seconds = [], {m: 0.0 for m in cfg.methods}, 0.0
-    key = dict(model=cfg.model, wl=list(cfg.wavelengths_nm), fov=cfg.field_of_view_mm, px=n, r=cfg.lesion_radius_mm,
-               photons=cfg.photons, seed=cfg.seed)
+    key = dict(
+        model=cfg.model,
+        wl=list(cfg.wavelengths_nm),
+        fov=cfg.field_of_view_mm,
+        px=n,
+        r=cfg.lesion_radius_mm,
+        photons=cfg.photons,
+        seed=cfg.seed,
+    )
     cache = {}
     if mc_cache is not None and Path(mc_cache).is_file():
         stored = torch.load(mc_cache)
         if stored.get("key") == key:
             cache = stored["images"]
     for i, depth in enumerate(cfg.depths_mm):
-        cyl = Cylinder(radius_mm=cfg.lesion_radius_mm, top_mm=depth, thickness_mm=model.lesion.thickness_mm,
-                       mua=les.mua[:, 0], mus=les.mus[:, 0], g=les.g[:, 0], n=les.n[:, 0])
+        cyl = Cylinder(
+            radius_mm=cfg.lesion_radius_mm,
+            top_mm=depth,
+            thickness_mm=model.lesion.thickness_mm,
+            mua=les.mua[:, 0],
+            mus=les.mus[:, 0],
+            g=les.g[:, 0],
+            n=les.n[:, 0],
+        )
         halves = cache.get(depth)
         if halves is None:
             halves = []
             for h in range(2):
-                res = simulate(bg, cfg.photons // 2, seed=cfg.seed + 2 * i + h, source="wide", inclusion=cyl,
-                               image=ImageGrid(cfg.field_of_view_mm, n), footprint_mm=cfg.field_of_view_mm + 4.0,
-                               progress=progress)
+                res = simulate(
+                    bg,
+                    cfg.photons // 2,
+                    seed=cfg.seed + 2 * i + h,
+                    source="wide",
+                    inclusion=cyl,
+                    image=ImageGrid(cfg.field_of_view_mm, n),
+                    footprint_mm=cfg.field_of_view_mm + 4.0,
+                    progress=progress,
+                )
                 mc_seconds += res.elapsed_s
                 halves.append(res.image.reshape(1, len(wl), n, n))
             cache[depth] = halves
@@ -131,22 +164,30 @@ def run_image_validation(config: ImageValidationConfig | None = None, *, out_dir
         for method in cfg.methods:
             for lateral in (True, False):
                 t0 = time.perf_counter()
-                out = Dermatoscope(cam, method=method, lateral=lateral, polarised=True, extinction_ratio=0.0,
-                                   band_tolerance=0.0).render(model, {"lesion_mask": mask}, lesion_depth_mm=depth)
+                out = Dermatoscope(
+                    cam, method=method, lateral=lateral, polarised=True, extinction_ratio=0.0, band_tolerance=0.0
+                ).render(model, {"lesion_mask": mask}, lesion_depth_mm=depth)
                 if lateral:
                     analytic_seconds[method] += time.perf_counter() - t0
                 lin = out.linear[0].permute(1, 2, 0).numpy()
                 lab = linear_srgb_to_lab_array(lin)
                 per_pixel = delta_e2000_array(lab, mc_lab)[inside]
-                row = dict(depth_um=round(depth * 1000, 3), method=method, lateral=lateral,
-                           de_lesion=float(delta_e2000_linear_srgb(lin[core].mean(0), mc_lin[core].mean(0))),
-                           de_skin=float(delta_e2000_linear_srgb(lin[skin].mean(0), mc_lin[skin].mean(0))),
-                           de_pixel_mean=float(per_pixel.mean()), de_pixel_p95=float(np.percentile(per_pixel, 95)),
-                           de_pixel_mc_noise=float(noise.mean()),
-                           contrast_analytic=float(1 - relative_luminance(lin[core].mean(0))
-                                                   / relative_luminance(lin[skin].mean(0))),
-                           contrast_mc=float(1 - relative_luminance(mc_lin[core].mean(0))
-                                             / relative_luminance(mc_lin[skin].mean(0))))
+                row = dict(
+                    depth_um=round(depth * 1000, 3),
+                    method=method,
+                    lateral=lateral,
+                    de_lesion=float(delta_e2000_linear_srgb(lin[core].mean(0), mc_lin[core].mean(0))),
+                    de_skin=float(delta_e2000_linear_srgb(lin[skin].mean(0), mc_lin[skin].mean(0))),
+                    de_pixel_mean=float(per_pixel.mean()),
+                    de_pixel_p95=float(np.percentile(per_pixel, 95)),
+                    de_pixel_mc_noise=float(noise.mean()),
+                    contrast_analytic=float(
+                        1 - relative_luminance(lin[core].mean(0)) / relative_luminance(lin[skin].mean(0))
+                    ),
+                    contrast_mc=float(
+                        1 - relative_luminance(mc_lin[core].mean(0)) / relative_luminance(mc_lin[skin].mean(0))
+                    ),
+                )
                 rows.append(row)
     result = dict(rows=rows, mc_seconds=mc_seconds, analytic_seconds=analytic_seconds, config=cfg, files=[])
     if out_dir is not None:
@@ -166,11 +207,15 @@ def run_image_validation(config: ImageValidationConfig | None = None, *, out_dir
 
 def format_table(rows: list[dict]) -> str:
     """Markdown table of :func:`run_image_validation` rows."""
-    head = ("| depth [µm] | method | lateral spread | ΔE00 lesion mean | ΔE00 skin mean | ΔE00 per pixel mean | p95 | "
-            "MC noise floor | contrast analytic | contrast MC |")
+    head = (
+        "| depth [µm] | method | lateral spread | ΔE00 lesion mean | ΔE00 skin mean | ΔE00 per pixel mean | p95 | "
+        "MC noise floor | contrast analytic | contrast MC |"
+    )
     lines = [head, "|" + "---|" * 10]
     for r in rows:
-        lines.append(f"| {r['depth_um']:.1f} | {r['method']} | {'on' if r['lateral'] else 'off'} | {r['de_lesion']:.2f} | "
-                     f"{r['de_skin']:.2f} | {r['de_pixel_mean']:.2f} | {r['de_pixel_p95']:.2f} | "
-                     f"{r['de_pixel_mc_noise']:.2f} | {r['contrast_analytic']:.3f} | {r['contrast_mc']:.3f} |")
+        lines.append(
+            f"| {r['depth_um']:.1f} | {r['method']} | {'on' if r['lateral'] else 'off'} | {r['de_lesion']:.2f} | "
+            f"{r['de_skin']:.2f} | {r['de_pixel_mean']:.2f} | {r['de_pixel_p95']:.2f} | "
+            f"{r['de_pixel_mc_noise']:.2f} | {r['contrast_analytic']:.3f} | {r['contrast_mc']:.3f} |"
+        )
     return "\n".join(lines)

@@ -25,14 +25,27 @@ import torch
 
 from ..errors import ShapeError, ValidationError
 
-__all__ = ["delta_e2000", "srgb_to_lab", "safe_sqrt", "REC709_LUMINANCE", "relative_luminance", "encode_srgb_array",
-           "srgb_to_xyz_array", "xyz_to_srgb_array", "xyz_to_lab_array", "srgb_to_lab_array",
-           "linear_srgb_to_lab_array", "lab_to_srgb_array", "delta_e2000_array", "delta_e2000_linear_srgb"]
+__all__ = [
+    "delta_e2000",
+    "srgb_to_lab",
+    "safe_sqrt",
+    "REC709_LUMINANCE",
+    "relative_luminance",
+    "encode_srgb_array",
+    "srgb_to_xyz_array",
+    "xyz_to_srgb_array",
+    "xyz_to_lab_array",
+    "srgb_to_lab_array",
+    "linear_srgb_to_lab_array",
+    "lab_to_srgb_array",
+    "delta_e2000_array",
+    "delta_e2000_linear_srgb",
+]
 
 #: Rec. 709 / sRGB weights of linear R, G, B in the relative luminance Y (ITU-R BT.709-6, IEC 61966-2-1).
 REC709_LUMINANCE = (0.2126, 0.7152, 0.0722)
 
-_25_POW_7 = 25.0 ** 7
+_25_POW_7 = 25.0**7
 
 
 def safe_sqrt(x: torch.Tensor) -> torch.Tensor:
@@ -70,8 +83,9 @@ def _split_lab(lab: torch.Tensor, dim: int, name: str):
     return L, a, b
 
 
-def delta_e2000(lab1: torch.Tensor, lab2: torch.Tensor, *, dim: int = -3, k_l: float = 1.0, k_c: float = 1.0,
-                k_h: float = 1.0) -> torch.Tensor:
+def delta_e2000(
+    lab1: torch.Tensor, lab2: torch.Tensor, *, dim: int = -3, k_l: float = 1.0, k_c: float = 1.0, k_h: float = 1.0
+) -> torch.Tensor:
     r"""CIEDE2000 colour difference :math:`\Delta E_{00}` between two CIELAB tensors, differentiable.
 
     Parameters
@@ -109,7 +123,7 @@ def delta_e2000(lab1: torch.Tensor, lab2: torch.Tensor, *, dim: int = -3, k_l: f
     c1 = safe_sqrt(a1 * a1 + b1 * b1)
     c2 = safe_sqrt(a2 * a2 + b2 * b2)
     c_bar = 0.5 * (c1 + c2)
-    c_bar7 = c_bar ** 7
+    c_bar7 = c_bar**7
     # eq. (4): G, the a* rescaling that improves the behaviour of neutral colours.
     g = 0.5 * (1.0 - safe_sqrt(c_bar7 / (c_bar7 + _25_POW_7)))
     # eq. (5)-(7): a', C', h'.
@@ -139,10 +153,15 @@ def delta_e2000(lab1: torch.Tensor, lab2: torch.Tensor, *, dim: int = -3, k_l: f
     h_bar = torch.where(chroma_zero, h_sum, h_bar)
 
     # eq. (15)-(22): weighting functions and the rotation term.
-    t = (1.0 - 0.17 * torch.cos(torch.deg2rad(h_bar - 30.0)) + 0.24 * torch.cos(torch.deg2rad(2.0 * h_bar))
-         + 0.32 * torch.cos(torch.deg2rad(3.0 * h_bar + 6.0)) - 0.20 * torch.cos(torch.deg2rad(4.0 * h_bar - 63.0)))
+    t = (
+        1.0
+        - 0.17 * torch.cos(torch.deg2rad(h_bar - 30.0))
+        + 0.24 * torch.cos(torch.deg2rad(2.0 * h_bar))
+        + 0.32 * torch.cos(torch.deg2rad(3.0 * h_bar + 6.0))
+        - 0.20 * torch.cos(torch.deg2rad(4.0 * h_bar - 63.0))
+    )
     d_theta = 30.0 * torch.exp(-(((h_bar - 275.0) / 25.0) ** 2))
-    c_bar_p7 = c_bar_p ** 7
+    c_bar_p7 = c_bar_p**7
     r_c = 2.0 * safe_sqrt(c_bar_p7 / (c_bar_p7 + _25_POW_7))
     l50 = (l_bar - 50.0) ** 2
     s_l = 1.0 + 0.015 * l50 / torch.sqrt(20.0 + l50)

@@ -137,9 +137,16 @@ class Dermatoscope:
         if idx is None:  # the lesion is everywhere: solve the whole background
             if not bg_maps:
                 bg_maps = {"lesion_mask": torch.zeros(B, H, W, dtype=wl.dtype, device=wl.device)}
-            bg = reflectance_image(model, wl, bg_maps, method=self.method, skip=self.skip,
-                                    chunk_columns=self.chunk_columns, compile=self.compile,
-                                    table_levels=self.table_levels)
+            bg = reflectance_image(
+                model,
+                wl,
+                bg_maps,
+                method=self.method,
+                skip=self.skip,
+                chunk_columns=self.chunk_columns,
+                compile=self.compile,
+                table_levels=self.table_levels,
+            )
             stats["background"] = dict(bg.stats, pixels_solved=B * H * W)
             return bg.diffuse
         flat = diffuse.permute(1, 0, 2, 3).reshape(L, B * H * W)
@@ -150,15 +157,23 @@ class Dermatoscope:
         sub = {k: v.to(dtype=wl.dtype, device=wl.device).reshape(1, 1, -1)[..., idx] for k, v in bg_maps.items()}
         if not sub:
             sub = {"lesion_mask": torch.zeros(1, 1, P, dtype=wl.dtype, device=wl.device)}
-        bg = reflectance_image(model, wl, sub, method=self.method, skip=self.skip,
-                                    chunk_columns=self.chunk_columns, compile=self.compile,
-                                    table_levels=self.table_levels)
+        bg = reflectance_image(
+            model,
+            wl,
+            sub,
+            method=self.method,
+            skip=self.skip,
+            chunk_columns=self.chunk_columns,
+            compile=self.compile,
+            table_levels=self.table_levels,
+        )
         stats["background"] = dict(bg.stats, pixels_solved=P)
         flat = flat.index_copy(1, idx, bg.diffuse.reshape(L, P))
         return flat.reshape(L, B, H, W).permute(1, 0, 2, 3)
 
-    def render(self, model: SkinModel, maps, *, map_names=None, lesion_depth_mm=None,
-               generator: torch.Generator | None = None) -> DermoscopyResult:
+    def render(
+        self, model: SkinModel, maps, *, map_names=None, lesion_depth_mm=None, generator: torch.Generator | None = None
+    ) -> DermoscopyResult:
         """Render per-pixel maps ``(B, H, W)`` of a phantom into a dermoscopy image.
 
         Parameters
@@ -185,22 +200,43 @@ class Dermatoscope:
         stats.update(wavelengths=int(wl_all.numel()), wavelengths_solved=int(keep.sum()), band_error_bound=bound)
         wl = wl_all[keep]
         has_lesion = any(k in md for k in _LESION_GEOMETRY) or lesion_depth_mm is not None
-        spec = reflectance_image(model, wl, md, method=self.method, skip=self.skip, lesion_depth_mm=lesion_depth_mm,
-                                  chunk_columns=self.chunk_columns, compile=self.compile,
-                                    table_levels=self.table_levels)
+        spec = reflectance_image(
+            model,
+            wl,
+            md,
+            method=self.method,
+            skip=self.skip,
+            lesion_depth_mm=lesion_depth_mm,
+            chunk_columns=self.chunk_columns,
+            compile=self.compile,
+            table_levels=self.table_levels,
+        )
         stats["with_lesion"] = spec.stats
         diffuse = spec.diffuse
         if self.lateral and has_lesion and model.lesion is not None:
             bg_diffuse = self._background(model, wl, md, diffuse, stats)
-            depth = md.get("lesion_depth_mm", lesion_depth_mm if lesion_depth_mm is not None
-                           else model.lesion.default_depth_mm)
+            depth = md.get(
+                "lesion_depth_mm", lesion_depth_mm if lesion_depth_mm is not None else model.lesion.default_depth_mm
+            )
             if isinstance(depth, Tensor):
                 depth = depth.to(dtype=wl.dtype, device=wl.device)  # differentiable (node interpolation)
-            diffuse = apply_lateral_spread(diffuse, bg_diffuse, model.optical_properties(wl), depth,
-                                           cam.pixel_pitch_mm, lesion_mask=md.get("lesion_mask"), stats=stats,
-                                           lesion_props=model.lesion_properties(wl))
-        apparent = dermoscopy_reflectance(diffuse, spec.specular, polarised=self.polarised,
-                                          extinction_ratio=self.extinction_ratio, contact_plate=self.contact_plate)
+            diffuse = apply_lateral_spread(
+                diffuse,
+                bg_diffuse,
+                model.optical_properties(wl),
+                depth,
+                cam.pixel_pitch_mm,
+                lesion_mask=md.get("lesion_mask"),
+                stats=stats,
+                lesion_props=model.lesion_properties(wl),
+            )
+        apparent = dermoscopy_reflectance(
+            diffuse,
+            spec.specular,
+            polarised=self.polarised,
+            extinction_ratio=self.extinction_ratio,
+            contact_plate=self.contact_plate,
+        )
         if bool(keep.all()):
             full = apparent
         else:

@@ -41,12 +41,18 @@ def to_uint8(image) -> np.ndarray:
     """
     arr = _as_chw_batch(image, "image")
     if not np.isfinite(arr).all():
-        raise ValidationError("image", f"{int((~np.isfinite(arr)).sum())} non-finite values", "finite values in [0, 1]",
-                              source="to_uint8")
+        raise ValidationError(
+            "image", f"{int((~np.isfinite(arr)).sum())} non-finite values", "finite values in [0, 1]", source="to_uint8"
+        )
     lo, hi = float(arr.min()), float(arr.max())
     if lo < 0.0 or hi > 1.0:
-        raise ValidationError("image", f"range [{lo:.6g}, {hi:.6g}]", "[0, 1]", source="to_uint8",
-                              hint="images are written unclamped; clip (camera saturation) before writing")
+        raise ValidationError(
+            "image",
+            f"range [{lo:.6g}, {hi:.6g}]",
+            "[0, 1]",
+            source="to_uint8",
+            hint="images are written unclamped; clip (camera saturation) before writing",
+        )
     q = np.rint(arr.astype(np.float64) * 255.0).astype(np.uint8)
     return np.ascontiguousarray(q.transpose(0, 2, 3, 1))
 

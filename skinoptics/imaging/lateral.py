@@ -60,8 +60,14 @@ from ..solvers.diffusion import boundary_factor
 from ..tissue import OpticalProperties
 from .camera.blur import psf_blur
 
-__all__ = ["homogenised_optics", "lesion_kernel", "kernel_rms_radius_mm", "apply_lateral_spread", "spread",
-           "SAMPLED_DEPTH_MARGIN_MM"]
+__all__ = [
+    "homogenised_optics",
+    "lesion_kernel",
+    "kernel_rms_radius_mm",
+    "apply_lateral_spread",
+    "spread",
+    "SAMPLED_DEPTH_MARGIN_MM",
+]
 
 SAMPLED_DEPTH_MARGIN_MM = 0.25
 #: Kernel pixels within this many pixels of the axis are averaged over 3×3 sub-samples.
@@ -83,7 +89,9 @@ def homogenised_optics(background: OpticalProperties, depth_mm: float, margin_mm
     Returns ``(mua, musp, n_top, n_above)``, each ``(L,)``.
     """
     if background.batch_shape != torch.Size():
-        raise ShapeError(f"homogenised_optics: needs an unbatched (L, N) stack; got batch {tuple(background.batch_shape)}")
+        raise ShapeError(
+            f"homogenised_optics: needs an unbatched (L, N) stack; got batch {tuple(background.batch_shape)}"
+        )
     thk = background.thickness  # (L, N)
     z_bot = torch.cumsum(thk, -1)
     z_top = z_bot - thk
@@ -144,8 +152,8 @@ class KernelModel:
         J = 0.0
         for sign, delta in ((1.0, Ls - u0), (-1.0, Ls + u0)):
             d = (delta - 2 * ks[:, None, None, None] * Ls).unsqueeze(-1)  # (2K+1, L, 1, 1, 1)
-            rr = torch.sqrt(d ** 2 + rho2.reshape(1, 1, *rho2.shape[-2:], 1) + self.soft)
-            J = J + sign * (d * (mk + 1.0 / rr) * torch.exp(-mk * rr) / rr ** 2).sum(0)
+            rr = torch.sqrt(d**2 + rho2.reshape(1, 1, *rho2.shape[-2:], 1) + self.soft)
+            J = J + sign * (d * (mk + 1.0 / rr) * torch.exp(-mk * rr) / rr**2).sum(0)
         return torch.where(self.absorbing[:, None, None], J[..., 0].clamp_min(0.0), semi)
 
     def transfer(self, k2: Tensor, images: int | None = None) -> Tensor:
@@ -161,7 +169,7 @@ class KernelModel:
         at 0.1 mm: its truncated sum has a clamped negative tail).
         """
         m = self.mueff[:, None, None]
-        q = torch.sqrt(m ** 2 + k2).clamp_min(1e-12)
+        q = torch.sqrt(m**2 + k2).clamp_min(1e-12)
         h1 = torch.sqrt(self.h1sq - self.soft)[:, None, None]  # continuous transform: no softening
         h2 = torch.sqrt(self.h2sq)[:, None, None]
         semi = -torch.exp(-h1 * q) * torch.expm1(-(h2 - h1) * q) / q
@@ -174,7 +182,7 @@ class KernelModel:
             geo = 2.0 / -torch.expm1(-2 * Ls * q)
         else:
             x2 = torch.exp(-2 * Ls * q)
-            geo = (2.0 - x2 ** (K + 1) - x2 ** K) / -torch.expm1(-2 * Ls * q)
+            geo = (2.0 - x2 ** (K + 1) - x2**K) / -torch.expm1(-2 * Ls * q)
         return torch.where(self.absorbing[:, None, None], lead * geo, semi)
 
     def tail_radius_px(self, tail_mass: float, max_radius_px: int) -> int:
@@ -192,8 +200,14 @@ class KernelModel:
         return max(1, min(int(max_radius_px), int(math.ceil(idx / 4))))
 
 
-def kernel_model(background: OpticalProperties, depth_mm: float, pixel_pitch_mm: float, *,
-                 lesion: OpticalProperties | None = None, images: int = 8) -> KernelModel:
+def kernel_model(
+    background: OpticalProperties,
+    depth_mm: float,
+    pixel_pitch_mm: float,
+    *,
+    lesion: OpticalProperties | None = None,
+    images: int = 8,
+) -> KernelModel:
     """The optics of the kernel of a lesion whose top is ``depth_mm`` [mm] deep (see :func:`lesion_kernel`)."""
     if not (depth_mm >= 0 and math.isfinite(depth_mm)):
         raise ValidationError("depth_mm", depth_mm, "[0, inf) mm", source="lesion_kernel")
@@ -201,10 +215,11 @@ def kernel_model(background: OpticalProperties, depth_mm: float, pixel_pitch_mm:
         raise ValidationError("pixel_pitch_mm", pixel_pitch_mm, "(0, inf) mm/pixel", source="lesion_kernel")
     absorbing = None
     if lesion is not None:
-        absorbing = (lesion.mua[..., 0] >= lesion.musp[..., 0])  # (L,)
+        absorbing = lesion.mua[..., 0] >= lesion.musp[..., 0]  # (L,)
         if lesion.mua.shape[-2] != background.mua.shape[-2]:
-            raise ShapeError(f"lesion_kernel: lesion has {lesion.mua.shape[-2]} wavelengths, background "
-                             f"{background.mua.shape[-2]}")
+            raise ShapeError(
+                f"lesion_kernel: lesion has {lesion.mua.shape[-2]} wavelengths, background {background.mua.shape[-2]}"
+            )
     use_slab = absorbing is not None and bool(absorbing.any())
     mua, musp, n_top, n_above = homogenised_optics(background, depth_mm)
     if use_slab:  # the slab above an absorbing lesion: only the tissue between the surface and the lesion top
@@ -216,10 +231,17 @@ def kernel_model(background: OpticalProperties, depth_mm: float, pixel_pitch_mm:
     return KernelModel(depth_mm, pixel_pitch_mm, mua, musp, zb, absorbing, images)
 
 
-def lesion_kernel(background: OpticalProperties, depth_mm: float, pixel_pitch_mm: float, *,
-                  max_radius_px: int | None = None, truncate: float = 6.0,
-                  lesion: OpticalProperties | None = None, images: int = 8,
-                  radial_samples_per_px: int = RADIAL_SAMPLES_PER_PX) -> Tensor:
+def lesion_kernel(
+    background: OpticalProperties,
+    depth_mm: float,
+    pixel_pitch_mm: float,
+    *,
+    max_radius_px: int | None = None,
+    truncate: float = 6.0,
+    lesion: OpticalProperties | None = None,
+    images: int = 8,
+    radial_samples_per_px: int = RADIAL_SAMPLES_PER_PX,
+) -> Tensor:
     """Sensitivity kernel K_z ``(L, k, k)`` (each slice sums to 1) of a lesion whose top is ``depth_mm`` deep.
 
     Parameters
@@ -327,9 +349,9 @@ def spread(image: Tensor, kernel: Tensor) -> Tensor:
         kc = kernel[sl]
         kp = kc.new_zeros(kc.shape[0], Mh, Mw)  # the kernel with its centre at [0, 0] (negative offsets wrap)
         kp[:, : r + 1, : r + 1] = kc[:, r:, r:]
-        kp[:, : r + 1, Mw - r:] = kc[:, r:, :r]
-        kp[:, Mh - r:, : r + 1] = kc[:, :r, r:]
-        kp[:, Mh - r:, Mw - r:] = kc[:, :r, :r]
+        kp[:, : r + 1, Mw - r :] = kc[:, r:, :r]
+        kp[:, Mh - r :, : r + 1] = kc[:, :r, r:]
+        kp[:, Mh - r :, Mw - r :] = kc[:, :r, :r]
         kf = torch.fft.rfft2(kp)
         del kp
         xf = torch.fft.rfft2(x, s=(Mh, Mw))
@@ -337,7 +359,7 @@ def spread(image: Tensor, kernel: Tensor) -> Tensor:
         xf *= kf
         del kf
         y = torch.fft.irfft2(xf, s=(Mh, Mw))
-        out[:, sl] = y[..., r:r + H, r:r + W]
+        out[:, sl] = y[..., r : r + H, r : r + W]
     return out
 
 
@@ -377,7 +399,7 @@ def pixel_transfer(km: KernelModel, Mh: int, Mw: int) -> Tensor:
             H = H + torch.lerp(table[:, i0], table[:, i0 + 1], f) * box
     b = km.ballistic[:, None, None]
     H = H * (1.0 - b) + b
-    return torch.cat([H, H[:, 1:(Mh + 1) // 2].flip(-2)], -2)  # rows of negative kx mirror the positive ones
+    return torch.cat([H, H[:, 1 : (Mh + 1) // 2].flip(-2)], -2)  # rows of negative kx mirror the positive ones
 
 
 def spread_transfer(image: Tensor, km: KernelModel, pad_px: int) -> Tensor:
@@ -395,7 +417,7 @@ def spread_transfer(image: Tensor, km: KernelModel, pad_px: int) -> Tensor:
         xf = torch.fft.rfft2(x, s=(Mh, Mw))
         del x
         xf = xf * T[sl]
-        out[:, sl] = torch.fft.irfft2(xf, s=(Mh, Mw))[..., r:r + H, r:r + W]
+        out[:, sl] = torch.fft.irfft2(xf, s=(Mh, Mw))[..., r : r + H, r : r + W]
     return out
 
 
@@ -407,10 +429,20 @@ def kernel_rms_radius_mm(kernel: Tensor, pixel_pitch_mm: float) -> Tensor:
     return torch.sqrt((kernel * rho2).sum((-2, -1)))
 
 
-def apply_lateral_spread(with_lesion: Tensor, background: Tensor, background_props: OpticalProperties, depth_mm,
-                         pixel_pitch_mm: float, *, lesion_mask: Tensor | None = None, depth_bin_mm: float = 0.005,
-                         min_rms_px: float = 0.5, stats: dict | None = None,
-                         lesion_props: OpticalProperties | None = None, frequency_domain: bool = True) -> Tensor:
+def apply_lateral_spread(
+    with_lesion: Tensor,
+    background: Tensor,
+    background_props: OpticalProperties,
+    depth_mm,
+    pixel_pitch_mm: float,
+    *,
+    lesion_mask: Tensor | None = None,
+    depth_bin_mm: float = 0.005,
+    min_rms_px: float = 0.5,
+    stats: dict | None = None,
+    lesion_props: OpticalProperties | None = None,
+    frequency_domain: bool = True,
+) -> Tensor:
     """Image reflectance with the lesion contrast spread by the depth-dependent kernel.
 
     Parameters
@@ -439,8 +471,10 @@ def apply_lateral_spread(with_lesion: Tensor, background: Tensor, background_pro
     Tensor ``(B, L, H, W)``
     """
     if with_lesion.shape != background.shape or with_lesion.dim() != 4:
-        raise ShapeError(f"apply_lateral_spread: with_lesion {tuple(with_lesion.shape)} and background "
-                         f"{tuple(background.shape)} must both be (B, L, H, W)")
+        raise ShapeError(
+            f"apply_lateral_spread: with_lesion {tuple(with_lesion.shape)} and background "
+            f"{tuple(background.shape)} must both be (B, L, H, W)"
+        )
     stats = stats if stats is not None else {}
     delta = with_lesion - background
     with torch.no_grad():
@@ -454,7 +488,9 @@ def apply_lateral_spread(with_lesion: Tensor, background: Tensor, background_pro
         bins = [(float(depth), None)]
     else:
         if depth.shape != (B, H, W):
-            raise ShapeError(f"apply_lateral_spread: depth map must be (B, H, W) = {(B, H, W)}; got {tuple(depth.shape)}")
+            raise ShapeError(
+                f"apply_lateral_spread: depth map must be (B, H, W) = {(B, H, W)}; got {tuple(depth.shape)}"
+            )
         # linear interpolation between depth nodes spaced depth_bin_mm: a pixel at f = depth/bin nodes sends
         # (1 − w) of its contrast through the kernel of node ⌊f⌋ and w = f − ⌊f⌋ through that of ⌊f⌋ + 1, so the
         # image is continuous in the depth map and w carries its gradient
@@ -491,8 +527,9 @@ def apply_lateral_spread(with_lesion: Tensor, background: Tensor, background_pro
                 y0, y1 = max(0, int(rows[0]) - tail), min(H, int(rows[-1]) + 1 + tail)
                 x0, x1 = max(0, int(cols[0]) - tail), min(W, int(cols[-1]) + 1 + tail)
                 blurred = spread_transfer(part[..., y0:y1, x0:x1], km, tail)
-                stats["lateral_bins"].append(dict(depth_mm=z, skipped=False, path="transfer", pad_px=tail,
-                                                  window=(y0, y1, x0, x1)))
+                stats["lateral_bins"].append(
+                    dict(depth_mm=z, skipped=False, path="transfer", pad_px=tail, window=(y0, y1, x0, x1))
+                )
                 out[..., y0:y1, x0:x1] += blurred  # out is this function's own copy
                 continue
             cap = tail
@@ -500,10 +537,14 @@ def apply_lateral_spread(with_lesion: Tensor, background: Tensor, background_pro
         rms = kernel_rms_radius_mm(kernel, pixel_pitch_mm) / pixel_pitch_mm
         if float(rms.max()) < min_rms_px:
             c = kernel.shape[-1] // 2
-            stats["lateral_bins"].append(dict(depth_mm=z, skipped=True, off_centre_mass=float(1 - kernel[:, c, c].min())))
+            stats["lateral_bins"].append(
+                dict(depth_mm=z, skipped=True, off_centre_mass=float(1 - kernel[:, c, c].min()))
+            )
             out = out + part
             continue
         blurred = spread(part, kernel)
-        stats["lateral_bins"].append(dict(depth_mm=z, skipped=False, rms_px=float(rms.max()), kernel_px=kernel.shape[-1]))
+        stats["lateral_bins"].append(
+            dict(depth_mm=z, skipped=False, rms_px=float(rms.max()), kernel_px=kernel.shape[-1])
+        )
         out = out + blurred
     return out if rest is None else out + rest

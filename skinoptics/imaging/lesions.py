@@ -30,8 +30,14 @@ import torch
 
 from ..errors import ShapeError, ValidationError
 
-__all__ = ["disk_mask", "ellipse_mask", "irregular_mask", "irregular_border_coefficients", "border_radius",
-           "pixel_coordinates"]
+__all__ = [
+    "disk_mask",
+    "ellipse_mask",
+    "irregular_mask",
+    "irregular_border_coefficients",
+    "border_radius",
+    "pixel_coordinates",
+]
 
 _N_THETA = 4096
 
@@ -51,8 +57,9 @@ def _check_grid(image_size, pixel_pitch_mm, source: str) -> tuple[int, int, floa
     return h, w, p
 
 
-def _as_batch(value, name: str, source: str, dtype, device, *, trailing: int = 0, allowed="(0, inf) mm",
-              positive: bool = True) -> torch.Tensor:
+def _as_batch(
+    value, name: str, source: str, dtype, device, *, trailing: int = 0, allowed="(0, inf) mm", positive: bool = True
+) -> torch.Tensor:
     """Scalar / (B,) (or (2,) / (B, 2) with trailing=2) → tensor (B, *trailing)."""
     t = value if isinstance(value, torch.Tensor) else torch.as_tensor(value, dtype=dtype)
     t = t.to(dtype=dtype, device=device)
@@ -88,8 +95,9 @@ def _centres(center_mm, h, w, p, batch, dtype, device, source):
     if center_mm is None:
         c = torch.tensor([[w * p / 2.0, h * p / 2.0]], dtype=dtype, device=device)
     else:
-        c = _as_batch(center_mm, "center_mm", source, dtype, device, trailing=2, positive=False,
-                      allowed="finite (x, y) mm")
+        c = _as_batch(
+            center_mm, "center_mm", source, dtype, device, trailing=2, positive=False, allowed="finite (x, y) mm"
+        )
     return c
 
 
@@ -118,8 +126,16 @@ def _safe_norm(dx: torch.Tensor, dy: torch.Tensor) -> torch.Tensor:
     return torch.where(pos, torch.sqrt(torch.where(pos, s, torch.ones_like(s))), torch.zeros_like(s))
 
 
-def disk_mask(image_size, pixel_pitch_mm: float, radius_mm, *, center_mm=None, edge_width_px: float = 1.0,
-              dtype=torch.float64, device=None) -> torch.Tensor:
+def disk_mask(
+    image_size,
+    pixel_pitch_mm: float,
+    radius_mm,
+    *,
+    center_mm=None,
+    edge_width_px: float = 1.0,
+    dtype=torch.float64,
+    device=None,
+) -> torch.Tensor:
     """Disk lesion mask.
 
     Parameters
@@ -152,8 +168,17 @@ def disk_mask(image_size, pixel_pitch_mm: float, radius_mm, *, center_mm=None, e
     return _soft(d, edge_width_px, p, src)[:, None]
 
 
-def ellipse_mask(image_size, pixel_pitch_mm: float, semi_axes_mm, *, angle_deg=0.0, center_mm=None,
-                 edge_width_px: float = 1.0, dtype=torch.float64, device=None) -> torch.Tensor:
+def ellipse_mask(
+    image_size,
+    pixel_pitch_mm: float,
+    semi_axes_mm,
+    *,
+    angle_deg=0.0,
+    center_mm=None,
+    edge_width_px: float = 1.0,
+    dtype=torch.float64,
+    device=None,
+) -> torch.Tensor:
     """Ellipse lesion mask.
 
     Parameters
@@ -185,16 +210,23 @@ def ellipse_mask(image_size, pixel_pitch_mm: float, semi_axes_mm, *, angle_deg=0
     v = -sin * dx + cos * dy
     a, b = ax[:, 0, None, None], ax[:, 1, None, None]
     f = (u / a) ** 2 + (v / b) ** 2 - 1.0
-    grad = 2.0 * _safe_norm(u / a ** 2, v / b ** 2)
+    grad = 2.0 * _safe_norm(u / a**2, v / b**2)
     # Deep inside (near the centre) |∇f| → 0 and f → −1: the mask is 1 there; keep the division finite.
     tiny = torch.finfo(dtype).tiny ** 0.5
     d = f / grad.clamp_min(tiny)
     return _soft(d, edge_width_px, p, src)[:, None]
 
 
-def irregular_border_coefficients(batch_size: int = 1, *, n_harmonics: int = 8, irregularity: float = 0.25,
-                                  seed: int | None = 0, generator: torch.Generator | None = None,
-                                  dtype=torch.float64, device=None) -> torch.Tensor:
+def irregular_border_coefficients(
+    batch_size: int = 1,
+    *,
+    n_harmonics: int = 8,
+    irregularity: float = 0.25,
+    seed: int | None = 0,
+    generator: torch.Generator | None = None,
+    dtype=torch.float64,
+    device=None,
+) -> torch.Tensor:
     """Random Fourier coefficients of a smooth lesion border, ``(B, K, 2)`` for harmonics ``k = 2..K+1``.
 
     Parameters
@@ -254,10 +286,22 @@ def border_radius(theta: torch.Tensor, mean_radius_mm, coefficients: torch.Tenso
     return r0 * (1.0 + _fourier(theta, coefficients.to(theta)))
 
 
-def irregular_mask(image_size, pixel_pitch_mm: float, mean_radius_mm, *, batch_size: int = 1, n_harmonics: int = 8,
-                   irregularity: float = 0.25, seed: int | None = 0, generator: torch.Generator | None = None,
-                   coefficients: torch.Tensor | None = None, center_mm=None, edge_width_px: float = 1.0,
-                   dtype=torch.float64, device=None) -> torch.Tensor:
+def irregular_mask(
+    image_size,
+    pixel_pitch_mm: float,
+    mean_radius_mm,
+    *,
+    batch_size: int = 1,
+    n_harmonics: int = 8,
+    irregularity: float = 0.25,
+    seed: int | None = 0,
+    generator: torch.Generator | None = None,
+    coefficients: torch.Tensor | None = None,
+    center_mm=None,
+    edge_width_px: float = 1.0,
+    dtype=torch.float64,
+    device=None,
+) -> torch.Tensor:
     """Irregular lesion mask with a smooth random border (seeded low-order Fourier series of the radius).
 
     Parameters
@@ -280,8 +324,15 @@ def irregular_mask(image_size, pixel_pitch_mm: float, mean_radius_mm, *, batch_s
     h, w, p = _check_grid(image_size, pixel_pitch_mm, src)
     r0 = _as_batch(mean_radius_mm, "mean_radius_mm", src, dtype, device)
     if coefficients is None:
-        coefficients = irregular_border_coefficients(batch_size, n_harmonics=n_harmonics, irregularity=irregularity,
-                                                     seed=seed, generator=generator, dtype=dtype, device=device)
+        coefficients = irregular_border_coefficients(
+            batch_size,
+            n_harmonics=n_harmonics,
+            irregularity=irregularity,
+            seed=seed,
+            generator=generator,
+            dtype=dtype,
+            device=device,
+        )
     if coefficients.ndim != 3 or coefficients.shape[-1] != 2:
         raise ShapeError(f"{src}: coefficients must be (B, K, 2), got {tuple(coefficients.shape)}")
     coefficients = coefficients.to(dtype=dtype, device=device)

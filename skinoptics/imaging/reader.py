@@ -64,9 +64,17 @@ from ..errors import ShapeError, ValidationError
 from .colour import delta_e2000, srgb_to_lab, srgb_to_lab_array
 
 __all__ = [
-    "COLOUR_NAMES", "REFERENCE_SRGB_8BIT", "REFERENCE_SRGB", "REFERENCE_LAB",  # noqa: F822
-    "WHITE_DELTA_L", "DEFAULT_MAX_DELTA_E", "UNCLASSIFIED", "OUTSIDE",
-    "ReaderResult", "classify_colours", "reference_lab",
+    "COLOUR_NAMES",
+    "REFERENCE_SRGB_8BIT",
+    "REFERENCE_SRGB",
+    "REFERENCE_LAB",  # noqa: F822
+    "WHITE_DELTA_L",
+    "DEFAULT_MAX_DELTA_E",
+    "UNCLASSIFIED",
+    "OUTSIDE",
+    "ReaderResult",
+    "classify_colours",
+    "reference_lab",
 ]
 
 #: The six ABCD dermoscopic colours, in label order (label ``k`` is ``COLOUR_NAMES[k]``).
@@ -74,14 +82,17 @@ COLOUR_NAMES: tuple[str, ...] = ("white", "red", "light brown", "dark brown", "b
 
 #: Reference 8-bit sRGB values of the six colours, Kasmi & Mokrani (2016) as reproduced by independent
 #: implementations, shape ``(6, 3)``.
-REFERENCE_SRGB_8BIT = np.array([
-    [197, 188, 217],  # white
-    [118, 21, 17],    # red
-    [163, 82, 16],    # light brown
-    [135, 44, 5],     # dark brown
-    [113, 108, 139],  # blue-grey
-    [41, 31, 30],     # black
-], dtype=np.int64)
+REFERENCE_SRGB_8BIT = np.array(
+    [
+        [197, 188, 217],  # white
+        [118, 21, 17],  # red
+        [163, 82, 16],  # light brown
+        [135, 44, 5],  # dark brown
+        [113, 108, 139],  # blue-grey
+        [41, 31, 30],  # black
+    ],
+    dtype=np.int64,
+)
 #: :data:`REFERENCE_SRGB_8BIT` / 255, sRGB-encoded in [0, 1].
 REFERENCE_SRGB = REFERENCE_SRGB_8BIT.astype(np.float64) / 255.0
 #: Minimum L* step above the surrounding skin for a pixel to read "white" (relative judgement; our choice).
@@ -94,6 +105,7 @@ DEFAULT_MAX_DELTA_E = 25.0
 UNCLASSIFIED = -1
 #: Label of a pixel outside the lesion mask (mask weight 0).
 OUTSIDE = -2
+
 
 def reference_lab(srgb=REFERENCE_SRGB) -> np.ndarray:
     """CIELAB (D65, 2° observer) of sRGB reference colours, via colour-science (sRGB → XYZ → L*a*b*).
@@ -198,15 +210,17 @@ def _check_image(image: torch.Tensor, space: str) -> None:
         raise TypeError(f"classify_colours: image must be a floating tensor, got {image.dtype}")
     finite = torch.isfinite(image)
     if not bool(finite.all()):
-        raise ValidationError("image", f"{int((~finite).sum())} non-finite values", "finite values",
-                              source="classify_colours")
+        raise ValidationError(
+            "image", f"{int((~finite).sum())} non-finite values", "finite values", source="classify_colours"
+        )
     if image.numel() == 0:
         raise ShapeError(f"classify_colours: image is empty, shape {tuple(image.shape)}")
     if space == "srgb":
         lo, hi = float(image.min()), float(image.max())
         if lo < 0.0 or hi > 1.0:
-            raise ValidationError("image", f"range [{lo:.6g}, {hi:.6g}]", "sRGB values in [0, 1]",
-                                  source="classify_colours")
+            raise ValidationError(
+                "image", f"range [{lo:.6g}, {hi:.6g}]", "sRGB values in [0, 1]", source="classify_colours"
+            )
     else:
         lo, hi = float(image[:, 0].min()), float(image[:, 0].max())
         if lo < 0.0 or hi > 100.0:
@@ -223,39 +237,55 @@ def _mask_weights(mask, image: torch.Tensor) -> torch.Tensor:
     m = mask
     if m.ndim == 4:
         if m.shape[1] != 1:
-            raise ShapeError(f"classify_colours: mask must have shape (B, 1, H, W), (B, H, W) or (H, W), "
-                             f"got {tuple(mask.shape)}")
+            raise ShapeError(
+                f"classify_colours: mask must have shape (B, 1, H, W), (B, H, W) or (H, W), got {tuple(mask.shape)}"
+            )
         m = m[:, 0]
     elif m.ndim == 2:
         m = m[None]
     elif m.ndim != 3:
-        raise ShapeError(f"classify_colours: mask must have shape (B, 1, H, W), (B, H, W) or (H, W), "
-                         f"got {tuple(mask.shape)}")
+        raise ShapeError(
+            f"classify_colours: mask must have shape (B, 1, H, W), (B, H, W) or (H, W), got {tuple(mask.shape)}"
+        )
     if m.shape[-2:] != (h, w) or m.shape[0] not in (1, b):
-        raise ShapeError(f"classify_colours: mask shape {tuple(mask.shape)} does not match image "
-                         f"{tuple(image.shape)} (need batch {b} or 1 and H, W = {h}, {w})")
+        raise ShapeError(
+            f"classify_colours: mask shape {tuple(mask.shape)} does not match image "
+            f"{tuple(image.shape)} (need batch {b} or 1 and H, W = {h}, {w})"
+        )
     m = m.to(device=image.device, dtype=image.dtype) if m.dtype == torch.bool else m.to(device=image.device)
     if not torch.is_floating_point(m):
         raise TypeError(f"classify_colours: mask must be bool or floating, got {mask.dtype}")
     finite = torch.isfinite(m)
     if not bool(finite.all()):
-        raise ValidationError("mask", f"{int((~finite).sum())} non-finite values", "finite values in [0, 1]",
-                              source="classify_colours")
+        raise ValidationError(
+            "mask", f"{int((~finite).sum())} non-finite values", "finite values in [0, 1]", source="classify_colours"
+        )
     lo, hi = float(m.min()), float(m.max())
     if lo < 0.0 or hi > 1.0:
         raise ValidationError("mask", f"range [{lo:.6g}, {hi:.6g}]", "[0, 1]", source="classify_colours")
     m = m.to(image.dtype).expand(b, h, w)
     empty = (m.sum(dim=(-2, -1)) <= 0).nonzero().flatten().tolist()
     if empty:
-        raise ValidationError("mask", f"no lesion pixels in image(s) {empty}", "at least one pixel with weight > 0",
-                              source="classify_colours")
+        raise ValidationError(
+            "mask",
+            f"no lesion pixels in image(s) {empty}",
+            "at least one pixel with weight > 0",
+            source="classify_colours",
+        )
     return m
 
 
-def classify_colours(image_srgb: torch.Tensor, mask: torch.Tensor | None = None, *, min_fraction: float = 0.05,
-                     max_delta_e: float = DEFAULT_MAX_DELTA_E, space: str = "srgb",
-                     references=None, skin: torch.Tensor | None = None,
-                     white_delta_l: float = WHITE_DELTA_L) -> ReaderResult:
+def classify_colours(
+    image_srgb: torch.Tensor,
+    mask: torch.Tensor | None = None,
+    *,
+    min_fraction: float = 0.05,
+    max_delta_e: float = DEFAULT_MAX_DELTA_E,
+    space: str = "srgb",
+    references=None,
+    skin: torch.Tensor | None = None,
+    white_delta_l: float = WHITE_DELTA_L,
+) -> ReaderResult:
     """Classify lesion pixels into the six ABCD dermoscopic colours and count the colours present.
 
     Parameters
@@ -316,8 +346,9 @@ def classify_colours(image_srgb: torch.Tensor, mask: torch.Tensor | None = None,
     if ref_srgb.shape != (len(COLOUR_NAMES), 3):
         raise ShapeError(f"classify_colours: references must have shape (6, 3), got {ref_srgb.shape}")
     if not np.isfinite(ref_srgb).all() or ref_srgb.min() < 0.0 or ref_srgb.max() > 1.0:
-        raise ValidationError("references", "values outside [0, 1] or non-finite", "sRGB values in [0, 1]",
-                              source="classify_colours")
+        raise ValidationError(
+            "references", "values outside [0, 1] or non-finite", "sRGB values in [0, 1]", source="classify_colours"
+        )
     ref_lab = _default_reference_lab() if references is None else reference_lab(ref_srgb)
 
     _check_image(image_srgb, space)
@@ -337,8 +368,9 @@ def classify_colours(image_srgb: torch.Tensor, mask: torch.Tensor | None = None,
                 sw = _mask_weights(skin, image_srgb)
                 skin_lab = (lab * sw[:, None]).sum((-2, -1)) / sw.sum((-2, -1))[:, None]
             if skin_lab.shape[0] not in (1, lab.shape[0]):
-                raise ShapeError(f"classify_colours: skin batch {skin_lab.shape[0]} does not match image batch "
-                                 f"{lab.shape[0]}")
+                raise ShapeError(
+                    f"classify_colours: skin batch {skin_lab.shape[0]} does not match image batch {lab.shape[0]}"
+                )
             skin_lab = skin_lab.to(lab.dtype).expand(lab.shape[0], 3)
         refs = torch.as_tensor(ref_lab, dtype=lab.dtype, device=lab.device)
         inside = weights > 0
@@ -357,20 +389,32 @@ def classify_colours(image_srgb: torch.Tensor, mask: torch.Tensor | None = None,
             d_min[inside] = d_min_u[inverse]
             sk = skin_lab[:, :, None, None]
             chroma = torch.sqrt(lab[:, 1] ** 2 + lab[:, 2] ** 2)
-            whiter = (lab[:, 0] >= sk[:, 0] + float(white_delta_l)) & \
-                (chroma <= torch.sqrt(sk[:, 1] ** 2 + sk[:, 2] ** 2)) & inside
+            whiter = (
+                (lab[:, 0] >= sk[:, 0] + float(white_delta_l))
+                & (chroma <= torch.sqrt(sk[:, 1] ** 2 + sk[:, 2] ** 2))
+                & inside
+            )
             labels[whiter] = COLOUR_NAMES.index("white")
             d_min[whiter] = 0.0
         if skin_lab is None:
             d_min = torch.full(inside.shape, float("nan"), dtype=lab.dtype, device=lab.device)
             d_min[inside] = d_min_u[inverse]
         total = weights.sum(dim=(-2, -1))
-        onehot = (labels[:, None] == torch.arange(len(COLOUR_NAMES), device=labels.device).view(1, -1, 1, 1))
+        onehot = labels[:, None] == torch.arange(len(COLOUR_NAMES), device=labels.device).view(1, -1, 1, 1)
         fractions = (onehot.to(weights.dtype) * weights[:, None]).sum(dim=(-2, -1)) / total[:, None]
         unclassified = ((labels == UNCLASSIFIED).to(weights.dtype) * weights).sum(dim=(-2, -1)) / total
         present = fractions >= min_fraction
         count = present.sum(dim=1)
-    return ReaderResult(labels=labels, fractions=fractions, unclassified_fraction=unclassified, count=count,
-                        present=present, delta_e=d_min, names=COLOUR_NAMES, reference_srgb=ref_srgb.copy(),
-                        reference_lab=np.array(ref_lab, copy=True), max_delta_e=float(max_delta_e),
-                        min_fraction=float(min_fraction))
+    return ReaderResult(
+        labels=labels,
+        fractions=fractions,
+        unclassified_fraction=unclassified,
+        count=count,
+        present=present,
+        delta_e=d_min,
+        names=COLOUR_NAMES,
+        reference_srgb=ref_srgb.copy(),
+        reference_lab=np.array(ref_lab, copy=True),
+        max_delta_e=float(max_delta_e),
+        min_fraction=float(min_fraction),
+    )

@@ -149,10 +149,22 @@ def _fold_constant_maps(model: SkinModel, md: dict[str, Tensor]) -> tuple[SkinMo
     return model, varying, kwargs, folded
 
 
-def reflectance_image(model: SkinModel, wavelengths: Tensor, maps=None, *, map_names=None, method: str = "km",
-                       illumination: str = "collimated", skip: SkipRules = SkipRules(), chunk_columns: int | None = None,
-                       lesion_depth_mm=None, checkpoint: bool | None = None, compile: bool = False,
-                       table_levels: int | None = None, **solver_options) -> SpectralImage:
+def reflectance_image(
+    model: SkinModel,
+    wavelengths: Tensor,
+    maps=None,
+    *,
+    map_names=None,
+    method: str = "km",
+    illumination: str = "collimated",
+    skip: SkipRules = SkipRules(),
+    chunk_columns: int | None = None,
+    lesion_depth_mm=None,
+    checkpoint: bool | None = None,
+    compile: bool = False,
+    table_levels: int | None = None,
+    **solver_options,
+) -> SpectralImage:
     """Spectral reflectance images of a phantom with per-pixel maps.
 
     Parameters
@@ -201,12 +213,26 @@ def reflectance_image(model: SkinModel, wavelengths: Tensor, maps=None, *, map_n
     wl = torch.as_tensor(wavelengths)
     md = SkinModel.maps_to_dict(maps, map_names)
     if md and table_levels is not None:
-        return _render_table(model, wl, md, int(table_levels), dict(
-            method=method, illumination=illumination, skip=skip, chunk_columns=chunk_columns,
-            lesion_depth_mm=lesion_depth_mm, checkpoint=checkpoint, compile=compile, **solver_options))
+        return _render_table(
+            model,
+            wl,
+            md,
+            int(table_levels),
+            dict(
+                method=method,
+                illumination=illumination,
+                skip=skip,
+                chunk_columns=chunk_columns,
+                lesion_depth_mm=lesion_depth_mm,
+                checkpoint=checkpoint,
+                compile=compile,
+                **solver_options,
+            ),
+        )
     if not md:
-        raise ShapeError("reflectance_image: give at least one (B, H, W) map (e.g. {'lesion_mask': mask}) to set the "
-                         "image size")
+        raise ShapeError(
+            "reflectance_image: give at least one (B, H, W) map (e.g. {'lesion_mask': mask}) to set the image size"
+        )
     B, H, W = next(iter(md.values())).shape
     md = {k: v.to(dtype=wl.dtype, device=wl.device) for k, v in md.items()}
     stats = dict(pixels=B * H * W, method=method)
@@ -227,7 +253,8 @@ def reflectance_image(model: SkinModel, wavelengths: Tensor, maps=None, *, map_n
                 kwargs["lesion_depth_mm"] = model.lesion.default_depth_mm if model.lesion else None
             if mask_value not in (0.0, 1.0):
                 kwargs["lesion_thickness_mm"] = mask_value * kwargs.get(
-                    "lesion_thickness_mm", model.lesion.thickness_mm if model.lesion else 0.0)
+                    "lesion_thickness_mm", model.lesion.thickness_mm if model.lesion else 0.0
+                )
     stats["constant_maps_folded"] = folded
     if not md:
         # every map was constant: one column for the whole image
@@ -248,6 +275,7 @@ def reflectance_image(model: SkinModel, wavelengths: Tensor, maps=None, *, map_n
         kwargs["lesion_depth_mm"] = model.lesion.default_depth_mm
     U, L = stats["columns_solved"], wl.shape[0]
     stats.update(slabs=0, slabs_solved=0, substrate_cut_columns=0, substrate_slabs_dropped=0)
+
     def solve(*values):
         if names:
             props = model.optical_properties(wl, dict(zip(names, values)), **kwargs).reshape_batch(-1)
@@ -290,7 +318,7 @@ def reflectance_image(model: SkinModel, wavelengths: Tensor, maps=None, *, map_n
     stats["checkpointed"] = bool(checkpoint)
     diffuse, specular = [], []
     for start in range(0, U, chunk_columns):
-        part = [cols[k][..., start:start + chunk_columns] for k in names]
+        part = [cols[k][..., start : start + chunk_columns] for k in names]
         if checkpoint:
             # keep only the chunk's result; its graph is rebuilt chunk by chunk in the backward pass
             d_part, s_part = torch.utils.checkpoint.checkpoint(solve, *part, use_reentrant=False)
@@ -318,15 +346,19 @@ def _render_table(model: SkinModel, wl: Tensor, md: dict, levels: int, options: 
     inner: dict = {}
 
     def exact(pts):  # (M, K) node coordinates → (M, 2L): Rd then specular
-        res = reflectance_image(model, wl, {k: pts[:, j].reshape(1, 1, -1) for j, k in enumerate(names)},
-                                 **options)
+        res = reflectance_image(model, wl, {k: pts[:, j].reshape(1, 1, -1) for j, k in enumerate(names)}, **options)
         inner.update(res.stats)
         return torch.cat([res.diffuse.reshape(L, -1).T, res.specular.reshape(L, -1).T], -1)
 
     vals, n_nodes = interpolate_sparse(exact, x, nodes)
     to_img = lambda v: v.reshape(B, H, W, L).permute(0, 3, 1, 2)  # noqa: E731
-    stats = dict(inner, pixels=B * H * W, table_levels=levels, table_nodes_solved=n_nodes,
-                 table_axes={k: int(nd.numel()) for k, nd in zip(names, nodes)})
+    stats = dict(
+        inner,
+        pixels=B * H * W,
+        table_levels=levels,
+        table_nodes_solved=n_nodes,
+        table_axes={k: int(nd.numel()) for k, nd in zip(names, nodes)},
+    )
     return SpectralImage(to_img(vals[:, :L]), to_img(vals[:, L:]), wl, stats)
 
 
@@ -368,7 +400,7 @@ def unique_rows(flat: Tensor) -> tuple[Tensor, Tensor]:
     stride = 1
     for k in range(K):
         values, codes = torch.unique(flat[:, k], return_inverse=True)
-        if stride * values.numel() >= 2 ** 62:  # the mixed-radix key would overflow: fall back
+        if stride * values.numel() >= 2**62:  # the mixed-radix key would overflow: fall back
             return torch.unique(flat, dim=0, return_inverse=True)
         key += codes * stride
         stride *= values.numel()
@@ -466,5 +498,6 @@ def _substrate_groups(props, tolerance: float, stats: dict, *, drop_empty: bool)
 
 def _slice_batch(props, sl):
     from dataclasses import replace
+
     conv = {k: getattr(props, k)[sl] for k in ("mua", "mus", "g", "n", "thickness", "n_above", "n_below")}
     return replace(props, **conv)

@@ -19,5 +19,18 @@ from .core import OPTIMIZERS, FitResult, fit_image, fit_observations, fit_spectr
 from .forward import ForwardModel, camera_observation, specular_weight
 from .parameters import PARAMETERS, Bound, registry_bound
 
-__all__ = ["fit_spectra", "fit_image", "fit_observations", "FitResult", "ForwardModel", "PARAMETERS", "Bound", "registry_bound",
-           "OPTIMIZERS", "camera_observation", "specular_weight", "tsumura_unmix", "TsumuraUnmixing"]
+__all__ = [
+    "fit_spectra",
+    "fit_image",
+    "fit_observations",
+    "FitResult",
+    "ForwardModel",
+    "PARAMETERS",
+    "Bound",
+    "registry_bound",
+    "OPTIMIZERS",
+    "camera_observation",
+    "specular_weight",
+    "tsumura_unmix",
+    "TsumuraUnmixing",
+]

@@ -100,8 +100,14 @@ class FitResult:
 
     def summary(self) -> dict:
         """Per parameter: median value, median std and the fraction of samples flagged identifiable."""
-        return {k: dict(median=float(self.params[k].median()), median_std=float(self.std[k].median()),
-                        identifiable_fraction=float(self.identifiable[k].double().mean())) for k in self.names}
+        return {
+            k: dict(
+                median=float(self.params[k].median()),
+                median_std=float(self.std[k].median()),
+                identifiable_fraction=float(self.identifiable[k].double().mean()),
+            )
+            for k in self.names
+        }
 
 
 # ------------------------------------------------------------------------------------------------ helpers
@@ -109,8 +115,9 @@ def _fd_step(dtype) -> float:
     return 1e-4 if dtype == torch.float64 else 3e-2
 
 
-def _rj(fm: ForwardModel, u: Tensor, y: Tensor, w: Tensor, jacobian: str = "fd",
-        central: bool = True) -> tuple[Tensor, Tensor]:
+def _rj(
+    fm: ForwardModel, u: Tensor, y: Tensor, w: Tensor, jacobian: str = "fd", central: bool = True
+) -> tuple[Tensor, Tensor]:
     """Weighted residual ``(n, C)`` and its Jacobian ``(n, C, P)`` in u-space.
 
     ``jacobian="fd"``: finite differences in u (step 1e-4 in float64, 3e-2 in float32): central (2P + 1 batched
@@ -130,21 +137,23 @@ def _rj(fm: ForwardModel, u: Tensor, y: Tensor, w: Tensor, jacobian: str = "fd",
             out = fmr(fmr.from_u(ux))
         r = (out[:n] - y) * w
         if central:
-            J = torch.stack([(out[(1 + p) * n:(2 + p) * n] - out[(1 + P + p) * n:(2 + P + p) * n]) / (2 * h)
-                             for p in range(P)], -1)
+            J = torch.stack(
+                [(out[(1 + p) * n : (2 + p) * n] - out[(1 + P + p) * n : (2 + P + p) * n]) / (2 * h) for p in range(P)],
+                -1,
+            )
         else:
-            J = torch.stack([(out[(1 + p) * n:(2 + p) * n] - out[:n]) / h for p in range(P)], -1)
+            J = torch.stack([(out[(1 + p) * n : (2 + p) * n] - out[:n]) / h for p in range(P)], -1)
         return r, J * w.unsqueeze(-1)
     urep = u.repeat(P, 1)
     tang = torch.zeros_like(urep)
     for p in range(P):
-        tang[p * n:(p + 1) * n, p] = 1.0
+        tang[p * n : (p + 1) * n, p] = 1.0
     fmr = fm.slice_fixed(torch.arange(n, device=u.device).repeat(P))
     with fwAD.dual_level():
         out = fmr(fmr.from_u(fwAD.make_dual(urep, tang)))
         prim, tan = fwAD.unpack_dual(out)
     r = (prim[:n] - y) * w
-    J = torch.stack([tan[p * n:(p + 1) * n] for p in range(P)], -1) * w.unsqueeze(-1)
+    J = torch.stack([tan[p * n : (p + 1) * n] for p in range(P)], -1) * w.unsqueeze(-1)
     return r.detach(), J.detach()
 
 
@@ -164,7 +173,7 @@ def _lookup_starts(fm: ForwardModel, y: Tensor, w: Tensor, lut_size: int, n_star
         # per-sample fixed maps: the table depends on the sample; fall back to the grid centre
         return torch.zeros(y.shape[0], n_starts, P, dtype=y.dtype, device=y.device)
     with torch.no_grad():
-        obs = torch.cat([fm(fm.from_u(u_grid[i:i + chunk])) for i in range(0, u_grid.shape[0], chunk)])
+        obs = torch.cat([fm(fm.from_u(u_grid[i : i + chunk])) for i in range(0, u_grid.shape[0], chunk)])
     w2 = w * w
     # Σ w²(y − o)² = Σ w² y² − 2 Σ (w² y) o + Σ w² o²
     d = (w2 * y * y).sum(-1, keepdim=True) - 2 * (w2 * y) @ obs.T + w2 @ (obs * obs).T
@@ -193,7 +202,9 @@ def _levenberg_marquardt(fm, y, w, u, max_iter, tol, bar=None, jacobian="fd"):
         JTJ = Ja.transpose(1, 2) @ Ja
         g = (Ja.transpose(1, 2) @ ra.unsqueeze(-1)).squeeze(-1)
         diag = torch.diagonal(JTJ, dim1=1, dim2=2)
-        A = JTJ + lam[ia, None, None] * (torch.diag_embed(diag) + 1e-12 * diag.sum(-1)[:, None, None] * eye + 1e-30 * eye)
+        A = JTJ + lam[ia, None, None] * (
+            torch.diag_embed(diag) + 1e-12 * diag.sum(-1)[:, None, None] * eye + 1e-30 * eye
+        )
         du = -torch.linalg.solve(A, g.unsqueeze(-1)).squeeze(-1)
         du = du.clamp(-4.0, 4.0)
         u_new = (u[ia] + du).clamp(-U_MAX, U_MAX)
@@ -243,11 +254,13 @@ def _gradient_fit(fm, y, w, u, optimizer, max_iter, tol, lr, bar=None, tv_weight
         opt = torch.optim.LBFGS([u], lr=1.0, max_iter=1, history_size=20, line_search_fn="strong_wolfe")
     prev, it, conv = None, 0, False
     for it in range(1, max_iter + 1):
+
         def closure():
             opt.zero_grad()
             loss = objective()
             loss.backward()
             return loss
+
         loss = float(opt.step(closure).detach())
         if bar is not None:
             bar.update(1)
@@ -289,16 +302,16 @@ def _uncertainty(fm, u: Tensor, y, w, sigma_known: bool, max_relative_std, max_c
     floor = 1e-14 * evals.abs().amax(-1, keepdim=True).clamp_min(1e-300)
     inv_e = torch.where(evals > floor, 1.0 / evals.clamp_min(1e-300), torch.full_like(evals, float("inf")))
     # covariance of the normalised variables; an infinite eigen-direction gives inf variance to all it touches
-    cov_n = torch.einsum("nij,nj,nkj->nik", evecs, torch.where(torch.isinf(inv_e), torch.zeros_like(inv_e), inv_e),
-                         evecs)
+    cov_n = torch.einsum(
+        "nij,nj,nkj->nik", evecs, torch.where(torch.isinf(inv_e), torch.zeros_like(inv_e), inv_e), evecs
+    )
     blind = (evecs * evecs * torch.isinf(inv_e).unsqueeze(1)).sum(-1) > 1e-6  # (n, P)
     var = torch.diagonal(cov_n, dim1=1, dim2=2) / (dsafe * dsafe) * s2[:, None]
     var = torch.where(dz & ~blind, var, torch.full_like(var, float("inf")))
     std = torch.sqrt(var.clamp_min(0.0))
     sd_n = torch.sqrt(torch.diagonal(cov_n, dim1=1, dim2=2).clamp_min(1e-300))
     corr = cov_n / (sd_n[:, :, None] * sd_n[:, None, :])
-    corr = torch.where((dz & ~blind)[:, :, None] & (dz & ~blind)[:, None, :], corr,
-                       torch.full_like(corr, float("nan")))
+    corr = torch.where((dz & ~blind)[:, :, None] & (dz & ~blind)[:, None, :], corr, torch.full_like(corr, float("nan")))
     eye = torch.eye(P, dtype=torch.bool, device=X.device)
     offdiag = corr.abs().masked_fill(eye, 0.0).nan_to_num(0.0).amax(-1) if P > 1 else torch.zeros(n, P, dtype=X.dtype)
     stds, flags = {}, {}
@@ -318,11 +331,27 @@ def _check_observations(y: Tensor, C: int, name: str) -> Tensor:
     return y
 
 
-def fit_observations(fm: ForwardModel, y: Tensor, *, noise_sigma=None, optimizer: str = "lm", max_iter: int = 50,
-                     tol: float = 1e-6, n_starts: int = 1, lut_size: int = 512, chunk_size: int = 4096,
-                     progress: bool = False, lr: float = 0.05, max_relative_std: float = 0.25,
-                     max_correlation: float = 0.99, tv_weight: float = 0.0, tv_iter: int = 50,
-                     image_shape=None, init: Mapping[str, Tensor] | None = None, jacobian: str = "fd") -> FitResult:
+def fit_observations(
+    fm: ForwardModel,
+    y: Tensor,
+    *,
+    noise_sigma=None,
+    optimizer: str = "lm",
+    max_iter: int = 50,
+    tol: float = 1e-6,
+    n_starts: int = 1,
+    lut_size: int = 512,
+    chunk_size: int = 4096,
+    progress: bool = False,
+    lr: float = 0.05,
+    max_relative_std: float = 0.25,
+    max_correlation: float = 0.99,
+    tv_weight: float = 0.0,
+    tv_iter: int = 50,
+    image_shape=None,
+    init: Mapping[str, Tensor] | None = None,
+    jacobian: str = "fd",
+) -> FitResult:
     """Fit observations ``y`` ``(N, C)`` with a :class:`ForwardModel` (the engine of the public functions).
 
     Parameters are those of :func:`fit_spectra`; ``image_shape = (B, H, W)`` enables ``tv_weight``.
@@ -335,8 +364,12 @@ def fit_observations(fm: ForwardModel, y: Tensor, *, noise_sigma=None, optimizer
         raise ValidationError("optimizer", optimizer, f"one of {OPTIMIZERS}", source=_SRC)
     if jacobian not in ("fd", "ad"):
         raise ValidationError("jacobian", jacobian, "'fd' or 'ad'", source=_SRC)
-    for nm, v, lo in (("max_iter", max_iter, 1), ("n_starts", n_starts, 1), ("lut_size", lut_size, 1),
-                      ("chunk_size", chunk_size, 1)):
+    for nm, v, lo in (
+        ("max_iter", max_iter, 1),
+        ("n_starts", n_starts, 1),
+        ("lut_size", lut_size, 1),
+        ("chunk_size", chunk_size, 1),
+    ):
         if int(v) != v or v < lo:
             raise ValidationError(nm, v, f"an integer ≥ {lo}", source=_SRC)
     if tv_weight < 0 or (tv_weight > 0 and image_shape is None):
@@ -348,8 +381,11 @@ def fit_observations(fm: ForwardModel, y: Tensor, *, noise_sigma=None, optimizer
         w = torch.ones_like(y)
         sigma_known = False
         if C <= P:
-            warnings.warn(f"inversion: {C} observed values per sample for {P} parameters and no noise_sigma; "
-                          "the uncertainty assumes noise_sigma = 0.01", stacklevel=3)
+            warnings.warn(
+                f"inversion: {C} observed values per sample for {P} parameters and no noise_sigma; "
+                "the uncertainty assumes noise_sigma = 0.01",
+                stacklevel=3,
+            )
             w = torch.full_like(y, 100.0)
             sigma_known = True
     else:
@@ -399,15 +435,32 @@ def fit_observations(fm: ForwardModel, y: Tensor, *, noise_sigma=None, optimizer
     # 4) outputs
     x = {k: v.detach() for k, v in fm.from_u(u_best).items()}
     with torch.no_grad():
-        spectra = torch.cat([fm.slice_fixed(torch.arange(i, min(N, i + chunk_size))).spectra(
-            {k: v[i:i + chunk_size] for k, v in x.items()}) for i in range(0, N, chunk_size)])
-        fitted = spectra if fm.observe is None else torch.cat(
-            [fm.observe(spectra[i:i + chunk_size]) for i in range(0, N, chunk_size)])
+        spectra = torch.cat(
+            [
+                fm.slice_fixed(torch.arange(i, min(N, i + chunk_size))).spectra(
+                    {k: v[i : i + chunk_size] for k, v in x.items()}
+                )
+                for i in range(0, N, chunk_size)
+            ]
+        )
+        fitted = (
+            spectra
+            if fm.observe is None
+            else torch.cat([fm.observe(spectra[i : i + chunk_size]) for i in range(0, N, chunk_size)])
+        )
     std, ident, corr = {}, {}, []
     for i in range(0, N, chunk_size):
         sl = slice(i, min(N, i + chunk_size))
-        s, f, c = _uncertainty(fm.slice_fixed(torch.arange(sl.start, sl.stop)), u_best[sl], y[sl], w[sl],
-                               sigma_known, max_relative_std, max_correlation, jacobian)
+        s, f, c = _uncertainty(
+            fm.slice_fixed(torch.arange(sl.start, sl.stop)),
+            u_best[sl],
+            y[sl],
+            w[sl],
+            sigma_known,
+            max_relative_std,
+            max_correlation,
+            jacobian,
+        )
         for k in fm.names:
             std.setdefault(k, []).append(s[k])
             ident.setdefault(k, []).append(f[k])
@@ -417,11 +470,21 @@ def fit_observations(fm: ForwardModel, y: Tensor, *, noise_sigma=None, optimizer
     corr = torch.cat(corr)
     residual = y - fitted
     rmse = residual.pow(2).mean(-1).sqrt()
-    info = dict(optimizer=optimizer, iterations=iters, n_starts=n_starts, lut_size=lut_size,
-                noise_sigma=None if noise_sigma is None else noise_sigma, seconds_lookup=t_lut,
-                seconds_fit=t_fit, seconds_total=time.perf_counter() - t0, method=fm.method,
-                illumination=fm.illumination, specular_weight=fm.specular, tv_weight=tv_weight,
-                forward=type(fm).__name__)
+    info = dict(
+        optimizer=optimizer,
+        iterations=iters,
+        n_starts=n_starts,
+        lut_size=lut_size,
+        noise_sigma=None if noise_sigma is None else noise_sigma,
+        seconds_lookup=t_lut,
+        seconds_fit=t_fit,
+        seconds_total=time.perf_counter() - t0,
+        method=fm.method,
+        illumination=fm.illumination,
+        specular_weight=fm.specular,
+        tv_weight=tv_weight,
+        forward=type(fm).__name__,
+    )
     return FitResult(x, std, ident, corr, fitted, residual, spectra, rmse, conv, fm.names, info)
 
 
@@ -430,6 +493,7 @@ def _forward(fm: ForwardModel, forward: str, levels: int):
         return fm
     if forward == "table":
         from .forward import TableForward
+
         return TableForward(fm, levels)
     raise ValidationError("forward", forward, "'exact' or 'table'", source=_SRC)
 
@@ -437,18 +501,40 @@ def _forward(fm: ForwardModel, forward: str, levels: int):
 def _model(model) -> SkinModel:
     if isinstance(model, str):
         from ..tissue import load_phantom
+
         return load_phantom(model)
     if not isinstance(model, SkinModel):
         raise ValidationError("model", type(model).__name__, "a SkinModel or a phantom name", source=_SRC)
     return model
 
 
-def fit_spectra(spectra, wavelengths, model, free=("epidermal_melanin", "blood", "so2"), *, fixed=None,
-                bounds=None, method: str = "km", illumination: str = "collimated", specular="excluded",
-                noise_sigma=None, optimizer: str = "lm", max_iter: int = 50, tol: float = 1e-6, n_starts: int = 1,
-                lut_size: int = 512, chunk_size: int = 4096, progress: bool = False, lr: float = 0.05,
-                max_relative_std: float = 0.25, max_correlation: float = 0.99, init=None,
-                jacobian: str = "fd", forward: str = "exact", table_levels: int = 64) -> FitResult:
+def fit_spectra(
+    spectra,
+    wavelengths,
+    model,
+    free=("epidermal_melanin", "blood", "so2"),
+    *,
+    fixed=None,
+    bounds=None,
+    method: str = "km",
+    illumination: str = "collimated",
+    specular="excluded",
+    noise_sigma=None,
+    optimizer: str = "lm",
+    max_iter: int = 50,
+    tol: float = 1e-6,
+    n_starts: int = 1,
+    lut_size: int = 512,
+    chunk_size: int = 4096,
+    progress: bool = False,
+    lr: float = 0.05,
+    max_relative_std: float = 0.25,
+    max_correlation: float = 0.99,
+    init=None,
+    jacobian: str = "fd",
+    forward: str = "exact",
+    table_levels: int = 64,
+) -> FitResult:
     """Fit reflectance spectra ``(N, L)`` with the layered skin model.
 
     Parameters
@@ -518,21 +604,61 @@ def fit_spectra(spectra, wavelengths, model, free=("epidermal_melanin", "blood",
         y = y.to(torch.get_default_dtype())
     wl = check_wavelengths(wavelengths, y.dtype)
     _check_observations(y, wl.numel(), "spectra")
-    fm = _forward(ForwardModel(model, wl, free, fixed=fixed, bounds=bounds, method=method,
-                               illumination=illumination, specular=specular), forward, table_levels)
-    return fit_observations(fm, y, noise_sigma=noise_sigma, optimizer=optimizer, max_iter=max_iter, tol=tol,
-                            n_starts=n_starts, lut_size=lut_size, chunk_size=chunk_size, progress=progress, lr=lr,
-                            max_relative_std=max_relative_std, max_correlation=max_correlation, init=init,
-                            jacobian=jacobian)
+    fm = _forward(
+        ForwardModel(
+            model, wl, free, fixed=fixed, bounds=bounds, method=method, illumination=illumination, specular=specular
+        ),
+        forward,
+        table_levels,
+    )
+    return fit_observations(
+        fm,
+        y,
+        noise_sigma=noise_sigma,
+        optimizer=optimizer,
+        max_iter=max_iter,
+        tol=tol,
+        n_starts=n_starts,
+        lut_size=lut_size,
+        chunk_size=chunk_size,
+        progress=progress,
+        lr=lr,
+        max_relative_std=max_relative_std,
+        max_correlation=max_correlation,
+        init=init,
+        jacobian=jacobian,
+    )
 
 
-def fit_image(image, model, *, camera=None, wavelengths=None, free=("epidermal_melanin", "blood"), fixed=None,
-              bounds=None, method: str = "km", illumination: str = "collimated", specular="polarised",
-              noise_sigma=None, optimizer: str = "lm", max_iter: int = 30, tol: float = 1e-6, n_starts: int = 1,
-              lut_size: int = 512, chunk_size: int = 16384, progress: bool = False, lr: float = 0.05,
-              tv_weight: float = 0.0, tv_iter: int = 50, max_relative_std: float = 0.25,
-              max_correlation: float = 0.99, jacobian: str = "fd", forward: str = "exact",
-              table_levels: int = 64) -> FitResult:
+def fit_image(
+    image,
+    model,
+    *,
+    camera=None,
+    wavelengths=None,
+    free=("epidermal_melanin", "blood"),
+    fixed=None,
+    bounds=None,
+    method: str = "km",
+    illumination: str = "collimated",
+    specular="polarised",
+    noise_sigma=None,
+    optimizer: str = "lm",
+    max_iter: int = 30,
+    tol: float = 1e-6,
+    n_starts: int = 1,
+    lut_size: int = 512,
+    chunk_size: int = 16384,
+    progress: bool = False,
+    lr: float = 0.05,
+    tv_weight: float = 0.0,
+    tv_iter: int = 50,
+    max_relative_std: float = 0.25,
+    max_correlation: float = 0.99,
+    jacobian: str = "fd",
+    forward: str = "exact",
+    table_levels: int = 64,
+) -> FitResult:
     """Fit an RGB image (with the camera that took it) or a multispectral image ``(B, L, H, W)`` pixel by pixel.
 
     Parameters
@@ -574,8 +700,9 @@ chunk_size, progress, lr, max_relative_std, max_correlation, jacobian, forward, 
     if img.dim() != 4:
         raise ShapeError(f"{_SRC}: image must be (B, C, H, W); got {tuple(img.shape)}")
     if (camera is None) == (wavelengths is None):
-        raise ValidationError("camera/wavelengths", "both or neither", "exactly one of camera or wavelengths",
-                              source=_SRC)
+        raise ValidationError(
+            "camera/wavelengths", "both or neither", "exactly one of camera or wavelengths", source=_SRC
+        )
     if camera is not None:
         if img.shape[1] != 3:
             raise ShapeError(f"{_SRC}: an RGB image must be (B, 3, H, W); got {tuple(img.shape)}")
@@ -584,8 +711,9 @@ chunk_size, progress, lr, max_relative_std, max_correlation, jacobian, forward, 
     else:
         wl = check_wavelengths(wavelengths, img.dtype)
         if img.shape[1] != wl.numel():
-            raise ShapeError(f"{_SRC}: a multispectral image must be (B, L, H, W) with L = {wl.numel()}; "
-                             f"got {tuple(img.shape)}")
+            raise ShapeError(
+                f"{_SRC}: a multispectral image must be (B, L, H, W) with L = {wl.numel()}; got {tuple(img.shape)}"
+            )
         observe = None
     B, C, H, W = img.shape
     y = _check_observations(img.permute(0, 2, 3, 1).reshape(-1, C), C, "image")
@@ -594,8 +722,11 @@ chunk_size, progress, lr, max_relative_std, max_correlation, jacobian, forward, 
     # fits: solve each distinct pixel once and scatter back (exact).
     sig = None if noise_sigma is None else torch.as_tensor(noise_sigma, dtype=y.dtype)
     per_pixel_sigma = sig is not None and sig.dim() > 0 and sig.numel() != C
-    dedupe = tv_weight == 0 and not per_pixel_sigma and not any(
-        isinstance(v, Tensor) and v.dim() > 0 for v in (fixed or {}).values())
+    dedupe = (
+        tv_weight == 0
+        and not per_pixel_sigma
+        and not any(isinstance(v, Tensor) and v.dim() > 0 for v in (fixed or {}).values())
+    )
     inverse = None
     if dedupe:
         uniq, inverse = torch.unique(y, dim=0, return_inverse=True)
@@ -603,23 +734,69 @@ chunk_size, progress, lr, max_relative_std, max_correlation, jacobian, forward, 
             y = uniq
         else:
             inverse = None
-    fm = _forward(ForwardModel(model, wl, free, fixed=fixed, bounds=bounds, method=method,
-                               illumination=illumination, specular=specular, observe=observe), forward, table_levels)
-    res = fit_observations(fm, y, noise_sigma=noise_sigma, optimizer=optimizer, max_iter=max_iter, tol=tol,
-                           n_starts=n_starts, lut_size=lut_size, chunk_size=chunk_size, progress=progress, lr=lr,
-                           max_relative_std=max_relative_std, max_correlation=max_correlation,
-                           tv_weight=tv_weight, tv_iter=tv_iter, image_shape=(B, H, W), jacobian=jacobian)
+    fm = _forward(
+        ForwardModel(
+            model,
+            wl,
+            free,
+            fixed=fixed,
+            bounds=bounds,
+            method=method,
+            illumination=illumination,
+            specular=specular,
+            observe=observe,
+        ),
+        forward,
+        table_levels,
+    )
+    res = fit_observations(
+        fm,
+        y,
+        noise_sigma=noise_sigma,
+        optimizer=optimizer,
+        max_iter=max_iter,
+        tol=tol,
+        n_starts=n_starts,
+        lut_size=lut_size,
+        chunk_size=chunk_size,
+        progress=progress,
+        lr=lr,
+        max_relative_std=max_relative_std,
+        max_correlation=max_correlation,
+        tv_weight=tv_weight,
+        tv_iter=tv_iter,
+        image_shape=(B, H, W),
+        jacobian=jacobian,
+    )
     if inverse is not None:
         g = lambda t: t[inverse]  # noqa: E731
-        res = FitResult({k: g(v) for k, v in res.params.items()}, {k: g(v) for k, v in res.std.items()},
-                        {k: g(v) for k, v in res.identifiable.items()}, g(res.correlation), g(res.fitted),
-                        g(res.residual), g(res.spectra), g(res.rmse), g(res.converged), res.names,
-                        {**res.info, "distinct_pixels": int(y.shape[0])})
+        res = FitResult(
+            {k: g(v) for k, v in res.params.items()},
+            {k: g(v) for k, v in res.std.items()},
+            {k: g(v) for k, v in res.identifiable.items()},
+            g(res.correlation),
+            g(res.fitted),
+            g(res.residual),
+            g(res.spectra),
+            g(res.rmse),
+            g(res.converged),
+            res.names,
+            {**res.info, "distinct_pixels": int(y.shape[0])},
+        )
     sh = (B, H, W)
-    return FitResult({k: v.reshape(sh) for k, v in res.params.items()}, {k: v.reshape(sh) for k, v in res.std.items()},
-                     {k: v.reshape(sh) for k, v in res.identifiable.items()}, res.correlation.reshape(*sh, *res.correlation.shape[-2:]),
-                     res.fitted.reshape(*sh, -1), res.residual.reshape(*sh, -1), res.spectra.reshape(*sh, -1),
-                     res.rmse.reshape(sh), res.converged.reshape(sh), res.names, res.info)
+    return FitResult(
+        {k: v.reshape(sh) for k, v in res.params.items()},
+        {k: v.reshape(sh) for k, v in res.std.items()},
+        {k: v.reshape(sh) for k, v in res.identifiable.items()},
+        res.correlation.reshape(*sh, *res.correlation.shape[-2:]),
+        res.fitted.reshape(*sh, -1),
+        res.residual.reshape(*sh, -1),
+        res.spectra.reshape(*sh, -1),
+        res.rmse.reshape(sh),
+        res.converged.reshape(sh),
+        res.names,
+        res.info,
+    )
 
 
 def _flatten_fixed(fixed, B, H, W):

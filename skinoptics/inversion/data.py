@@ -17,8 +17,20 @@ import numpy as np
 __all__ = ["ISSA", "issa_path", "load_issa", "ISSA_BODY_SITES", "ISSA_ETHNICITIES"]
 
 #: ISSA body_location_code → site (from the CSV header).
-ISSA_BODY_SITES = {1: "back of hand", 2: "cheek", 3: "cheek bone", 4: "chin", 5: "ear lobe", 6: "forehead",
-                   7: "inner arm", 8: "neck", 9: "nose tip", 10: "outer arm", 11: "palm", 12: "ring finger"}
+ISSA_BODY_SITES = {
+    1: "back of hand",
+    2: "cheek",
+    3: "cheek bone",
+    4: "chin",
+    5: "ear lobe",
+    6: "forehead",
+    7: "inner arm",
+    8: "neck",
+    9: "nose tip",
+    10: "outer arm",
+    11: "palm",
+    12: "ring finger",
+}
 #: ISSA ethnicity codes (from the CSV header; others are kept as given).
 ISSA_ETHNICITIES = {"CA": "Caucasian", "CN": "Chinese", "AF": "African"}
 
@@ -55,8 +67,10 @@ def load_issa(path=None) -> ISSA:
     """
     p = issa_path(path)
     if p is None:
-        raise FileNotFoundError(f"ISSA spectra not found at {Path(path) if path is not None else _DEFAULT} "
-                                "(../shared/data is not part of a user's clone)")
+        raise FileNotFoundError(
+            f"ISSA spectra not found at {Path(path) if path is not None else _DEFAULT} "
+            "(../shared/data is not part of a user's clone)"
+        )
     with open(p, newline="") as fh:
         rows = [r for r in csv.reader(line for line in fh if not line.startswith("#"))]
     head, body = rows[0], rows[1:]
@@ -72,8 +86,19 @@ def load_issa(path=None) -> ISSA:
         if np.all(np.isfinite(v)):
             refl.append(v)
             keep.append(r)
-    site = np.array([ISSA_BODY_SITES.get(int(r[col["body_location_code"]]), r[col["body_location_code"]])
-                     if r[col["body_location_code"]].strip().isdigit() else "unknown" for r in keep])
-    return ISSA(wavelengths=wl, reflectance=np.stack(refl), ethnicity=np.array([r[col["ethnicity"]] for r in keep]),
-                body_site=site, origin=np.array([r[col["origin"]] for r in keep]),
-                record=np.array([r[col["record"]] for r in keep]))
+    site = np.array(
+        [
+            ISSA_BODY_SITES.get(int(r[col["body_location_code"]]), r[col["body_location_code"]])
+            if r[col["body_location_code"]].strip().isdigit()
+            else "unknown"
+            for r in keep
+        ]
+    )
+    return ISSA(
+        wavelengths=wl,
+        reflectance=np.stack(refl),
+        ethnicity=np.array([r[col["ethnicity"]] for r in keep]),
+        body_site=site,
+        origin=np.array([r[col["origin"]] for r in keep]),
+        record=np.array([r[col["record"]] for r in keep]),
+    )

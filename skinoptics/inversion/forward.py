@@ -50,8 +50,9 @@ def specular_weight(specular) -> float:
     table = {"excluded": 0.0, "none": 0.0, "included": 1.0, "polarised": specular_fraction(polarised=True)}
     if isinstance(specular, str):
         if specular not in table:
-            raise ValidationError("specular", specular, "'excluded', 'included', 'polarised' or a float in [0, 1]",
-                                  source=_SRC)
+            raise ValidationError(
+                "specular", specular, "'excluded', 'included', 'polarised' or a float in [0, 1]", source=_SRC
+            )
         return table[specular]
     v = float(specular)
     if not (0.0 <= v <= 1.0):
@@ -85,8 +86,9 @@ def camera_observation(camera) -> Callable[[Tensor], Tensor]:
     from ..imaging.camera import apply_response
 
     if getattr(camera, "blur_sigma_mm", None) is not None or getattr(camera, "psf", None) is not None:
-        raise ValidationError("camera", "lens blur", "a camera without blur_sigma_mm/psf (pixel-wise inversion)",
-                              source=_SRC)
+        raise ValidationError(
+            "camera", "lens blur", "a camera without blur_sigma_mm/psf (pixel-wise inversion)", source=_SRC
+        )
 
     def observe(spec: Tensor) -> Tensor:
         n, L = spec.shape
@@ -120,11 +122,22 @@ class ForwardModel:
         ``(N, L) → (N, C)`` observation operator; identity when None.
     """
 
-    def __init__(self, model: SkinModel, wavelengths, free, *, fixed: Mapping | None = None, bounds=None,
-                 method: str = "km", illumination: str = "collimated", specular="excluded",
-                 observe: Callable[[Tensor], Tensor] | None = None):
+    def __init__(
+        self,
+        model: SkinModel,
+        wavelengths,
+        free,
+        *,
+        fixed: Mapping | None = None,
+        bounds=None,
+        method: str = "km",
+        illumination: str = "collimated",
+        specular="excluded",
+        observe: Callable[[Tensor], Tensor] | None = None,
+    ):
         if isinstance(model, str):
             from ..tissue import load_phantom
+
             model = load_phantom(model)
         if not isinstance(model, SkinModel):
             raise ValidationError("model", type(model).__name__, "a SkinModel or a phantom name", source=_SRC)
@@ -146,8 +159,9 @@ class ForwardModel:
         # Reference stack at mid-range values: checks the wavelengths against the data ranges and gives the
         # (parameter-independent) refractive indices, broadcast over the batch later.
         probe = {k: b.forward(torch.zeros(1, dtype=self.wavelengths.dtype)) for k, b in self.bounds.items()}
-        probe.update({k: torch.as_tensor(v, dtype=self.wavelengths.dtype).reshape(-1)[:1]
-                      for k, v in self.fixed.items()})
+        probe.update(
+            {k: torch.as_tensor(v, dtype=self.wavelengths.dtype).reshape(-1)[:1] for k, v in self.fixed.items()}
+        )
         props = self._props(probe, 1)
         self._n = None
         if not any(k.endswith(".n") for k in list(self.bounds) + list(self.fixed)):
@@ -170,8 +184,16 @@ class ForwardModel:
         props = self.model.optical_properties(wl, maps if maps else None)
         if not maps:  # nothing per sample in the tissue: broadcast the one stack over the batch
             shape = (1, 1, n) + tuple(props.mua.shape)
-            props = OpticalProperties.from_tensors(props.mua.expand(shape), props.mus, props.g, props.n,
-                                                   props.thickness, props.n_above, props.n_below, validate=False)
+            props = OpticalProperties.from_tensors(
+                props.mua.expand(shape),
+                props.mus,
+                props.g,
+                props.n,
+                props.thickness,
+                props.n_above,
+                props.n_below,
+                validate=False,
+            )
         mus = props.mus
         scale = x.get("scattering_scale", self.fixed.get("scattering_scale"))
         if scale is not None:
@@ -185,9 +207,18 @@ class ForwardModel:
             fac = torch.exp(-(slope.reshape(1, 1, n, 1) if slope.dim() else slope) * lw)
             mus = mus * fac.unsqueeze(-1)
         nn = props.n if getattr(self, "_n", None) is None else self._n
-        return OpticalProperties.from_tensors(props.mua, mus, props.g, nn, props.thickness, props.n_above,
-                                              props.n_below, wavelengths=wl, layer_names=props.layer_names,
-                                              validate=False)
+        return OpticalProperties.from_tensors(
+            props.mua,
+            mus,
+            props.g,
+            nn,
+            props.thickness,
+            props.n_above,
+            props.n_below,
+            wavelengths=wl,
+            layer_names=props.layer_names,
+            validate=False,
+        )
 
     # --------------------------------------------------------------------------------------------- public
     def spectra(self, x: Mapping[str, Tensor]) -> Tensor:
@@ -215,8 +246,9 @@ class ForwardModel:
 
     def to_u(self, x: Mapping[str, Tensor]) -> Tensor:
         """``{name: (N,)}`` → unconstrained ``(N, P)``."""
-        return torch.stack([b.inverse(torch.as_tensor(x[k], dtype=self.wavelengths.dtype))
-                            for k, b in self.bounds.items()], -1)
+        return torch.stack(
+            [b.inverse(torch.as_tensor(x[k], dtype=self.wavelengths.dtype)) for k, b in self.bounds.items()], -1
+        )
 
     def slice_fixed(self, index: Tensor) -> "ForwardModel":
         """A shallow copy whose per-sample ``fixed`` tensors are restricted to ``index`` (for chunking)."""
@@ -266,11 +298,14 @@ class TableForward:
         with torch.no_grad():
             specs = []
             for i in range(0, grid.shape[0], chunk):
-                g = grid[i:i + chunk]
+                g = grid[i : i + chunk]
                 specs.append(fm.spectra({k: b.from_unit(g[:, j]) for j, (k, b) in enumerate(self.bounds.items())}))
             spec = torch.cat(specs)
-            obs = spec if fm.observe is None else torch.cat([fm.observe(spec[i:i + chunk])
-                                                             for i in range(0, spec.shape[0], chunk)])
+            obs = (
+                spec
+                if fm.observe is None
+                else torch.cat([fm.observe(spec[i : i + chunk]) for i in range(0, spec.shape[0], chunk)])
+            )
         shape = (self.levels,) * P
         self._spec = spec.reshape(*shape, -1)
         self._obs = obs.reshape(*shape, -1)

@@ -110,8 +110,9 @@ class Bound:
         if not (math.isfinite(self.lo) and math.isfinite(self.hi) and self.lo < self.hi):
             raise ValidationError("bounds", (self.lo, self.hi), "finite lo < hi", source="inversion.Bound")
         if self.scale == "log" and self.lo <= 0:
-            raise ValidationError("bounds", (self.lo, self.hi), "lo > 0 for a log-scaled parameter",
-                                  source="inversion.Bound")
+            raise ValidationError(
+                "bounds", (self.lo, self.hi), "lo > 0 for a log-scaled parameter", source="inversion.Bound"
+            )
 
     # u → s → x ------------------------------------------------------------------------------------------
     def from_unit(self, s: Tensor) -> Tensor:
@@ -230,14 +231,21 @@ def resolve_bounds(free, model, bounds=None) -> dict[str, Bound]:
     out = {}
     for name in free:
         if not isinstance(name, str) or name not in known:
-            raise ValidationError("free", name, "one of " + ", ".join(sorted(set(PARAMETERS) & known)) +
-                                  ", or a 'layer.field' map of the phantom (with bounds)", source="inversion")
+            raise ValidationError(
+                "free",
+                name,
+                "one of "
+                + ", ".join(sorted(set(PARAMETERS) & known))
+                + ", or a 'layer.field' map of the phantom (with bounds)",
+                source="inversion",
+            )
         if name.startswith("lesion") and model.lesion is None:
             raise ValidationError("free", name, "a phantom with a lesion", source="inversion")
         b = bounds.get(name) or PARAMETERS.get(name) or registry_bound(model, name)
         if b is None:
-            raise ValidationError("bounds", name, "an explicit (lo, hi) range for a 'layer.field' parameter",
-                                  source="inversion")
+            raise ValidationError(
+                "bounds", name, "an explicit (lo, hi) range for a 'layer.field' parameter", source="inversion"
+            )
         if not isinstance(b, Bound):
             b = Bound(float(b[0]), float(b[1]), *(b[2:3] or ("linear",)))
         out[name] = b

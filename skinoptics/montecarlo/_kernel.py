@@ -208,7 +208,9 @@ def inclusion_distances(x, y, z, ux, uy, uz, inside, cyl):
     r2_bot = (dx + ux * t_bot) ** 2 + (dy + uy * t_bot) ** 2
     ok_top = (~inside) & (uz > 0) & (z <= zt) & (r2_top <= R * R)
     ok_bot = (~inside) & (uz < 0) & (z >= zb) & (r2_bot <= R * R)
-    d_face = torch.minimum(torch.where(ok_top, t_top.clamp_min(0.0), inf), torch.where(ok_bot, t_bot.clamp_min(0.0), inf))
+    d_face = torch.minimum(
+        torch.where(ok_top, t_top.clamp_min(0.0), inf), torch.where(ok_bot, t_bot.clamp_min(0.0), inf)
+    )
     d_face = torch.where(inside, inf, d_face)
     is_side = d_side < d_face
     return torch.minimum(d_side, d_face), is_side

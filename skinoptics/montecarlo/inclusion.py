@@ -52,20 +52,37 @@ class Cylinder:
     y0_mm: float = 0.0
 
     @classmethod
-    def from_properties(cls, lesion, radius_mm: float, top_mm: float, *, x0_mm: float = 0.0,
-                        y0_mm: float = 0.0, thickness_mm: float | None = None) -> "Cylinder":
+    def from_properties(
+        cls,
+        lesion,
+        radius_mm: float,
+        top_mm: float,
+        *,
+        x0_mm: float = 0.0,
+        y0_mm: float = 0.0,
+        thickness_mm: float | None = None,
+    ) -> "Cylinder":
         """Build from an :class:`~skinoptics.tissue.OpticalProperties` of the lesion material alone.
 
         ``lesion`` has shapes ``(L, 1)`` (e.g. ``SkinModel.lesion_properties(wavelengths)``); its thickness
         [mm] is the cylinder height unless ``thickness_mm`` is given.
         """
         if lesion.mua.dim() != 2 or lesion.mua.shape[-1] != 1:
-            raise ShapeError(f"Cylinder.from_properties: lesion properties must have shape (L, 1); got "
-                             f"{tuple(lesion.mua.shape)}")
+            raise ShapeError(
+                f"Cylinder.from_properties: lesion properties must have shape (L, 1); got {tuple(lesion.mua.shape)}"
+            )
         th = float(lesion.thickness[..., 0].reshape(-1)[0]) if thickness_mm is None else float(thickness_mm)
-        return cls(radius_mm=float(radius_mm), top_mm=float(top_mm), thickness_mm=th,
-                   mua=lesion.mua[:, 0], mus=lesion.mus[:, 0], g=lesion.g[:, 0], n=lesion.n[:, 0],
-                   x0_mm=float(x0_mm), y0_mm=float(y0_mm))
+        return cls(
+            radius_mm=float(radius_mm),
+            top_mm=float(top_mm),
+            thickness_mm=th,
+            mua=lesion.mua[:, 0],
+            mus=lesion.mus[:, 0],
+            g=lesion.g[:, 0],
+            n=lesion.n[:, 0],
+            x0_mm=float(x0_mm),
+            y0_mm=float(y0_mm),
+        )
 
     # ------------------------------------------------------------------
     def optics(self, n_wavelengths: int, like: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -76,14 +93,18 @@ class Cylinder:
             if t.numel() == 1:
                 t = t.expand(n_wavelengths)
             if t.numel() != n_wavelengths:
-                raise ShapeError(f"Cylinder.{name}: expected a scalar or ({n_wavelengths},) per wavelength; "
-                                 f"got {tuple(torch.as_tensor(v).shape)}")
+                raise ShapeError(
+                    f"Cylinder.{name}: expected a scalar or ({n_wavelengths},) per wavelength; "
+                    f"got {tuple(torch.as_tensor(v).shape)}"
+                )
             out.append(t.contiguous())
         mua, mus, g, n = out
-        for name, t, ok, allowed in (("mua", mua, (mua >= 0) & torch.isfinite(mua), "[0, inf) 1/mm"),
-                                     ("mus", mus, (mus >= 0) & torch.isfinite(mus), "[0, inf) 1/mm"),
-                                     ("g", g, (g > -1) & (g < 1), "(-1, 1)"),
-                                     ("n", n, (n >= 1) & torch.isfinite(n), "[1, inf)")):
+        for name, t, ok, allowed in (
+            ("mua", mua, (mua >= 0) & torch.isfinite(mua), "[0, inf) 1/mm"),
+            ("mus", mus, (mus >= 0) & torch.isfinite(mus), "[0, inf) 1/mm"),
+            ("g", g, (g > -1) & (g < 1), "(-1, 1)"),
+            ("n", n, (n >= 1) & torch.isfinite(n), "[1, inf)"),
+        ):
             if not bool(ok.all()):
                 raise ValidationError(name, float(t[~ok][0]), allowed, layer="inclusion", source="Cylinder")
         return mua, mus, g, n
@@ -95,16 +116,23 @@ class Cylinder:
         if not (self.top_mm >= 0 and self.top_mm < float("inf")):
             raise ValidationError("top_mm", self.top_mm, "[0, inf) mm", layer="inclusion", source="Cylinder")
         if not (self.thickness_mm > 0 and self.thickness_mm < float("inf")):
-            raise ValidationError("thickness_mm", self.thickness_mm, "(0, inf) mm", layer="inclusion",
-                                  source="Cylinder")
+            raise ValidationError(
+                "thickness_mm", self.thickness_mm, "(0, inf) mm", layer="inclusion", source="Cylinder"
+            )
         bottom = self.top_mm + self.thickness_mm
         if bottom > total_thickness * (1 + 1e-12):
-            raise ValidationError("top_mm + thickness_mm", bottom, f"[0, {total_thickness}] mm (inside the stack)",
-                                  layer="inclusion", source="Cylinder")
+            raise ValidationError(
+                "top_mm + thickness_mm",
+                bottom,
+                f"[0, {total_thickness}] mm (inside the stack)",
+                layer="inclusion",
+                source="Cylinder",
+            )
 
 
-def lesion_cylinder(host, lesion_type, wavelengths, radius_mm: float, *, x0_mm: float = 0.0, y0_mm: float = 0.0,
-                    **parameters) -> Cylinder:
+def lesion_cylinder(
+    host, lesion_type, wavelengths, radius_mm: float, *, x0_mm: float = 0.0, y0_mm: float = 0.0, **parameters
+) -> Cylinder:
     """The Monte Carlo inclusion of a lesion type (``models/lesions/*.toml``) composed into a host phantom.
 
     The lesion type is composed at its nominal parameters (every profile at 1,
@@ -129,17 +157,29 @@ def lesion_cylinder(host, lesion_type, wavelengths, radius_mm: float, *, x0_mm: 
     lt = load_lesion_type(lesion_type) if isinstance(lesion_type, str) else lesion_type
     wl = torch.as_tensor(wavelengths)
     mask = torch.ones(1, 1, 1, dtype=wl.dtype)
-    comp = compose_lesion(host, lt, mask, profiles={c.name: torch.ones_like(mask) for c in lt.components},
-                          **parameters)
+    comp = compose_lesion(host, lt, mask, profiles={c.name: torch.ones_like(mask) for c in lt.components}, **parameters)
     props = comp.model.optical_properties(wl, comp.maps)
     thick = props.thickness[0, 0, 0, 0]  # (N,)
     pieces = [i for i, name in enumerate(props.layer_names) if "+" in name and float(thick[i]) > 0]
     if len(pieces) != 1:
-        raise ValidationError("components", [props.layer_names[i] for i in pieces],
-                              "a lesion type that composes into one piece (one component in one host layer) for "
-                              "the single-inclusion Monte Carlo kernel", source=lt.source or lt.name)
+        raise ValidationError(
+            "components",
+            [props.layer_names[i] for i in pieces],
+            "a lesion type that composes into one piece (one component in one host layer) for "
+            "the single-inclusion Monte Carlo kernel",
+            source=lt.source or lt.name,
+        )
     i = pieces[0]
     top = float(thick[:i].sum())
     sel = lambda x: x[0, 0, 0, :, i]  # noqa: E731  (L,)
-    return Cylinder(radius_mm=float(radius_mm), top_mm=top, thickness_mm=float(thick[i]), mua=sel(props.mua),
-                    mus=sel(props.mus), g=sel(props.g), n=sel(props.n), x0_mm=float(x0_mm), y0_mm=float(y0_mm))
+    return Cylinder(
+        radius_mm=float(radius_mm),
+        top_mm=top,
+        thickness_mm=float(thick[i]),
+        mua=sel(props.mua),
+        mus=sel(props.mus),
+        g=sel(props.g),
+        n=sel(props.n),
+        x0_mm=float(x0_mm),
+        y0_mm=float(y0_mm),
+    )

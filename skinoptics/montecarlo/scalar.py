@@ -120,10 +120,47 @@ def _cylinder_distance(x, y, z, ux, uy, uz, inside, cx, cy, R, zt, zb):
 
 
 @_jit
-def trace_packets(x0, y0, z0, ux0, uy0, uz0, w0, med0, wl0, bid0, key0, seed,
-                  mut, absorb_frac, gtab, ztop, zbot, n_ext, up, dn, first_layer, last_layer, zbot_layers,
-                  L, M, MX, INCL, ABOVE, BELOW, cyl,
-                  t_R, t_T, t_G, t_X, t_A, edges, t_rad, img_geom, t_img):
+def trace_packets(
+    x0,
+    y0,
+    z0,
+    ux0,
+    uy0,
+    uz0,
+    w0,
+    med0,
+    wl0,
+    bid0,
+    key0,
+    seed,
+    mut,
+    absorb_frac,
+    gtab,
+    ztop,
+    zbot,
+    n_ext,
+    up,
+    dn,
+    first_layer,
+    last_layer,
+    zbot_layers,
+    L,
+    M,
+    MX,
+    INCL,
+    ABOVE,
+    BELOW,
+    cyl,
+    t_R,
+    t_T,
+    t_G,
+    t_X,
+    t_A,
+    edges,
+    t_rad,
+    img_geom,
+    t_img,
+):
     """Trace every launched packet to its death and add its deposits to the tallies (float64, in place).
 
     Parameters

@@ -346,14 +346,31 @@ def _trace_numba(tab, geo_ints, cyl, seed, launch, total_packets, batch_size, ta
     f64, i64 = torch.float64, torch.int64
     t_R, t_T, t_G, t_X, t_A, edges, t_rad, img_geom, t_img = tallies
     empty = np.zeros(0, dtype=np.float64)
-    tabs = (_np(tab.mut, f64), _np(tab.absorb_frac, f64), _np(tab.g, f64), _np(tab.ztop, f64),
-            _np(tab.zbot, f64), _np(tab.n_ext, f64), _np(tab.up, i64), _np(tab.dn, i64),
-            _np(tab.first_layer, i64), _np(tab.last_layer, i64), _np(tab.zbot_layers, f64))
+    tabs = (
+        _np(tab.mut, f64),
+        _np(tab.absorb_frac, f64),
+        _np(tab.g, f64),
+        _np(tab.ztop, f64),
+        _np(tab.zbot, f64),
+        _np(tab.n_ext, f64),
+        _np(tab.up, i64),
+        _np(tab.dn, i64),
+        _np(tab.first_layer, i64),
+        _np(tab.last_layer, i64),
+        _np(tab.zbot_layers, f64),
+    )
     cyl_a = np.array(cyl if cyl is not None else (0.0, 0.0, 0.0, 0.0, 0.0), dtype=np.float64)
-    outs = (t_R.numpy(), t_T.numpy(), t_G.numpy(), t_X.numpy(), t_A.numpy(),
-            _np(edges, f64) if edges is not None else empty, t_rad.numpy() if t_rad is not None else empty,
-            np.array(img_geom if img_geom is not None else (0.0, 0.0, 0.0, 0.0, 1.0, 1.0), dtype=np.float64),
-            t_img.numpy() if t_img is not None else empty)
+    outs = (
+        t_R.numpy(),
+        t_T.numpy(),
+        t_G.numpy(),
+        t_X.numpy(),
+        t_A.numpy(),
+        _np(edges, f64) if edges is not None else empty,
+        t_rad.numpy() if t_rad is not None else empty,
+        np.array(img_geom if img_geom is not None else (0.0, 0.0, 0.0, 0.0, 1.0, 1.0), dtype=np.float64),
+        t_img.numpy() if t_img is not None else empty,
+    )
     t0 = time.perf_counter()
     ef, ei = np.zeros(0, dtype=np.float64), np.zeros(0, dtype=np.int64)
     scalar.trace_packets(ef, ef, ef, ef, ef, ef, ef, ei, ei, ei, 0, 0, *tabs, *geo_ints, cyl_a, *outs)
@@ -363,9 +380,24 @@ def _trace_numba(tab, geo_ints, cyl, seed, launch, total_packets, batch_size, ta
     while launched < total_packets:
         count = min(batch_size, total_packets - launched)
         x, y, z, ux, uy, uz, w, _s, med, wl, bid = launch(launched, count)
-        steps += scalar.trace_packets(_np(x, f64), _np(y, f64), _np(z, f64), _np(ux, f64), _np(uy, f64),
-                                      _np(uz, f64), _np(w, f64), _np(med, i64), _np(wl, i64), _np(bid, i64),
-                                      launched, int(seed), *tabs, *geo_ints, cyl_a, *outs)
+        steps += scalar.trace_packets(
+            _np(x, f64),
+            _np(y, f64),
+            _np(z, f64),
+            _np(ux, f64),
+            _np(uy, f64),
+            _np(uz, f64),
+            _np(w, f64),
+            _np(med, i64),
+            _np(wl, i64),
+            _np(bid, i64),
+            launched,
+            int(seed),
+            *tabs,
+            *geo_ints,
+            cyl_a,
+            *outs,
+        )
         launched += count
         if bar is not None:
             bar.update((launched // L) - ((launched - count) // L))
@@ -384,22 +416,41 @@ def _compiled_step():
 
 def _check_inputs(props, n_photons, source, n_batches):
     if props.mua.dim() != 2:
-        raise ShapeError(f"simulate: props must have batch shape () i.e. shapes (L, N); got {tuple(props.mua.shape)} "
-                         "(loop over the batch, or use props.reshape_batch and index)")
+        raise ShapeError(
+            f"simulate: props must have batch shape () i.e. shapes (L, N); got {tuple(props.mua.shape)} "
+            "(loop over the batch, or use props.reshape_batch and index)"
+        )
     if not isinstance(n_photons, int) or n_photons < 1:
         raise ValidationError("n_photons", n_photons, "an integer ≥ 1", source="simulate")
     if source not in SOURCES:
         raise ValidationError("source", source, f"one of {SOURCES}", source="simulate")
     if not isinstance(n_batches, int) or n_batches < 2:
-        raise ValidationError("n_batches", n_batches, "an integer ≥ 2 (sub-runs for the standard error)",
-                              source="simulate")
+        raise ValidationError(
+            "n_batches", n_batches, "an integer ≥ 2 (sub-runs for the standard error)", source="simulate"
+        )
     props.validate("simulate")
 
 
-def simulate(props, n_photons: int, *, seed: int = 0, source: str = "pencil", inclusion: Cylinder | None = None,
-             radial_bins_mm=None, image: ImageGrid | tuple | None = None, footprint_mm=None, n_batches: int = 10,
-             batch_size: int = 1 << 16, progress: bool = True, device=None, num_threads: int | None = 1,
-             compile: bool = False, backend: str = "auto", focus_mm=None, focus_fraction: float = 0.8) -> MCResult:
+def simulate(
+    props,
+    n_photons: int,
+    *,
+    seed: int = 0,
+    source: str = "pencil",
+    inclusion: Cylinder | None = None,
+    radial_bins_mm=None,
+    image: ImageGrid | tuple | None = None,
+    footprint_mm=None,
+    n_batches: int = 10,
+    batch_size: int = 1 << 16,
+    progress: bool = True,
+    device=None,
+    num_threads: int | None = 1,
+    compile: bool = False,
+    backend: str = "auto",
+    focus_mm=None,
+    focus_fraction: float = 0.8,
+) -> MCResult:
     """Trace photon packets through a layered stack (optionally with a cylindrical inclusion), MCML-style.
 
     Parameters
@@ -475,10 +526,27 @@ def simulate(props, n_photons: int, *, seed: int = 0, source: str = "pencil", in
     """
     _check_inputs(props, n_photons, source, n_batches)
     backend = resolve_backend(backend, device if device is not None else props.device, compile)
-    kw = dict(seed=seed, source=source, inclusion=inclusion, radial_bins_mm=radial_bins_mm, image=image,
-              footprint_mm=footprint_mm, n_batches=n_batches, batch_size=batch_size, progress=progress,
-              device=device, compile=compile, backend=backend, focus_mm=focus_mm, focus_fraction=focus_fraction)
-    if num_threads is not None and (device is None or torch.device(device).type == "cpu") and props.device.type == "cpu":
+    kw = dict(
+        seed=seed,
+        source=source,
+        inclusion=inclusion,
+        radial_bins_mm=radial_bins_mm,
+        image=image,
+        footprint_mm=footprint_mm,
+        n_batches=n_batches,
+        batch_size=batch_size,
+        progress=progress,
+        device=device,
+        compile=compile,
+        backend=backend,
+        focus_mm=focus_mm,
+        focus_fraction=focus_fraction,
+    )
+    if (
+        num_threads is not None
+        and (device is None or torch.device(device).type == "cpu")
+        and props.device.type == "cpu"
+    ):
         old_threads = torch.get_num_threads()
         torch.set_num_threads(int(num_threads))
         try:
@@ -503,17 +571,36 @@ def resolve_backend(backend: str, device, compile: bool = False) -> str:
         return "numba" if (scalar.HAVE_NUMBA and cpu and not compile) else "torch"
     if backend == "numba":
         if not scalar.HAVE_NUMBA:
-            raise ValidationError("backend", backend, "'torch' or 'auto' (numba, a dependency of skinoptics, is not "
-                                  "installed here: pip install numba)", source="simulate")
+            raise ValidationError(
+                "backend",
+                backend,
+                "'torch' or 'auto' (numba, a dependency of skinoptics, is not installed here: pip install numba)",
+                source="simulate",
+            )
         if not cpu or compile:
-            raise ValidationError("backend", backend, "'torch' for a non-CPU device or compile=True",
-                                  source="simulate")
+            raise ValidationError("backend", backend, "'torch' for a non-CPU device or compile=True", source="simulate")
     return backend
 
 
-def _simulate(props, n_photons, *, seed, source, inclusion, radial_bins_mm, image, footprint_mm, n_batches,
-              batch_size, progress, device, compile=False, backend="torch", focus_mm=None,
-              focus_fraction=0.8) -> MCResult:
+def _simulate(
+    props,
+    n_photons,
+    *,
+    seed,
+    source,
+    inclusion,
+    radial_bins_mm,
+    image,
+    footprint_mm,
+    n_batches,
+    batch_size,
+    progress,
+    device,
+    compile=False,
+    backend="torch",
+    focus_mm=None,
+    focus_fraction=0.8,
+) -> MCResult:
     if n_batches > n_photons:
         n_batches = max(2, min(n_batches, n_photons))
     dev = torch.device(device) if device is not None else props.device
@@ -527,8 +614,9 @@ def _simulate(props, n_photons, *, seed, source, inclusion, radial_bins_mm, imag
     cyl = None
     if inclusion is not None:
         if not isinstance(inclusion, Cylinder):
-            raise ValidationError("inclusion", type(inclusion).__name__, "a skinoptics.montecarlo.Cylinder",
-                                  source="simulate")
+            raise ValidationError(
+                "inclusion", type(inclusion).__name__, "a skinoptics.montecarlo.Cylinder", source="simulate"
+            )
         inclusion.validate_geometry(total_thickness)
         incl_optics = inclusion.optics(L, p.mua)
         zt, zb = float(inclusion.top_mm), float(inclusion.top_mm + inclusion.thickness_mm)
@@ -542,21 +630,29 @@ def _simulate(props, n_photons, *, seed, source, inclusion, radial_bins_mm, imag
     if footprint_mm is None and image is not None:
         footprint_mm = image.fov_xy
     if source == "wide" and footprint_mm is None:
-        raise ValidationError("footprint_mm", None, "a size [mm] (or an image grid) for the wide-field source",
-                              source="simulate")
+        raise ValidationError(
+            "footprint_mm", None, "a size [mm] (or an image grid) for the wide-field source", source="simulate"
+        )
     extended = source in ("wide", "diffuse") and footprint_mm is not None
     if extended:
-        fp = (float(footprint_mm), float(footprint_mm)) if not isinstance(footprint_mm, (tuple, list)) \
+        fp = (
+            (float(footprint_mm), float(footprint_mm))
+            if not isinstance(footprint_mm, (tuple, list))
             else (float(footprint_mm[0]), float(footprint_mm[1]))
+        )
         if not (fp[0] > 0 and fp[1] > 0):
             raise ValidationError("footprint_mm", footprint_mm, "(0, inf) mm", source="simulate")
     focus = None
     if focus_mm is not None:
         if not extended:
-            raise ValidationError("focus_mm", focus_mm, "None unless the source is extended (a footprint)",
-                                  source="simulate")
-        focus = (float(focus_mm), float(focus_mm)) if not isinstance(focus_mm, (tuple, list)) \
+            raise ValidationError(
+                "focus_mm", focus_mm, "None unless the source is extended (a footprint)", source="simulate"
+            )
+        focus = (
+            (float(focus_mm), float(focus_mm))
+            if not isinstance(focus_mm, (tuple, list))
             else (float(focus_mm[0]), float(focus_mm[1]))
+        )
         if not (0 < focus[0] <= fp[0] and 0 < focus[1] <= fp[1]):
             raise ValidationError("focus_mm", focus_mm, f"(0, footprint {fp}] mm", source="simulate")
         if not (0.0 < float(focus_fraction) < 1.0):
@@ -580,8 +676,9 @@ def _simulate(props, n_photons, *, seed, source, inclusion, radial_bins_mm, imag
         if edges.dim() == 0:
             edges = torch.arange(101, dtype=dt, device=dev) * edges
         if edges.dim() != 1 or edges.numel() < 2 or not bool((edges[1:] > edges[:-1]).all()) or float(edges[0]) < 0:
-            raise ValidationError("radial_bins_mm", "non-increasing or negative edges", "increasing edges ≥ 0 mm",
-                                  source="simulate")
+            raise ValidationError(
+                "radial_bins_mm", "non-increasing or negative edges", "increasing edges ≥ 0 mm", source="simulate"
+            )
         n_bins = edges.numel() - 1
         t_rad = torch.zeros(KL * n_bins, dtype=td, device=dev)
     if image is not None:
@@ -599,8 +696,11 @@ def _simulate(props, n_photons, *, seed, source, inclusion, radial_bins_mm, imag
 
     n_above_w = p.n_above.reshape(-1)
     total_packets = n_photons * L
-    per_batch = torch.tensor([(n_photons * (k + 1)) // n_batches - (n_photons * k) // n_batches
-                              for k in range(n_batches)], dtype=td, device=dev)
+    per_batch = torch.tensor(
+        [(n_photons * (k + 1)) // n_batches - (n_photons * k) // n_batches for k in range(n_batches)],
+        dtype=td,
+        device=dev,
+    )
 
     # ---------------------------------------------------------------- launch
     def launch(start, count):
@@ -650,14 +750,24 @@ def _simulate(props, n_photons, *, seed, source, inclusion, radial_bins_mm, imag
     bar = None
     if progress and total_packets >= 200_000:
         from tqdm.auto import tqdm
+
         bar = tqdm(total=n_photons, unit="photon", desc="MC", leave=False)
     if backend == "numba":
-        tallies = (t_R, t_T, t_G, t_X, t_A, edges, t_rad if edges is not None else None,
-                   (x_lo, y_lo, nx, ny, fx / nx, fy / ny) if image is not None else None,
-                   t_img if image is not None else None)
+        tallies = (
+            t_R,
+            t_T,
+            t_G,
+            t_X,
+            t_A,
+            edges,
+            t_rad if edges is not None else None,
+            (x_lo, y_lo, nx, ny, fx / nx, fy / ny) if image is not None else None,
+            t_img if image is not None else None,
+        )
         t0 = time.perf_counter()
-        packet_steps, jit_s = _trace_numba(tab, (L, M, MX, INCL, ABOVE, BELOW), cyl, seed, launch, total_packets,
-                                           batch_size, tallies, bar, L)
+        packet_steps, jit_s = _trace_numba(
+            tab, (L, M, MX, INCL, ABOVE, BELOW), cyl, seed, launch, total_packets, batch_size, tallies, bar, L
+        )
         elapsed = time.perf_counter() - t0 - jit_s
         it = 0
         if bar is not None:
@@ -665,9 +775,18 @@ def _simulate(props, n_photons, *, seed, source, inclusion, radial_bins_mm, imag
     else:
         jit_s = 0.0
         elapsed, it, packet_steps = _trace_torch(
-            (tab, M, MX, INCL, ABOVE, BELOW, cyl), compile, launch, total_packets, batch_size, rand, L, bar,
-            (t_A, t_G, t_T, t_X, t_R), (t_rad, edges) if edges is not None else None,
-            (t_img, x_lo, y_lo, nx, ny, fx / nx, fy / ny) if image is not None else None)
+            (tab, M, MX, INCL, ABOVE, BELOW, cyl),
+            compile,
+            launch,
+            total_packets,
+            batch_size,
+            rand,
+            L,
+            bar,
+            (t_A, t_G, t_T, t_X, t_R),
+            (t_rad, edges) if edges is not None else None,
+            (t_img, x_lo, y_lo, nx, ny, fx / nx, fy / ny) if image is not None else None,
+        )
         if bar is not None:
             bar.close()
 
@@ -696,10 +815,30 @@ def _simulate(props, n_photons, *, seed, source, inclusion, radial_bins_mm, imag
         scale = (fp[0] * fp[1] if extended else 1.0) / image.pixel_area_mm2
         img, img_se = img * scale, img_se * scale
     return MCResult(
-        diffuse_reflectance=rd, diffuse_reflectance_se=rd_se, transmittance=tt, transmittance_se=tt_se,
-        specular=spec, absorbed=absorbed[:, :N], absorbed_inclusion=absorbed[:, N] if cyl is not None else None,
-        roulette_gain=gain, lost=lostw, radial_edges_mm=edges, radial_reflectance=rad, radial_reflectance_se=rad_se,
-        image=img, image_se=img_se, n_photons=n_photons, elapsed_s=elapsed, wavelengths=p.wavelengths,
-        source=source, n_batches=n_batches, extra={"iterations": it, "batch_size": batch_size,
-                                                      "packet_steps": packet_steps, "backend": backend,
-                                                      "jit_s": jit_s})
+        diffuse_reflectance=rd,
+        diffuse_reflectance_se=rd_se,
+        transmittance=tt,
+        transmittance_se=tt_se,
+        specular=spec,
+        absorbed=absorbed[:, :N],
+        absorbed_inclusion=absorbed[:, N] if cyl is not None else None,
+        roulette_gain=gain,
+        lost=lostw,
+        radial_edges_mm=edges,
+        radial_reflectance=rad,
+        radial_reflectance_se=rad_se,
+        image=img,
+        image_se=img_se,
+        n_photons=n_photons,
+        elapsed_s=elapsed,
+        wavelengths=p.wavelengths,
+        source=source,
+        n_batches=n_batches,
+        extra={
+            "iterations": it,
+            "batch_size": batch_size,
+            "packet_steps": packet_steps,
+            "backend": backend,
+            "jit_s": jit_s,
+        },
+    )

@@ -28,12 +28,24 @@ from ..errors import ValidationError
 if TYPE_CHECKING:
     from ._common import ReflectanceResult
 
-__all__ = ["reflectance", "radial_profile", "ReflectanceResult", "METHODS", "SOLVERS", "Solver", "get_solver",
-           "image_solvers", "reference_solvers", "describe_solvers", "DEFAULT_IMAGE_SOLVER", "CHUNK_ELEMENTS"]
+__all__ = [
+    "reflectance",
+    "radial_profile",
+    "ReflectanceResult",
+    "METHODS",
+    "SOLVERS",
+    "Solver",
+    "get_solver",
+    "image_solvers",
+    "reference_solvers",
+    "describe_solvers",
+    "DEFAULT_IMAGE_SOLVER",
+    "CHUNK_ELEMENTS",
+]
 
 #: Default chunk of :func:`reflectance`: stacks × wavelengths × layers solved at once (≈ 0.5 MB per float32
 #: temporary; :mod:`skinoptics.solvers.chunking`). ``skinoptics bench --suite speed`` measures the choice.
-CHUNK_ELEMENTS = 2 ** 17
+CHUNK_ELEMENTS = 2**17
 
 
 @dataclass(frozen=True)
@@ -80,13 +92,20 @@ class Solver:
     def __call__(self, props, illumination: str = "collimated", **options) -> "ReflectanceResult":
         if illumination not in self.illuminations:
             allowed = " or ".join(repr(i) for i in self.illuminations)
-            raise ValidationError("illumination", illumination,
-                                  allowed + (f" ({self.illumination_note})" if self.illumination_note else ""),
-                                  source="solvers.reflectance")
+            raise ValidationError(
+                "illumination",
+                illumination,
+                allowed + (f" ({self.illumination_note})" if self.illumination_note else ""),
+                source="solvers.reflectance",
+            )
         fixed = sorted(set(self.options) & set(options))
         if fixed:
-            raise ValidationError(fixed[0], options[fixed[0]], f"not given: {self.name!r} fixes it to "
-                                  f"{self.options[fixed[0]]!r}", source="solvers.reflectance")
+            raise ValidationError(
+                fixed[0],
+                options[fixed[0]],
+                f"not given: {self.name!r} fixes it to {self.options[fixed[0]]!r}",
+                source="solvers.reflectance",
+            )
         return self.load()(props, illumination=illumination, **self.options, **options)
 
     def load(self) -> Callable:
@@ -118,23 +137,42 @@ def __getattr__(name: str):
 
 
 #: The registry, in the order the CLI and the records list the methods.
-SOLVERS: dict[str, Solver] = {s.name: s for s in (
-    Solver("km", "skinoptics.solvers.kubelka_munk:km_reflectance",
-           "Kubelka-Munk two-flux, Star et al. K, S mapping, Fresnel interface terms (fast)",
-           label="KM, Star mapping"),
-    Solver("km-calibrated", "skinoptics.solvers.kubelka_munk:km_reflectance",
-           "Kubelka-Munk with the K, S mapping fitted to adding-doubling (fast; the most accurate against MC)",
-           label="KM, calibrated mapping", options={"mapping": "calibrated"}, illuminations=("collimated",),
-           illumination_note="the calibrated K, S mapping was fitted for collimated light only"),
-    Solver("diffusion", "skinoptics.solvers.diffusion:diffusion_reflectance",
-           "layered δ-P1 diffusion with the exact collimated beam; gives the radial profile Rd(ρ)",
-           label="δ-P1 diffusion, Fresnel steps",
-           radial_profile="skinoptics.solvers.diffusion:diffusion_radial_profile"),
-    Solver("adding-doubling", "skinoptics.solvers.adding_doubling:adding_doubling_reflectance",
-           "radiative transport by adding-doubling: the accurate, slow reference (indices fixed over the batch)",
-           label="adding-doubling", illuminations=("collimated",), comparison_only=True,
-           illumination_note="the adding-doubling reference is implemented for collimated light"),
-)}
+SOLVERS: dict[str, Solver] = {
+    s.name: s
+    for s in (
+        Solver(
+            "km",
+            "skinoptics.solvers.kubelka_munk:km_reflectance",
+            "Kubelka-Munk two-flux, Star et al. K, S mapping, Fresnel interface terms (fast)",
+            label="KM, Star mapping",
+        ),
+        Solver(
+            "km-calibrated",
+            "skinoptics.solvers.kubelka_munk:km_reflectance",
+            "Kubelka-Munk with the K, S mapping fitted to adding-doubling (fast; the most accurate against MC)",
+            label="KM, calibrated mapping",
+            options={"mapping": "calibrated"},
+            illuminations=("collimated",),
+            illumination_note="the calibrated K, S mapping was fitted for collimated light only",
+        ),
+        Solver(
+            "diffusion",
+            "skinoptics.solvers.diffusion:diffusion_reflectance",
+            "layered δ-P1 diffusion with the exact collimated beam; gives the radial profile Rd(ρ)",
+            label="δ-P1 diffusion, Fresnel steps",
+            radial_profile="skinoptics.solvers.diffusion:diffusion_radial_profile",
+        ),
+        Solver(
+            "adding-doubling",
+            "skinoptics.solvers.adding_doubling:adding_doubling_reflectance",
+            "radiative transport by adding-doubling: the accurate, slow reference (indices fixed over the batch)",
+            label="adding-doubling",
+            illuminations=("collimated",),
+            comparison_only=True,
+            illumination_note="the adding-doubling reference is implemented for collimated light",
+        ),
+    )
+}
 #: Every method name (kept for callers of the former tuple).
 METHODS = tuple(SOLVERS)
 #: The solver images use by default (``skinoptics sweep``/``render``, the image validation), the recommendation of
@@ -169,12 +207,15 @@ def describe_solvers(names=None) -> str:
     from .labels import accuracy_tag
 
     names = METHODS if names is None else names
-    return "; ".join(f"{n}: {SOLVERS[n].description}" + (" [slow reference]" if SOLVERS[n].comparison_only else "")
-                     + accuracy_tag(n) for n in names)
+    return "; ".join(
+        f"{n}: {SOLVERS[n].description}" + (" [slow reference]" if SOLVERS[n].comparison_only else "") + accuracy_tag(n)
+        for n in names
+    )
 
 
-def reflectance(props, method: str = "km", illumination: str = "collimated", *, chunk_elements: int | None = None,
-                **options) -> "ReflectanceResult":
+def reflectance(
+    props, method: str = "km", illumination: str = "collimated", *, chunk_elements: int | None = None, **options
+) -> "ReflectanceResult":
     """Reflectance, transmittance and absorption of a layered slab stack.
 
     Parameters

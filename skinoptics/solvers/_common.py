@@ -16,8 +16,16 @@ from .. import fresnel
 from ..errors import ShapeError, ValidationError
 from ..tissue.properties import OpticalProperties
 
-__all__ = ["ReflectanceResult", "check_props", "phi1", "divided_exp", "effective_indices",
-           "interface_reflectivities", "compact", "BIG_THICKNESS_MM"]
+__all__ = [
+    "ReflectanceResult",
+    "check_props",
+    "phi1",
+    "divided_exp",
+    "effective_indices",
+    "interface_reflectivities",
+    "compact",
+    "BIG_THICKNESS_MM",
+]
 
 #: A semi-infinite (``inf``) layer is evaluated as a slab this thick [mm]. At this thickness a slab with any
 #: absorption is opaque to all digits and a non-absorbing scatterer reflects 1 − O(1e-12 / (S·mm)).
@@ -48,8 +56,15 @@ class ReflectanceResult:
 
     __slots__ = ("diffuse", "specular", "_transmittance", "_absorbed", "_rest")
 
-    def __init__(self, diffuse: Tensor, specular: Tensor, transmittance: Tensor | None = None,
-                 absorbed: Tensor | None = None, *, rest=None):
+    def __init__(
+        self,
+        diffuse: Tensor,
+        specular: Tensor,
+        transmittance: Tensor | None = None,
+        absorbed: Tensor | None = None,
+        *,
+        rest=None,
+    ):
         if (transmittance is None or absorbed is None) and rest is None:
             raise ValueError("ReflectanceResult: give transmittance and absorbed, or a callable rest")
         self.diffuse, self.specular = diffuse, specular
@@ -92,8 +107,9 @@ def check_props(props, source: str) -> OpticalProperties:
             raise ShapeError(f"{source}: {name} has shape {tuple(getattr(props, name).shape)}, mua {tuple(shape)}")
     for name in ("n_above", "n_below"):
         if getattr(props, name).shape != shape[:-1]:
-            raise ShapeError(f"{source}: {name} must be (*batch, L) = {tuple(shape[:-1])}; "
-                             f"got {tuple(getattr(props, name).shape)}")
+            raise ShapeError(
+                f"{source}: {name} must be (*batch, L) = {tuple(shape[:-1])}; got {tuple(getattr(props, name).shape)}"
+            )
     if not props.mua.is_floating_point():
         raise ValidationError("mua", str(props.mua.dtype), "a floating-point dtype", source=source)
     return props
@@ -200,9 +216,11 @@ def interface_terms(props: OpticalProperties):
     """
     n_ext, src = stack_indices(props)
     a, b = src[..., :-1], src[..., 1:]
-    return (pair_values(fresnel.diffuse_reflectivity, n_ext, a, b),
-            pair_values(fresnel.diffuse_reflectivity, n_ext, b, a),
-            pair_values(fresnel.normal_incidence, n_ext, a, b))
+    return (
+        pair_values(fresnel.diffuse_reflectivity, n_ext, a, b),
+        pair_values(fresnel.diffuse_reflectivity, n_ext, b, a),
+        pair_values(fresnel.normal_incidence, n_ext, a, b),
+    )
 
 
 def interface_reflectivities(n_seq: Tensor) -> tuple[Tensor, Tensor]:

@@ -78,10 +78,15 @@ def _by_empty_layers(props, per_segment: int, thin: float) -> ReflectanceResult:
     flat = props.reshape_batch(-1)
     full = flat.thickness.expand(flat.mua.shape) > 0  # (B, L, N)
     if not bool((full == full[:, :1]).all()):
-        raise ValidationError("thickness", "empty at some wavelengths only", "the same empty layers at every "
-                              "wavelength of a stack", source="adding_doubling")
+        raise ValidationError(
+            "thickness",
+            "empty at some wavelengths only",
+            "the same empty layers at every wavelength of a stack",
+            source="adding_doubling",
+        )
     patterns, inverse = torch.unique(full[:, 0], dim=0, return_inverse=True)
     B = full.shape[0]
+
     def take(x, idx):  # keep batch-shared (stride-0) fields shared, so the indices stay one set for the call
         x = x.expand(B, *x.shape[1:])
         return x[:1].expand(idx.numel(), *x.shape[1:]) if x.stride(0) == 0 else x[idx]
@@ -89,8 +94,10 @@ def _by_empty_layers(props, per_segment: int, thin: float) -> ReflectanceResult:
     parts = []
     for k in range(patterns.shape[0]):
         idx = (inverse == k).nonzero().squeeze(1)
-        sub = replace(flat, **{f: take(getattr(flat, f), idx)
-                               for f in ("mua", "mus", "g", "n", "thickness", "n_above", "n_below")})
+        sub = replace(
+            flat,
+            **{f: take(getattr(flat, f), idx) for f in ("mua", "mus", "g", "n", "thickness", "n_above", "n_below")},
+        )
         parts.append((idx, adding_doubling_reflectance(sub, "collimated", per_segment, thin)))
     out = {}
     for name in ("diffuse", "specular", "transmittance", "absorbed"):
@@ -102,8 +109,9 @@ def _by_empty_layers(props, per_segment: int, thin: float) -> ReflectanceResult:
     return ReflectanceResult(**out)
 
 
-def adding_doubling_reflectance(props, illumination: str = "collimated", per_segment: int = 8,
-                                thin: float = 1e-9) -> ReflectanceResult:
+def adding_doubling_reflectance(
+    props, illumination: str = "collimated", per_segment: int = 8, thin: float = 1e-9
+) -> ReflectanceResult:
     """Rd, specular, Tt and absorption per layer by adding-doubling (module docstring).
 
     Parameters
@@ -122,8 +130,12 @@ def adding_doubling_reflectance(props, illumination: str = "collimated", per_seg
         raise ValidationError("illumination", illumination, "'collimated' (adding-doubling)", source="adding_doubling")
     n_ext, src = stack_indices(props)
     if math.prod(n_ext.shape[:-1]) != 1:
-        raise ValidationError("n", "varies over batch/wavelength", "the same per-layer indices for the whole call",
-                              source="adding_doubling")
+        raise ValidationError(
+            "n",
+            "varies over batch/wavelength",
+            "the same per-layer indices for the whole call",
+            source="adding_doubling",
+        )
     dt, dev = props.dtype, props.device
     n_list = [float(v) for v in n_ext.reshape(-1)]
     N = props.n_layers
@@ -155,28 +167,30 @@ def adding_doubling_reflectance(props, illumination: str = "collimated", per_seg
         nj = n_eff[j + 1]
         ex = exists(nj)
         mu = torch.where(ex, mu_of(nj), torch.ones_like(s))
-        W = torch.where(ex, 2 * t * tw / nj**2, torch.zeros_like(s))       # Lambertian flux weights, Σ = 1
-        wmu = W / (2 * mu)                                                    # dμ weights
+        W = torch.where(ex, 2 * t * tw / nj**2, torch.zeros_like(s))  # Lambertian flux weights, Σ = 1
+        wmu = W / (2 * mu)  # dμ weights
         g = props.g[..., j]
-        a = torch.where(props.mua[..., j] + props.mus[..., j] > 0,
-                        props.mus[..., j] / (props.mua[..., j] + props.mus[..., j]).clamp_min(1e-300),
-                        torch.zeros_like(g))
-        f = g ** Lmax
+        a = torch.where(
+            props.mua[..., j] + props.mus[..., j] > 0,
+            props.mus[..., j] / (props.mua[..., j] + props.mus[..., j]).clamp_min(1e-300),
+            torch.zeros_like(g),
+        )
+        f = g**Lmax
         ls = torch.arange(Lmax, dtype=dt, device=dev)
-        chi = (g.unsqueeze(-1) ** ls - f.unsqueeze(-1)) / (1 - f).unsqueeze(-1)        # δ-M
+        chi = (g.unsqueeze(-1) ** ls - f.unsqueeze(-1)) / (1 - f).unsqueeze(-1)  # δ-M
         a_s = a * (1 - f) / (1 - a * f)
-        tau = (1 - a * f) * (props.mua[..., j] + props.mus[..., j]) * d[..., j]          # scaled optical depth
-        Pm = _legendre(mu, Lmax)                                  # (K, Lmax)
+        tau = (1 - a * f) * (props.mua[..., j] + props.mus[..., j]) * d[..., j]  # scaled optical depth
+        Pm = _legendre(mu, Lmax)  # (K, Lmax)
         P1 = _legendre(torch.ones(1, dtype=dt, device=dev), Lmax)[0]
         sign = (-1.0) ** ls
-        c = (2 * ls + 1) * chi                                                # (..., Lmax)
+        c = (2 * ls + 1) * chi  # (..., Lmax)
         # h(μ_k → ±μ_i) = Σ c_l P_l(μ_k) P_l(±μ_i)
         h_same = torch.einsum("...l,kl,il->...ik", c, Pm, Pm)
         h_opp = torch.einsum("...l,kl,il->...ik", c * sign, Pm, Pm)
         hc_same = torch.einsum("...l,l,il->...i", c, P1, Pm)
         hc_opp = torch.einsum("...l,l,il->...i", c * sign, P1, Pm)
         # renormalise so each incident direction scatters exactly (1/2)∫h dμ' = 1 over the grid
-        norm = ((h_same + h_opp) * wmu.unsqueeze(-1)).sum(-2) / 2           # (..., k)
+        norm = ((h_same + h_opp) * wmu.unsqueeze(-1)).sum(-2) / 2  # (..., k)
         norm = torch.where(norm > 0, norm, torch.ones_like(norm))
         h_same, h_opp = h_same / norm.unsqueeze(-2), h_opp / norm.unsqueeze(-2)
         normc = ((hc_same + hc_opp) * wmu).sum(-1, keepdim=True) / 2
@@ -193,8 +207,10 @@ def adding_doubling_reflectance(props, illumination: str = "collimated", per_seg
         muk = mu.view(1, K)
         mui = mu.view(K, 1)
         R = as_ * dl * h_opp * W.view(K, 1) / (4 * mui * muk) * mask
-        T = (torch.diag_embed(torch.exp(-delta.unsqueeze(-1) / mu) * ex.to(dt))
-             + as_ * dl * h_same * W.view(K, 1) / (4 * mui * muk) * mask)
+        T = (
+            torch.diag_embed(torch.exp(-delta.unsqueeze(-1) / mu) * ex.to(dt))
+            + as_ * dl * h_same * W.view(K, 1) / (4 * mui * muk) * mask
+        )
         Rc = a_s.unsqueeze(-1) * delta.unsqueeze(-1) * hc_opp * W / (4 * mu) * ex.to(dt)
         Tc = a_s.unsqueeze(-1) * delta.unsqueeze(-1) * hc_same * W / (4 * mu) * ex.to(dt)
         E = torch.exp(-delta)
@@ -256,13 +272,13 @@ def adding_doubling_reflectance(props, illumination: str = "collimated", per_seg
 
     eyeK = torch.eye(K, dtype=dt, device=dev)
     Ra, Ea = [torch.zeros(*shape, K, K, dtype=dt, device=dev)], [zeroK]
-    for (Rt, Rb_, Td, Tu, Eu, Ed) in elements:
+    for Rt, Rb_, Td, Tu, Eu, Ed in elements:
         A = eyeK - Ra[-1] @ Rt
         dcut = torch.linalg.solve(A, (Ea[-1] + mv(Ra[-1], Eu)).unsqueeze(-1))[..., 0]
         Ra.append(Rb_ + Td @ torch.linalg.solve(A, Ra[-1] @ Tu))
         Ea.append(Ed + mv(Td, dcut))
     Rb, Eb = [torch.zeros(*shape, K, K, dtype=dt, device=dev)], [zeroK]
-    for (Rt, Rb_, Td, Tu, Eu, Ed) in reversed(elements):
+    for Rt, Rb_, Td, Tu, Eu, Ed in reversed(elements):
         B = eyeK - Rb[-1] @ Rb_
         ucut = torch.linalg.solve(B, (Eb[-1] + mv(Rb[-1], Ed)).unsqueeze(-1))[..., 0]
         Rb.append(Rt + Tu @ torch.linalg.solve(B, Rb[-1] @ Td))
@@ -278,5 +294,6 @@ def adding_doubling_reflectance(props, illumination: str = "collimated", per_seg
     for i in range(N):
         top, bot = 2 * i + 1, 2 * i + 2
         absorbed.append((dn[top] - u[top] + P_in[i]) - (dn[bot] - u[bot] + P_in[i] * E_list[i]))
-    return ReflectanceResult(diffuse=u[0], specular=specular, transmittance=dn[-1] + P,
-                             absorbed=torch.stack(absorbed, dim=-1))
+    return ReflectanceResult(
+        diffuse=u[0], specular=specular, transmittance=dn[-1] + P, absorbed=torch.stack(absorbed, dim=-1)
+    )

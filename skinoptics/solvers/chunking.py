@@ -51,7 +51,7 @@ def solve_chunked(solve, props, step: int) -> ReflectanceResult:
 
     outs = []
     for s in range(0, n, step):
-        part = [v[s:s + step] for v in flat.values()]
+        part = [v[s : s + step] for v in flat.values()]
         outs.append(torch.utils.checkpoint.checkpoint(one, *part, use_reentrant=False) if grad else one(*part))
     shape = (*batch, props.n_wavelengths)
     diffuse = torch.cat([o[0] for o in outs]).reshape(shape)
@@ -62,7 +62,7 @@ def solve_chunked(solve, props, step: int) -> ReflectanceResult:
         tr, ab = [], []
         with torch.set_grad_enabled(grad_mode):
             for s in range(0, n, step):
-                res = solve(replace(props, **{k: v[s:s + step] for k, v in flat.items()}))
+                res = solve(replace(props, **{k: v[s : s + step] for k, v in flat.items()}))
                 tr.append(res.transmittance)
                 ab.append(res.absorbed)
         return torch.cat(tr).reshape(shape), torch.cat(ab).reshape(*shape, props.n_layers)

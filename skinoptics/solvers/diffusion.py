@@ -72,9 +72,18 @@ from ._common import (
 )
 from .kubelka_munk import km_layer, km_layer_collimated, solve_stack
 
-__all__ = ["reflection_moment_j", "boundary_factor", "dipole_parameters", "dipole_total_reflectance", "dipole_radial_profile",
-           "dp1_coefficients", "diffusion_reflectance", "diffusion_radial_profile", "diffusion_radial_binned",
-           "hankel_grid"]
+__all__ = [
+    "reflection_moment_j",
+    "boundary_factor",
+    "dipole_parameters",
+    "dipole_total_reflectance",
+    "dipole_radial_profile",
+    "dp1_coefficients",
+    "diffusion_reflectance",
+    "diffusion_radial_profile",
+    "diffusion_radial_binned",
+    "hankel_grid",
+]
 
 
 def reflection_moment_j(n1, n2, order: int = 64) -> Tensor:
@@ -101,7 +110,9 @@ def boundary_factor(n_inside, n_outside) -> tuple[Tensor, Tensor]:
     R_eff = (R_φ + R_j)/(2 − R_φ + R_j) with R_φ = ∫ 2μ R dμ and R_j = ∫ 3μ² R dμ (Haskell et al. 1994,
     eq. 2.9), both from the Fresnel equations for light inside (n_inside) hitting the boundary.
     """
-    r_phi = fresnel.diffuse_reflectivity(*torch.broadcast_tensors(torch.as_tensor(n_inside), torch.as_tensor(n_outside)))
+    r_phi = fresnel.diffuse_reflectivity(
+        *torch.broadcast_tensors(torch.as_tensor(n_inside), torch.as_tensor(n_outside))
+    )
     r_j = reflection_moment_j(n_inside, n_outside)
     r_eff = (r_phi + r_j) / (2.0 - r_phi + r_j)
     return r_eff, (1.0 + r_eff) / (1.0 - r_eff)
@@ -197,7 +208,7 @@ def dp1_coefficients(mua: Tensor, mus: Tensor, g: Tensor, k2: Tensor | float = 0
     s0 = 0.75 * mutr - mua
     s0 = torch.where(s0 > 0, s0, torch.zeros_like(s0))
     S = s0 - Dk2
-    K2S = 2.0 * (mua + s0)                       # = 1.5 μtr where the clip is inactive
+    K2S = 2.0 * (mua + s0)  # = 1.5 μtr where the clip is inactive
     S1 = 0.5 * mus_star * (1.0 + 1.5 * g_star)
     S2 = 0.5 * mus_star * (1.0 - 1.5 * g_star)
     return K, S, K2S, mut_star, S1, S2
@@ -244,8 +255,9 @@ def _interfaces(props: OpticalProperties, interface: str = "fresnel"):
 
 
 def _thickness(props) -> Tensor:
-    return torch.where(torch.isinf(props.thickness), torch.full_like(props.thickness, BIG_THICKNESS_MM),
-                       props.thickness)
+    return torch.where(
+        torch.isinf(props.thickness), torch.full_like(props.thickness, BIG_THICKNESS_MM), props.thickness
+    )
 
 
 def _solve(props, k2, collimated: bool, interface: str = "fresnel"):
@@ -293,8 +305,9 @@ def diffusion_reflectance(props, illumination: str = "collimated", interface: st
     collimated = illumination == "collimated"
     u0, d_last, P_out, absorbed, specular = _solve(props, 0.0, collimated, interface)
     diffuse = u0 if collimated else u0 - specular
-    return ReflectanceResult(diffuse=diffuse, specular=specular.expand_as(diffuse), transmittance=d_last + P_out,
-                             absorbed=absorbed)
+    return ReflectanceResult(
+        diffuse=diffuse, specular=specular.expand_as(diffuse), transmittance=d_last + P_out, absorbed=absorbed
+    )
 
 
 def hankel_grid(k_max: float, panel: float, order: int = 8, *, dtype=torch.float64, device=None):
@@ -313,7 +326,7 @@ def _spectrum(props, k: Tensor, chunk: int):
     """Rd(k) ``(*batch, L, K)`` for a normally incident pencil beam, in chunks of ``chunk`` frequencies."""
     out = []
     for i in range(0, k.shape[0], chunk):
-        kk = k[i:i + chunk]
+        kk = k[i : i + chunk]
         out.append(_solve(props, kk * kk, True)[0])
     return torch.cat(out, dim=-1)
 
@@ -332,7 +345,7 @@ def _tail_terms(props, k_max: float):
     """
     kk = torch.tensor([k_max, 2.0 * k_max], dtype=props.dtype, device=props.device)
     f = _solve(props, kk * kk, True)[0]
-    fa, fb = f[..., 0] * kk[0], f[..., 1] * kk[1]          # k Rd(k) = a + b/k
+    fa, fb = f[..., 0] * kk[0], f[..., 1] * kk[1]  # k Rd(k) = a + b/k
     b = (fa - fb) / (1.0 / kk[0] - 1.0 / kk[1])
     a = fb - b / kk[1]
     return a, b
@@ -347,15 +360,16 @@ def _default_grid(props, rho_max: float, k_max: float | None, panel: float | Non
 
 
 def _remainder(props, k, k_max, chunk):
-    spec = _spectrum(props, k, chunk)                                   # (*batch, L, K)
+    spec = _spectrum(props, k, chunk)  # (*batch, L, K)
     a, b = _tail_terms(props, k_max)
     c = _C_TAIL
     spec = spec - a.unsqueeze(-1) / torch.sqrt(k * k + c * c) - b.unsqueeze(-1) / (k * k + c * c)
     return spec, a, b
 
 
-def diffusion_radial_profile(props, rho_mm, *, k_max: float | None = None, panel: float | None = None,
-                             chunk: int = 512) -> Tensor:
+def diffusion_radial_profile(
+    props, rho_mm, *, k_max: float | None = None, panel: float | None = None, chunk: int = 512
+) -> Tensor:
     """Radially resolved diffuse reflectance Rd(ρ) [1/mm²] of a layered stack for a normal pencil beam.
 
     Rd(ρ) = (1/2π) ∫₀^∞ Rd(k) J₀(kρ) k dk, with Rd(k) the δ-P1 stack response at radial frequency k; the
@@ -389,13 +403,15 @@ def diffusion_radial_profile(props, rho_mm, *, k_max: float | None = None, panel
     spec, a, b = _remainder(props, k, k_max, chunk)
     kern = torch.special.bessel_j0(k[:, None] * rho[None, :]) * (w * k)[:, None] / (2 * math.pi)  # (K, R)
     c = _C_TAIL
-    tail = (a.unsqueeze(-1) * torch.exp(-c * rho) / rho
-            + b.unsqueeze(-1) * torch.special.modified_bessel_k0(c * rho)) / (2 * math.pi)
+    tail = (
+        a.unsqueeze(-1) * torch.exp(-c * rho) / rho + b.unsqueeze(-1) * torch.special.modified_bessel_k0(c * rho)
+    ) / (2 * math.pi)
     return spec @ kern + tail
 
 
-def diffusion_radial_binned(props, edges_mm, *, k_max: float | None = None, panel: float | None = None,
-                            chunk: int = 512) -> Tensor:
+def diffusion_radial_binned(
+    props, edges_mm, *, k_max: float | None = None, panel: float | None = None, chunk: int = 512
+) -> Tensor:
     """Rd averaged over annuli [ρ_i, ρ_{i+1}) [1/mm²], as Monte Carlo codes (MCML) score it.
 
     Uses ∫ J₀(kρ) ρ dρ = ρ J₁(kρ)/k, so the annulus average of the Hankel integral is exact in ρ; the tail
@@ -414,12 +430,13 @@ def diffusion_radial_binned(props, edges_mm, *, k_max: float | None = None, pane
     props = check_props(props, "diffusion_radial_binned")
     e = torch.as_tensor(edges_mm, dtype=props.dtype, device=props.device)
     if e.dim() != 1 or e.shape[0] < 2 or not bool((e[1:] > e[:-1]).all()) or float(e[0]) < 0:
-        raise ValidationError("edges_mm", tuple(e.shape), "increasing (R + 1,) edges ≥ 0 mm",
-                              source="diffusion_radial_binned")
+        raise ValidationError(
+            "edges_mm", tuple(e.shape), "increasing (R + 1,) edges ≥ 0 mm", source="diffusion_radial_binned"
+        )
     k_max, (k, w) = _default_grid(props, float(e.max()), k_max, panel)
     spec, a, b = _remainder(props, k, k_max, chunk)
     kr = k[:, None] * e[None, :]
-    prim = e[None, :] * torch.special.bessel_j1(kr) / k[:, None]          # ∫_0^ρ J0(kρ') ρ' dρ'
+    prim = e[None, :] * torch.special.bessel_j1(kr) / k[:, None]  # ∫_0^ρ J0(kρ') ρ' dρ'
     area = (e[1:] ** 2 - e[:-1] ** 2) / 2.0
     kern = (prim[:, 1:] - prim[:, :-1]) / area[None, :] * (w * k)[:, None] / (2 * math.pi)
     c = _C_TAIL
@@ -428,6 +445,7 @@ def diffusion_radial_binned(props, edges_mm, *, k_max: float | None = None, pane
     e_safe = torch.where(e > 0, e, torch.ones_like(e))
     rk1 = torch.where(e > 0, e_safe * torch.special.modified_bessel_k1(c * e_safe), torch.full_like(e, 1.0 / c))
     p_k0 = -rk1 / c
-    tail = (a.unsqueeze(-1) * (p_exp[1:] - p_exp[:-1]) + b.unsqueeze(-1) * (p_k0[1:] - p_k0[:-1])) \
-        / area / (2 * math.pi)
+    tail = (
+        (a.unsqueeze(-1) * (p_exp[1:] - p_exp[:-1]) + b.unsqueeze(-1) * (p_k0[1:] - p_k0[:-1])) / area / (2 * math.pi)
+    )
     return spec @ kern + tail

@@ -91,15 +91,33 @@ from torch import Tensor
 from ..errors import ValidationError
 from ._common import BIG_THICKNESS_MM, ReflectanceResult, check_props, divided_exp, interface_terms
 
-__all__ = ["km_coefficients", "km_collimated_coefficients", "km_layer", "km_layer_collimated", "km_layer_all",
-           "km_reflectance", "solve_stack", "solve_rd",
-           "transport_albedo", "MAPPINGS", "CALIBRATED_PARAMS"]
+__all__ = [
+    "km_coefficients",
+    "km_collimated_coefficients",
+    "km_layer",
+    "km_layer_collimated",
+    "km_layer_all",
+    "km_reflectance",
+    "solve_stack",
+    "solve_rd",
+    "transport_albedo",
+    "MAPPINGS",
+    "CALIBRATED_PARAMS",
+]
 
 MAPPINGS = ("star", "pathlength", "classic", "calibrated")
 
 #: Fitted (θ₀ … θ₆) of the ``"calibrated"`` mapping (module docstring; benchmarks/km_calibration_fit.py).
-CALIBRATED_PARAMS = (1.5440503390304898, 0.8195869657010996, 0.8027175873927075, -1.0,
-                     0.4835471072243859, 1.012597482427072, 1.1768403099220892)
+CALIBRATED_PARAMS = (
+    1.5440503390304898,
+    0.8195869657010996,
+    0.8027175873927075,
+    -1.0,
+    0.4835471072243859,
+    1.012597482427072,
+    1.1768403099220892,
+)
+
 
 # A tiny optical depth added to K·d keeps 0/0 away at K = 0 exactly while β = √(K(K+2S)) stays consistent
 # with K and S (the exp-only identities need β² = K(K+2S) exactly). It shifts R and T by O(1e-60) (float64)
@@ -142,10 +160,14 @@ def km_collimated_coefficients(mua: Tensor, mus: Tensor, g: Tensor, mapping: str
         return sigma, 0.5 * musp, 0.5 * musp
     params = CALIBRATED_PARAMS if params is None else params
     u = 1.0 - transport_albedo(mua, musp)
-    ok = g < 1.0                                            # (1 − g)^θ₄ with a safe base (double-where)
+    ok = g < 1.0  # (1 − g)^θ₄ with a safe base (double-where)
     one_m_g = torch.where(ok, 1.0 - g, torch.ones_like(g))
-    S2 = 0.5 * musp * torch.where(ok, torch.exp(params[4] * torch.log(one_m_g)), torch.zeros_like(g)) \
+    S2 = (
+        0.5
+        * musp
+        * torch.where(ok, torch.exp(params[4] * torch.log(one_m_g)), torch.zeros_like(g))
         * torch.exp(-params[2] * u)
+    )
     return sigma, musp - S2, S2
 
 
@@ -177,8 +199,8 @@ def _layer_terms(K: Tensor, S: Tensor, d: Tensor, K2S: Tensor | None = None):
     k2s = (k + 2.0 * s) if K2S is None else (K2S * d + floor)
     x = torch.sqrt(k * k2s)
     den = k + s + x
-    rho = s / den                      # R∞ = S / (K + S + β)
-    one_m_rho = (k + x) / den          # 1 − R∞ without cancellation
+    rho = s / den  # R∞ = S / (K + S + β)
+    one_m_rho = (k + x) / den  # 1 − R∞ without cancellation
     E = torch.exp(-x)
     return k, s, x, rho, one_m_rho, E
 
@@ -187,8 +209,8 @@ def _diffuse_layer(rho: Tensor, one_m_rho: Tensor, x: Tensor, E: Tensor):
     """R, T of a symmetric KM layer from its :func:`_layer_terms`, plus 1 − E² and 1 − ρ²E² (reused by the
     collimated response)."""
     one_m_E2 = -torch.expm1(-2.0 * x)
-    one_m_rhoE = one_m_rho - rho * torch.expm1(-x)        # 1 − ρE = (1 − ρ) + ρ(1 − E)
-    den = one_m_rhoE * (1.0 + rho * E)                     # 1 − ρ²E²
+    one_m_rhoE = one_m_rho - rho * torch.expm1(-x)  # 1 − ρE = (1 − ρ) + ρ(1 − E)
+    den = one_m_rhoE * (1.0 + rho * E)  # 1 − ρ²E²
     R = rho * one_m_E2 / den
     T = E * one_m_rho * (1.0 + rho) / den
     return R, T, one_m_E2, den
@@ -219,8 +241,9 @@ def km_layer(K: Tensor, S: Tensor, d: Tensor, K2S: Tensor | None = None) -> tupl
     return _diffuse_layer(rho, one_m_rho, x, E)[:2]
 
 
-def km_layer_collimated(K: Tensor, S: Tensor, sigma: Tensor, S1: Tensor, S2: Tensor, d: Tensor,
-                        K2S: Tensor | None = None):
+def km_layer_collimated(
+    K: Tensor, S: Tensor, sigma: Tensor, S1: Tensor, S2: Tensor, d: Tensor, K2S: Tensor | None = None
+):
     """Response of one KM layer to a unit collimated beam entering at its top (no light entering otherwise).
 
     Solves the two-flux equations with the source terms S₁ I, S₂ I (module docstring) with F⁺(0) = 0,
@@ -248,8 +271,7 @@ def km_layer_collimated(K: Tensor, S: Tensor, sigma: Tensor, S1: Tensor, S2: Ten
     return km_layer_all(K, S, sigma, S1, S2, d, K2S)[2:]
 
 
-def km_layer_all(K: Tensor, S: Tensor, sigma: Tensor, S1: Tensor, S2: Tensor, d: Tensor,
-                 K2S: Tensor | None = None):
+def km_layer_all(K: Tensor, S: Tensor, sigma: Tensor, S1: Tensor, S2: Tensor, d: Tensor, K2S: Tensor | None = None):
     """:func:`km_layer` and :func:`km_layer_collimated` of the same layer in one pass (the shared terms — β, R∞,
     e^{−βd}, 1 − R∞²E² — are computed once): returns ``R, T, Rc, Tcd, Tcc`` [dimensionless]."""
     k, s, x, rho, one_m_rho, E = _layer_terms(K, S, d, K2S)
@@ -257,7 +279,7 @@ def km_layer_all(K: Tensor, S: Tensor, sigma: Tensor, S1: Tensor, S2: Tensor, d:
     sg, s1, s2 = sigma * d, S1 * d, S2 * d
     eps = torch.exp(-sg)
     one_m_rho2 = one_m_rho * (1.0 + rho)
-    dd = divided_exp(x, sg)                                 # (e^{−σd} − e^{−βd}) / ((β − σ) d)
+    dd = divided_exp(x, sg)  # (e^{−σd} − e^{−βd}) / ((β − σ) d)
     ks = k + s
     b_num = s2 * (ks - sg) + s * s1
     a_num = s1 * (ks + sg) + s * s2
@@ -271,14 +293,14 @@ def km_layer_all(K: Tensor, S: Tensor, sigma: Tensor, S1: Tensor, S2: Tensor, d:
 def _add_below(Ra_bot, Ea_down, R_top, R_bot, T_down, T_up, E_up, E_down):
     """Adding: append element e below the stack A; return (R_bot, E_down) of the combined stack."""
     inv = 1.0 / (1.0 - Ra_bot * R_top)
-    d = (Ea_down + Ra_bot * E_up) * inv          # downward flux at the cut between A and e
+    d = (Ea_down + Ra_bot * E_up) * inv  # downward flux at the cut between A and e
     return R_bot + T_up * Ra_bot * T_down * inv, E_down + T_down * d
 
 
 def _add_above(Rb_top, Eb_up, R_top, R_bot, T_down, T_up, E_up, E_down):
     """Adding: put element e on top of the stack B; return (R_top, E_up) of the combined stack."""
     inv = 1.0 / (1.0 - R_bot * Rb_top)
-    u = (Eb_up + Rb_top * E_down) * inv          # upward flux at the cut between e and B
+    u = (Eb_up + Rb_top * E_down) * inv  # upward flux at the cut between e and B
     return R_top + T_down * Rb_top * T_up * inv, E_up + T_up * u
 
 
@@ -323,14 +345,15 @@ def _coefficients(mua: Tensor, mus: Tensor, g: Tensor, mapping: str, params, col
     S = musp * th[0] * torch.exp(-(th[1] + th[6] * u) * u)
     if not collimated:
         return K, S, None, None, None
-    ok = g < 1.0                                            # (1 − g)^θ₄ with a safe base (double-where)
+    ok = g < 1.0  # (1 − g)^θ₄ with a safe base (double-where)
     one_m_g = torch.where(ok, 1.0 - g, torch.ones_like(g))
     S2 = 0.5 * musp * torch.where(ok, torch.exp(th[4] * torch.log(one_m_g) - th[2] * u), torch.zeros_like(g))
     return K, S, mua + musp, musp - S2, S2
 
 
-def km_reflectance(props, illumination: str = "collimated", mapping: str = "star",
-                   params=None, *, full: bool = False) -> ReflectanceResult:
+def km_reflectance(
+    props, illumination: str = "collimated", mapping: str = "star", params=None, *, full: bool = False
+) -> ReflectanceResult:
     """Kubelka-Munk reflectance, transmittance and absorption of a layered stack.
 
     Parameters
@@ -419,15 +442,15 @@ def solve_rd(layers, interfaces, r_norm=None) -> Tensor:
             P_at.append(P)
             if i + 1 < N:
                 P = P * (1.0 - r_norm[..., i + 1])
-    Rb = r_down[..., N]                                     # the bottom interface on top of nothing
+    Rb = r_down[..., N]  # the bottom interface on top of nothing
     Eb = P_at[N - 1] * r_norm[..., N] if collimated else None
     for i in range(N - 1, -1, -1):
-        Ri, Ti = R[..., i], T[..., i]                       # layer i (symmetric) on top of the stack below
+        Ri, Ti = R[..., i], T[..., i]  # layer i (symmetric) on top of the stack below
         inv = 1.0 / (1.0 - Ri * Rb)
         if collimated:
             Eb = P_in[i] * Rc[..., i] + Ti * (Eb + Rb * P_in[i] * Tcd[..., i]) * inv
         Rb = Ri + Ti * Rb * Ti * inv
-        rd, ru = r_down[..., i], r_up[..., i]               # interface i on top
+        rd, ru = r_down[..., i], r_up[..., i]  # interface i on top
         inv = 1.0 / (1.0 - ru * Rb)
         t_up = 1.0 - ru
         if collimated:
@@ -460,8 +483,9 @@ def solve_stack(layers, interfaces, r_norm=None):
     R, T, Rc, Tcd, Tcc = layers
     collimated = r_norm is not None
     N = R.shape[-1]
-    shape = torch.broadcast_shapes(R.shape[:-1], *(x.shape[:-1] for x in interfaces),
-                                   *(() if r_norm is None else (r_norm.shape[:-1],)))
+    shape = torch.broadcast_shapes(
+        R.shape[:-1], *(x.shape[:-1] for x in interfaces), *(() if r_norm is None else (r_norm.shape[:-1],))
+    )
     R_top, R_bot, T_down, T_up = (x.expand(*shape, N + 1) for x in interfaces)
     R, T = R.expand(*shape, N), T.expand(*shape, N)
     zero = torch.zeros(shape, dtype=R.dtype, device=R.device)
@@ -488,7 +512,7 @@ def solve_stack(layers, interfaces, r_norm=None):
     u, dn = _stack(elements, zero if collimated else torch.ones_like(zero))
     absorbed = []
     for i in range(N):
-        top, bot = 2 * i + 1, 2 * i + 2      # cuts above and below layer i
+        top, bot = 2 * i + 1, 2 * i + 2  # cuts above and below layer i
         c_in = P_in[i]
         c_out = c_in * Tcc[..., i] if collimated else zero
         absorbed.append((dn[top] - u[top] + c_in) - (dn[bot] - u[bot] + c_out))

@@ -54,13 +54,21 @@ DIFFUSION_BAR = (0.05, 0.15)
 
 #: Recorded by ``benchmarks/solvers_accuracy.py`` on the 20 MCML dev stacks (see ``docs/accuracy.md``).
 SOLVER_LABELS: dict[str, SolverLabel] = {
-    "km-calibrated": SolverLabel("km-calibrated", *FAST_BAR, 0.0264, 0.0776, BELOW,
-                                 "default: the most accurate fast mode, above the 2 %/5 % bar"),
+    "km-calibrated": SolverLabel(
+        "km-calibrated", *FAST_BAR, 0.0264, 0.0776, BELOW, "default: the most accurate fast mode, above the 2 %/5 % bar"
+    ),
     "km": SolverLabel("km", *FAST_BAR, 0.1282, 0.8516, COMPARISON, "Kubelka-Munk with Star's mapping"),
-    "diffusion": SolverLabel("diffusion", *DIFFUSION_BAR, 0.1057, 0.5321, COMPARISON,
-                             "δ-P1 diffusion fails on low-albedo (melanin, lesion) layers: Rd up to 2× too high"),
-    "adding-doubling": SolverLabel("adding-doubling", *FAST_BAR, 0.0045, 0.0404, MEETS,
-                                   "radiative-transport reference (slow)"),
+    "diffusion": SolverLabel(
+        "diffusion",
+        *DIFFUSION_BAR,
+        0.1057,
+        0.5321,
+        COMPARISON,
+        "δ-P1 diffusion fails on low-albedo (melanin, lesion) layers: Rd up to 2× too high",
+    ),
+    "adding-doubling": SolverLabel(
+        "adding-doubling", *FAST_BAR, 0.0045, 0.0404, MEETS, "radiative-transport reference (slow)"
+    ),
 }
 
 
@@ -74,8 +82,10 @@ def label_text(method: str) -> str:
     """One-line label, e.g. ``"diffusion: comparison only (MCML dev-set Rd error 10.6/53.2 per cent median/p95;
     bar 5/15)"`` (no ``%`` sign, so it is safe in argparse help)."""
     lab = SOLVER_LABELS[method]
-    return (f"{method}: {lab.status} (MCML dev-set Rd error {100 * lab.dev_median:.1f}/{100 * lab.dev_p95:.1f} per "
-            f"cent median/p95; bar {100 * lab.bar_median:g}/{100 * lab.bar_p95:g})")
+    return (
+        f"{method}: {lab.status} (MCML dev-set Rd error {100 * lab.dev_median:.1f}/{100 * lab.dev_p95:.1f} per "
+        f"cent median/p95; bar {100 * lab.bar_median:g}/{100 * lab.bar_p95:g})"
+    )
 
 
 def accuracy_tag(method: str) -> str:

@@ -84,7 +84,7 @@ def _corners(i0: Tensor, f: Tensor, sizes: Sequence[int]):
     P = i0.shape[1]
     bits = torch.cartesian_prod(*([torch.tensor([0, 1], device=i0.device)] * P)).reshape(-1, P)  # (2^P, P)
     step = torch.tensor([1 if k > 1 else 0 for k in sizes], device=i0.device)
-    strides = torch.tensor([math.prod(sizes[j + 1:]) for j in range(P)], device=i0.device)
+    strides = torch.tensor([math.prod(sizes[j + 1 :]) for j in range(P)], device=i0.device)
     idx = ((i0[:, None, :] + bits[None] * step) * strides).sum(-1)
     wgt = torch.where(bits[None].bool(), f[:, None, :], 1 - f[:, None, :]).prod(-1)
     return idx, wgt
@@ -94,8 +94,9 @@ def interpolate_dense(table: Tensor, x: Tensor, nodes: Sequence[Tensor]) -> Tens
     """Multilinear interpolation of a full table ``(k₁, …, k_P, C)`` at samples ``x`` ``(n, P)`` → ``(n, C)``."""
     P = len(nodes)
     if tuple(table.shape[:P]) != tuple(nd.numel() for nd in nodes):
-        raise ShapeError(f"interpolate_dense: table {tuple(table.shape)} does not match the nodes "
-                         f"{[nd.numel() for nd in nodes]}")
+        raise ShapeError(
+            f"interpolate_dense: table {tuple(table.shape)} does not match the nodes {[nd.numel() for nd in nodes]}"
+        )
     i0, f = cell_coordinates(x, nodes)
     idx, wgt = _corners(i0, f, [nd.numel() for nd in nodes])
     flat = table.reshape(-1, table.shape[-1])
@@ -123,20 +124,20 @@ def interpolate_sparse(fn: Callable[[Tensor], Tensor], x: Tensor, nodes: Sequenc
     i0, f = cell_coordinates(x, nodes)
     idx, wgt = _corners(i0, f, sizes)
     with torch.no_grad():
-        cells, cell_inv = torch.unique(idx[:, 0], return_inverse=True)   # occupied cells (by lower corner)
+        cells, cell_inv = torch.unique(idx[:, 0], return_inverse=True)  # occupied cells (by lower corner)
         rep = torch.empty(cells.numel(), dtype=torch.long, device=x.device)
         rep.scatter_(0, cell_inv, torch.arange(idx.shape[0], device=x.device))
-        need, node_inv = torch.unique(idx[rep], return_inverse=True)    # their corner nodes
+        need, node_inv = torch.unique(idx[rep], return_inverse=True)  # their corner nodes
         coords = []
         rest = need.clone()
-        for j in range(len(nodes) - 1, -1, -1):                           # flat node index → per-axis index
+        for j in range(len(nodes) - 1, -1, -1):  # flat node index → per-axis index
             coords.append(nodes[j][rest % sizes[j]])
             rest = rest // sizes[j]
         pts = torch.stack(coords[::-1], -1).to(x.dtype)
-        vals = fn(pts)                                                    # (M, C)
-        node_of = node_inv[cell_inv]                                      # (n, 2^P) rows of vals
+        vals = fn(pts)  # (M, C)
+        node_of = node_inv[cell_inv]  # (n, 2^P) rows of vals
     vals = vals.to(wgt.dtype)
-    out = wgt[:, 0, None] * vals[node_of[:, 0]]                          # one corner at a time: (n, C) each
+    out = wgt[:, 0, None] * vals[node_of[:, 0]]  # one corner at a time: (n, C) each
     for c in range(1, wgt.shape[1]):
         out = out + wgt[:, c, None] * vals[node_of[:, c]]
     return out, int(need.numel())

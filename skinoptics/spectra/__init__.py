@@ -45,10 +45,31 @@ from ..units import (
 from .tables import check_range, interpolate, load_table
 
 __all__ = [
-    "eumelanin", "pheomelanin", "melanin", "oxyhaemoglobin", "deoxyhaemoglobin", "blood", "beta_carotene",
-    "bilirubin", "water", "fat", "skin_baseline", "absorption", "CHROMOPHORES", "ANALYTIC_RANGE_NM",
-    "reduced_scattering", "ScatteringLaw", "SPECTRA", "Chromophore", "SCATTERING_RANGES", "AnisotropyLaw", "scattering_from_reduced", "BETA_CAROTENE_MOLAR_MASS",
-    "BILIRUBIN_MOLAR_MASS", "load_table", "interpolate",
+    "eumelanin",
+    "pheomelanin",
+    "melanin",
+    "oxyhaemoglobin",
+    "deoxyhaemoglobin",
+    "blood",
+    "beta_carotene",
+    "bilirubin",
+    "water",
+    "fat",
+    "skin_baseline",
+    "absorption",
+    "CHROMOPHORES",
+    "ANALYTIC_RANGE_NM",
+    "reduced_scattering",
+    "ScatteringLaw",
+    "SPECTRA",
+    "Chromophore",
+    "SCATTERING_RANGES",
+    "AnisotropyLaw",
+    "scattering_from_reduced",
+    "BETA_CAROTENE_MOLAR_MASS",
+    "BILIRUBIN_MOLAR_MASS",
+    "load_table",
+    "interpolate",
 ]
 
 #: Validity range [nm] we attach to the analytic (power-law) spectra: the span of the data they were fitted to
@@ -89,7 +110,8 @@ def pheomelanin(wavelengths, *, extrapolate: bool = False) -> Tensor:
 def melanin(wavelengths, eumelanin_ratio=1.0, *, extrapolate: bool = False) -> Tensor:
     """Mixed melanosome absorption [1/mm] per unit volume fraction: r·eumelanin + (1 − r)·pheomelanin."""
     return eumelanin_ratio * eumelanin(wavelengths, extrapolate=extrapolate) + (1.0 - eumelanin_ratio) * pheomelanin(
-        wavelengths, extrapolate=extrapolate)
+        wavelengths, extrapolate=extrapolate
+    )
 
 
 def _haemoglobin(column: str, wavelengths, hb_g_per_L: float, extrapolate: bool) -> Tensor:
@@ -112,8 +134,9 @@ def deoxyhaemoglobin(wavelengths, *, hb_g_per_L: float = WHOLE_BLOOD_HB_G_PER_L,
 
 def blood(wavelengths, so2=0.75, *, hb_g_per_L: float = WHOLE_BLOOD_HB_G_PER_L, extrapolate: bool = False) -> Tensor:
     """Whole-blood absorption [1/mm] per unit blood volume fraction at oxygen saturation ``so2`` ∈ [0, 1]."""
-    return so2 * oxyhaemoglobin(wavelengths, hb_g_per_L=hb_g_per_L, extrapolate=extrapolate) + (1.0 - so2) * \
-        deoxyhaemoglobin(wavelengths, hb_g_per_L=hb_g_per_L, extrapolate=extrapolate)
+    return so2 * oxyhaemoglobin(wavelengths, hb_g_per_L=hb_g_per_L, extrapolate=extrapolate) + (
+        1.0 - so2
+    ) * deoxyhaemoglobin(wavelengths, hb_g_per_L=hb_g_per_L, extrapolate=extrapolate)
 
 
 def beta_carotene(wavelengths, *, extrapolate: bool = False) -> Tensor:
@@ -130,7 +153,9 @@ def bilirubin(wavelengths, *, extrapolate: bool = False) -> Tensor:
 
 def water(wavelengths, *, extrapolate: bool = False) -> Tensor:
     """Absorption of pure water [1/mm] per unit volume fraction (Hale & Querry 1973, table in 1/cm)."""
-    return per_cm_to_per_mm(interpolate("water_hale_querry.csv", "mua_per_cm", _wl(wavelengths), extrapolate=extrapolate))
+    return per_cm_to_per_mm(
+        interpolate("water_hale_querry.csv", "mua_per_cm", _wl(wavelengths), extrapolate=extrapolate)
+    )
 
 
 def fat(wavelengths, *, extrapolate: bool = False) -> Tensor:
@@ -216,8 +241,9 @@ class Chromophore:
             if s not in SPECTRA:
                 raise ValidationError("spectra", s, "a name of spectra.SPECTRA", source=f"Chromophore '{self.name}'")
         if len(self.spectra) not in (1, 2) or (len(self.spectra) == 2) != (self.mix_field is not None):
-            raise ValidationError("spectra", self.spectra, "one spectrum, or two with a mix_field",
-                                  source=f"Chromophore '{self.name}'")
+            raise ValidationError(
+                "spectra", self.spectra, "one spectrum, or two with a mix_field", source=f"Chromophore '{self.name}'"
+            )
 
     def absorption(self, wavelengths, mix=None, *, extrapolate: bool = False) -> Tensor:
         """Absorption [1/mm] per unit concentration; ``mix`` (default ``mix_default``) weights a mixture."""
@@ -232,35 +258,102 @@ _JACQUES98 = "S. L. Jacques, 'Skin optics', OMLC News, Jan 1998"
 _MEGLINSKI = "I. V. Meglinski & S. J. Matcher, Physiol. Meas. 23:741 (2002), Table 1"
 #: Registry of the layer absorbers, in the order their absorption is summed. Adding a chromophore = one entry here
 #: (its basis spectrum in :data:`SPECTRA` when it is a new table).
-CHROMOPHORES: dict[str, Chromophore] = {c.name: c for c in (
-    Chromophore("baseline", "baseline", "scale on the bloodless-skin baseline", ("baseline",),
-                _JACQUES98 + " (bloodless-skin baseline absorption)", (0.0, INF), (0.5, 2.0),
-                "Jacques 1998 baseline ×0.5–2: the spread of bloodless-tissue absorption (Jacques 2013, Fig. 4)"),
-    Chromophore("melanin", "melanin", "melanosome volume fraction", ("eumelanin", "pheomelanin"),
-                _JACQUES98 + " (melanosome power laws)", (0.0, 1.0), (0.005, 0.43),
-                _JACQUES98 + ": epidermal melanosome fraction 1.3–6.3 % light, 11–16 % moderate, 18–43 % dark "
-                "(lower end extended to 0.5 % for very light skin)", volume_fraction=True,
-                mix_field="eumelanin_ratio", mix_default=1.0, mix_range=(0.5, 1.0), mix_unit="eumelanin share of melanin",
-                mix_source="Thody et al., J. Invest. Dermatol. 97:340 (1991); Del Bino et al., Pigment Cell Melanoma "
-                "Res. 28:707 (2015): eumelanin ≈ 70–95 % of epidermal melanin"),
-    Chromophore("blood", "blood", "whole-blood volume fraction", ("oxyhaemoglobin", "deoxyhaemoglobin"),
-                "S. Prahl, OMLC 1998 haemoglobin table, 150 g/L", (0.0, 1.0), (0.002, 0.30), _MEGLINSKI +
-                ": 4 % papillary and reticular dermis, 30 % upper and 10 % deep plexus; Jacques 2013: dermal average "
-                "0.2–7 %", volume_fraction=True, mix_field="so2", mix_default=0.75, mix_range=(0.4, 0.98),
-                mix_unit="oxygen saturation", mix_source="Jacques 2013 §3 / Meglinski & Matcher 2002: skin capillary "
-                "blood SO2 between venous (≈ 0.7) and arterial (≈ 0.97); 0.4 as a low-perfusion margin"),
-    Chromophore("beta_carotene", "beta_carotene_g_per_L", "g/L", ("beta_carotene",),
-                "PhotochemCAD (Prahl 2017), 536.9 g/mol", (0.0, INF), (1e-5, 2e-3),
-                "Donner & Jensen 2006 (2.1e-4 g/L epidermis, 7e-5 g/L dermis); Krishnaswamy & Baranoski BioSpec "
-                "(up to ≈ 1–2 mg/L with a carotene-rich diet)"),
-    Chromophore("bilirubin", "bilirubin_g_per_L", "g/L", ("bilirubin",), "PhotochemCAD, 585 g/mol", (0.0, INF),
-                (1e-5, 5e-3), "Krishnaswamy & Baranoski BioSpec: 0.003 g/L normal to ≈ 0.5 g/L jaundice in blood; "
-                "tissue ≈ blood fraction × serum level"),
-    Chromophore("water", "water", "volume fraction", ("water",), "Hale & Querry 1973", (0.0, 1.0), (0.05, 0.7),
-                _MEGLINSKI + ": 5 % stratum corneum to 70 % deep dermis", volume_fraction=True),
-    Chromophore("fat", "fat", "volume fraction", ("fat",), "van Veen et al. 2005", (0.0, 1.0), (0.0, 0.9),
-                "subcutaneous fat up to ≈ 90 % lipid (van Veen 2005)", volume_fraction=True),
-)}
+CHROMOPHORES: dict[str, Chromophore] = {
+    c.name: c
+    for c in (
+        Chromophore(
+            "baseline",
+            "baseline",
+            "scale on the bloodless-skin baseline",
+            ("baseline",),
+            _JACQUES98 + " (bloodless-skin baseline absorption)",
+            (0.0, INF),
+            (0.5, 2.0),
+            "Jacques 1998 baseline ×0.5–2: the spread of bloodless-tissue absorption (Jacques 2013, Fig. 4)",
+        ),
+        Chromophore(
+            "melanin",
+            "melanin",
+            "melanosome volume fraction",
+            ("eumelanin", "pheomelanin"),
+            _JACQUES98 + " (melanosome power laws)",
+            (0.0, 1.0),
+            (0.005, 0.43),
+            _JACQUES98 + ": epidermal melanosome fraction 1.3–6.3 % light, 11–16 % moderate, 18–43 % dark "
+            "(lower end extended to 0.5 % for very light skin)",
+            volume_fraction=True,
+            mix_field="eumelanin_ratio",
+            mix_default=1.0,
+            mix_range=(0.5, 1.0),
+            mix_unit="eumelanin share of melanin",
+            mix_source="Thody et al., J. Invest. Dermatol. 97:340 (1991); Del Bino et al., Pigment Cell Melanoma "
+            "Res. 28:707 (2015): eumelanin ≈ 70–95 % of epidermal melanin",
+        ),
+        Chromophore(
+            "blood",
+            "blood",
+            "whole-blood volume fraction",
+            ("oxyhaemoglobin", "deoxyhaemoglobin"),
+            "S. Prahl, OMLC 1998 haemoglobin table, 150 g/L",
+            (0.0, 1.0),
+            (0.002, 0.30),
+            _MEGLINSKI
+            + ": 4 % papillary and reticular dermis, 30 % upper and 10 % deep plexus; Jacques 2013: dermal average "
+            "0.2–7 %",
+            volume_fraction=True,
+            mix_field="so2",
+            mix_default=0.75,
+            mix_range=(0.4, 0.98),
+            mix_unit="oxygen saturation",
+            mix_source="Jacques 2013 §3 / Meglinski & Matcher 2002: skin capillary "
+            "blood SO2 between venous (≈ 0.7) and arterial (≈ 0.97); 0.4 as a low-perfusion margin",
+        ),
+        Chromophore(
+            "beta_carotene",
+            "beta_carotene_g_per_L",
+            "g/L",
+            ("beta_carotene",),
+            "PhotochemCAD (Prahl 2017), 536.9 g/mol",
+            (0.0, INF),
+            (1e-5, 2e-3),
+            "Donner & Jensen 2006 (2.1e-4 g/L epidermis, 7e-5 g/L dermis); Krishnaswamy & Baranoski BioSpec "
+            "(up to ≈ 1–2 mg/L with a carotene-rich diet)",
+        ),
+        Chromophore(
+            "bilirubin",
+            "bilirubin_g_per_L",
+            "g/L",
+            ("bilirubin",),
+            "PhotochemCAD, 585 g/mol",
+            (0.0, INF),
+            (1e-5, 5e-3),
+            "Krishnaswamy & Baranoski BioSpec: 0.003 g/L normal to ≈ 0.5 g/L jaundice in blood; "
+            "tissue ≈ blood fraction × serum level",
+        ),
+        Chromophore(
+            "water",
+            "water",
+            "volume fraction",
+            ("water",),
+            "Hale & Querry 1973",
+            (0.0, 1.0),
+            (0.05, 0.7),
+            _MEGLINSKI + ": 5 % stratum corneum to 70 % deep dermis",
+            volume_fraction=True,
+        ),
+        Chromophore(
+            "fat",
+            "fat",
+            "volume fraction",
+            ("fat",),
+            "van Veen et al. 2005",
+            (0.0, 1.0),
+            (0.0, 0.9),
+            "subcutaneous fat up to ≈ 90 % lipid (van Veen 2005)",
+            volume_fraction=True,
+        ),
+    )
+}
 
 
 def absorption(name: str, wavelengths, *, mix=None, extrapolate: bool = False) -> Tensor:
@@ -269,8 +362,12 @@ def absorption(name: str, wavelengths, *, mix=None, extrapolate: bool = False) -
         return CHROMOPHORES[name].absorption(wavelengths, mix, extrapolate=extrapolate)
     if name in SPECTRA:
         return SPECTRA[name][0](wavelengths, extrapolate=extrapolate)
-    raise ValidationError("chromophore", name, "one of " + ", ".join(sorted(set(CHROMOPHORES) | set(SPECTRA))),
-                          source="spectra.absorption")
+    raise ValidationError(
+        "chromophore",
+        name,
+        "one of " + ", ".join(sorted(set(CHROMOPHORES) | set(SPECTRA))),
+        source="spectra.absorption",
+    )
 
 
 # ---------------------------------------------------------------------------------------------- scattering

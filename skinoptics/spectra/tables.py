@@ -55,8 +55,13 @@ def check_range(wavelengths: Tensor, lo: float, hi: float, what: str, extrapolat
     wmin, wmax = float(wavelengths.min()), float(wavelengths.max())
     if wmin < lo or wmax > hi:
         bad = wmin if wmin < lo else wmax
-        raise WavelengthRangeError("wavelength_nm", bad, f"[{lo:g}, {hi:g}] nm", source=what,
-                                   hint="pass extrapolate=True to extend the end values")
+        raise WavelengthRangeError(
+            "wavelength_nm",
+            bad,
+            f"[{lo:g}, {hi:g}] nm",
+            source=what,
+            hint="pass extrapolate=True to extend the end values",
+        )
 
 
 def interpolate(file: str, column: str, wavelengths: Tensor, *, extrapolate: bool = False) -> Tensor:

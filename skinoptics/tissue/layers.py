@@ -13,7 +13,16 @@ from dataclasses import asdict, dataclass, fields, replace
 from ..errors import ValidationError
 from ..spectra import CHROMOPHORES, AnisotropyLaw, ScatteringLaw
 
-__all__ = ["Layer", "Lesion", "LAYER_FIELDS", "SCATTER_FIELDS", "chromophore_fields", "VOLUME_FRACTIONS", "check_field", "check_volume_sum"]
+__all__ = [
+    "Layer",
+    "Lesion",
+    "LAYER_FIELDS",
+    "SCATTER_FIELDS",
+    "chromophore_fields",
+    "VOLUME_FRACTIONS",
+    "check_field",
+    "check_volume_sum",
+]
 
 INF = math.inf
 
@@ -41,7 +50,9 @@ def chromophore_fields() -> dict[str, tuple[tuple[float, float, bool, bool, str]
 #: field → (lower, upper, lower inclusive, upper inclusive, unit/description): the structural fields and one per
 #: chromophore concentration / mixing fraction of the registry.
 LAYER_FIELDS: dict[str, tuple[float, float, bool, bool, str]] = {
-    **_STRUCTURE_FIELDS, **{k: spec for k, (spec, _) in chromophore_fields().items()}}
+    **_STRUCTURE_FIELDS,
+    **{k: spec for k, (spec, _) in chromophore_fields().items()},
+}
 #: Fields that are volume fractions of the same layer and must sum to at most 1.
 VOLUME_FRACTIONS = tuple(c.field for c in CHROMOPHORES.values() if c.volume_fraction)
 
@@ -58,8 +69,11 @@ def _with_chromophore_fields(cls):
 
 
 #: Fields of a layer's ScatteringLaw (also per-pixel maps ``"layer.a_prime_per_mm"`` etc.).
-SCATTER_FIELDS = {"a_prime_per_mm": (0.0, INF, True, False, "1/mm"), "f_ray": (0.0, 1.0, True, True, "fraction"),
-                   "b_mie": (0.0, INF, True, False, "Mie exponent")}
+SCATTER_FIELDS = {
+    "a_prime_per_mm": (0.0, INF, True, False, "1/mm"),
+    "f_ray": (0.0, 1.0, True, True, "fraction"),
+    "b_mie": (0.0, INF, True, False, "Mie exponent"),
+}
 
 
 def _range_text(lo, hi, lo_inc, hi_inc, unit) -> str:
@@ -77,15 +91,18 @@ def check_field(field: str, value: float, *, layer: str | None, source: str | No
     if field == "thickness_mm" and math.isinf(v):
         ok = False  # infinite thickness is only allowed through OpticalProperties (semi-infinite solver cases)
     if not ok:
-        raise ValidationError(field, v, allowed if field != "thickness_mm" else "[0, inf) mm, finite",
-                              layer=layer, source=source)
+        raise ValidationError(
+            field, v, allowed if field != "thickness_mm" else "[0, inf) mm, finite", layer=layer, source=source
+        )
     return v
 
 
 def check_volume_sum(values: dict, *, layer: str | None, source: str | None) -> None:
     total = sum(float(values.get(k, 0.0)) for k in VOLUME_FRACTIONS)
     if total > 1.0 + 1e-12:
-        raise ValidationError("+".join(VOLUME_FRACTIONS), total, "sum ≤ 1 (volume fractions)", layer=layer, source=source)
+        raise ValidationError(
+            "+".join(VOLUME_FRACTIONS), total, "sum ≤ 1 (volume fractions)", layer=layer, source=source
+        )
 
 
 @dataclass(frozen=True)
@@ -144,8 +161,9 @@ class Layer:
         if self.scattering is None and self.mus_per_mm is None:
             raise ValidationError("scattering", None, "a scattering law or mus_per_mm", layer=self.name, source=src)
         if self.scattering is not None and self.mus_per_mm is not None:
-            raise ValidationError("mus_per_mm", self.mus_per_mm, "absent when a scattering law is given",
-                                  layer=self.name, source=src)
+            raise ValidationError(
+                "mus_per_mm", self.mus_per_mm, "absent when a scattering law is given", layer=self.name, source=src
+            )
         if self.scattering is not None:
             for k, spec in SCATTER_FIELDS.items():
                 check_field(f"scattering.{k}", getattr(self.scattering, k), layer=self.name, source=src, spec=spec)
@@ -158,13 +176,19 @@ class Layer:
         if scat:
             if self.scattering is None:
                 k = sorted(scat)[0]
-                raise ValidationError(k, scat[k], "a layer with a scattering law", layer=self.name,
-                                      source="Layer.replace")
+                raise ValidationError(
+                    k, scat[k], "a layer with a scattering law", layer=self.name, source="Layer.replace"
+                )
             changes["scattering"] = replace(self.scattering, **{k: float(v) for k, v in scat.items()})
         unknown = set(changes) - {f.name for f in fields(self)}
         if unknown:
-            raise ValidationError(sorted(unknown)[0], changes[sorted(unknown)[0]], "a Layer field: " +
-                                  ", ".join(f.name for f in fields(self)), layer=self.name, source="Layer.replace")
+            raise ValidationError(
+                sorted(unknown)[0],
+                changes[sorted(unknown)[0]],
+                "a Layer field: " + ", ".join(f.name for f in fields(self)),
+                layer=self.name,
+                source="Layer.replace",
+            )
         return replace(self, **changes)
 
 
@@ -180,6 +204,11 @@ class Lesion(Layer):
 
     def validate(self, source: str | None = None) -> "Lesion":
         super().validate(source)
-        check_field("default_depth_mm", self.default_depth_mm, layer=self.name, source=source or "Lesion",
-                    spec=(0.0, INF, True, False, "mm"))
+        check_field(
+            "default_depth_mm",
+            self.default_depth_mm,
+            layer=self.name,
+            source=source or "Lesion",
+            spec=(0.0, INF, True, False, "mm"),
+        )
         return self

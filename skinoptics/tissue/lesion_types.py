@@ -54,8 +54,17 @@ from ..errors import SkinOpticsError, ValidationError
 from .layers import Layer
 from .model import SkinModel
 
-__all__ = ["Component", "LesionType", "ComposedLesion", "load_lesion_type", "list_lesion_types",
-           "lesion_type_from_dict", "compose_lesion", "COMPONENT_FIELDS", "LANDMARKS"]
+__all__ = [
+    "Component",
+    "LesionType",
+    "ComposedLesion",
+    "load_lesion_type",
+    "list_lesion_types",
+    "lesion_type_from_dict",
+    "compose_lesion",
+    "COMPONENT_FIELDS",
+    "LANDMARKS",
+]
 
 #: component field → (lower, upper, unit) for the numeric fields (inclusive bounds).
 COMPONENT_FIELDS: dict[str, tuple[float, float, str]] = {
@@ -144,8 +153,9 @@ class LesionType:
         params = dict(self.parameters)
         for k, v in values.items():
             if k not in params:
-                raise ValidationError("parameters", k, "one of " + (", ".join(params) or "(none)"),
-                                      source=self.source or self.name)
+                raise ValidationError(
+                    "parameters", k, "one of " + (", ".join(params) or "(none)"), source=self.source or self.name
+                )
             _, (lo, hi), src = params[k]
             _check_number(f"parameters.{k}", v, lo, hi, "cited range", self.source or self.name, None)
             params[k] = (float(v), (lo, hi), src)
@@ -158,8 +168,12 @@ class LesionType:
 
 
 def _check_number(fld, value, lo, hi, unit, source, component) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(float(value)) \
-            or not (lo <= float(value) <= hi):
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or math.isnan(float(value))
+        or not (lo <= float(value) <= hi)
+    ):
         raise ValidationError(fld, value, f"[{lo:g}, {hi:g}] {unit}", layer=component, source=source)
     return float(value)
 
@@ -175,8 +189,9 @@ def lesion_type_from_dict(data: dict, source: str = "<dict>") -> LesionType:
     params = {}
     for k, spec in data.get("parameters", {}).items():
         if not isinstance(spec, Mapping) or "value" not in spec or "range" not in spec:
-            raise ValidationError(f"parameters.{k}", spec, "a table {value = X, range = [lo, hi], source = '...'}",
-                                  source=source)
+            raise ValidationError(
+                f"parameters.{k}", spec, "a table {value = X, range = [lo, hi], source = '...'}", source=source
+            )
         lo, hi = _range_pair(spec["range"], f"parameters.{k}.range", source, None)
         v = _check_number(f"parameters.{k}", spec["value"], lo, hi, "(its cited range)", source, None)
         params[k] = (v, (lo, hi), str(spec.get("source", "")))
@@ -195,30 +210,50 @@ def lesion_type_from_dict(data: dict, source: str = "<dict>") -> LesionType:
             if key.endswith("_range"):
                 base = key[:-6]
                 if base not in COMPONENT_FIELDS:
-                    raise ValidationError(key, v, "X_range for a numeric field X of " + ", ".join(COMPONENT_FIELDS),
-                                          layer=cname, source=source)
+                    raise ValidationError(
+                        key,
+                        v,
+                        "X_range for a numeric field X of " + ", ".join(COMPONENT_FIELDS),
+                        layer=cname,
+                        source=source,
+                    )
                 ranges[base] = _range_pair(v, key, source, cname)
             elif key.endswith("_source"):
                 sources[key[:-7]] = str(v)
             elif key not in _COMPONENT_KEYS:
-                raise ValidationError(key, v, "a component field: " + ", ".join(sorted(_COMPONENT_KEYS)) +
-                                      " (or X_range / X_source)", layer=cname, source=source)
+                raise ValidationError(
+                    key,
+                    v,
+                    "a component field: " + ", ".join(sorted(_COMPONENT_KEYS)) + " (or X_range / X_source)",
+                    layer=cname,
+                    source=source,
+                )
             else:
                 kw[key] = v
         if "anchor" not in kw:
             raise ValidationError("anchor", None, "required", layer=cname, source=source)
         if ("thickness_mm" in kw) == ("bottom_anchor" in kw):
-            raise ValidationError("thickness_mm", kw.get("thickness_mm"), "exactly one of thickness_mm or "
-                                  "bottom_anchor (+ bottom_offset_mm)", layer=cname, source=source)
+            raise ValidationError(
+                "thickness_mm",
+                kw.get("thickness_mm"),
+                "exactly one of thickness_mm or bottom_anchor (+ bottom_offset_mm)",
+                layer=cname,
+                source=source,
+            )
         for fld, (lo, hi, unit) in COMPONENT_FIELDS.items():
             if fld not in kw:
                 continue
             v = kw[fld]
             if isinstance(v, str):
                 if fld not in _PARAM_FIELDS or v not in params:
-                    raise ValidationError(fld, v, "a number" + (" or a [parameters] name (" + ", ".join(params) + ")"
-                                                                if fld in _PARAM_FIELDS else ""),
-                                          layer=cname, source=source)
+                    raise ValidationError(
+                        fld,
+                        v,
+                        "a number"
+                        + (" or a [parameters] name (" + ", ".join(params) + ")" if fld in _PARAM_FIELDS else ""),
+                        layer=cname,
+                        source=source,
+                    )
                 pv, (plo, phi), _ = params[v]
                 _check_number(fld, plo, lo, hi, unit, source, cname)
                 _check_number(fld, phi, lo, hi, unit, source, cname)
@@ -233,25 +268,46 @@ def lesion_type_from_dict(data: dict, source: str = "<dict>") -> LesionType:
         for akey in ("anchor", "bottom_anchor"):
             anchor = kw.get(akey, "surface")
             if not isinstance(anchor, str) or not (anchor in LANDMARKS or anchor.endswith((".top", ".bottom"))):
-                raise ValidationError(akey, anchor, "a landmark (" + ", ".join(LANDMARKS) + "), 'LAYER.top' or "
-                                      "'LAYER.bottom'", layer=cname, source=source)
+                raise ValidationError(
+                    akey,
+                    anchor,
+                    "a landmark (" + ", ".join(LANDMARKS) + "), 'LAYER.top' or 'LAYER.bottom'",
+                    layer=cname,
+                    source=source,
+                )
         prof = kw.get("profile")
         if prof is not None:
             if not isinstance(prof, Mapping) or "structure" not in prof:
-                raise ValidationError("profile", prof, "a table {structure = NAME, target = 'density'|'thickness', "
-                                      "floor = F, ...}", layer=cname, source=source)
+                raise ValidationError(
+                    "profile",
+                    prof,
+                    "a table {structure = NAME, target = 'density'|'thickness', floor = F, ...}",
+                    layer=cname,
+                    source=source,
+                )
             from .structures import STRUCTURES
 
             if prof["structure"] not in STRUCTURES:
-                raise ValidationError("profile.structure", prof["structure"], "one of " + ", ".join(STRUCTURES),
-                                      layer=cname, source=source)
+                raise ValidationError(
+                    "profile.structure",
+                    prof["structure"],
+                    "one of " + ", ".join(STRUCTURES),
+                    layer=cname,
+                    source=source,
+                )
             if prof.get("target", "density") not in _PROFILE_TARGETS:
-                raise ValidationError("profile.target", prof.get("target"), "'density' or 'thickness'", layer=cname,
-                                      source=source)
+                raise ValidationError(
+                    "profile.target", prof.get("target"), "'density' or 'thickness'", layer=cname, source=source
+                )
             _check_number("profile.floor", prof.get("floor", 0.0), 0.0, 1.0, "", source, cname)
         if kw.get("melanin", 0.0) + kw.get("blood", 0.0) > 1.0:
-            raise ValidationError("melanin+blood", kw.get("melanin", 0.0) + kw.get("blood", 0.0),
-                                  "sum ≤ 1 (volume fractions)", layer=cname, source=source)
+            raise ValidationError(
+                "melanin+blood",
+                kw.get("melanin", 0.0) + kw.get("blood", 0.0),
+                "sum ≤ 1 (volume fractions)",
+                layer=cname,
+                source=source,
+            )
         kw.pop("name", None)
         comps.append(Component(name=cname, ranges=ranges, sources=sources, **kw))
     names = [c.name for c in comps]
@@ -262,16 +318,28 @@ def lesion_type_from_dict(data: dict, source: str = "<dict>") -> LesionType:
     if shape not in ("disk", "irregular"):
         raise ValidationError("lesion.shape", shape, "'disk' or 'irregular'", source=source)
     refs = head.get("references", [])
-    return LesionType(name=name, components=tuple(comps), parameters=params, radius_mm=radius, shape=shape,
-                      structures=tuple(head.get("structures", [])),
-                      expected_colours=tuple(head.get("expected_colours", [])),
-                      melanin_lesion=bool(head.get("melanin_lesion", True)),
-                      description=head.get("description", ""), references=tuple(refs), source=source)
+    return LesionType(
+        name=name,
+        components=tuple(comps),
+        parameters=params,
+        radius_mm=radius,
+        shape=shape,
+        structures=tuple(head.get("structures", [])),
+        expected_colours=tuple(head.get("expected_colours", [])),
+        melanin_lesion=bool(head.get("melanin_lesion", True)),
+        description=head.get("description", ""),
+        references=tuple(refs),
+        source=source,
+    )
 
 
 def _range_pair(v, key, source, comp) -> tuple[float, float]:
-    ok = isinstance(v, (list, tuple)) and len(v) == 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
-                                                               for x in v) and float(v[0]) <= float(v[1])
+    ok = (
+        isinstance(v, (list, tuple))
+        and len(v) == 2
+        and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+        and float(v[0]) <= float(v[1])
+    )
     if not ok:
         raise ValidationError(key, v, "[lo, hi] with lo ≤ hi", layer=comp, source=source)
     return float(v[0]), float(v[1])
@@ -299,8 +367,12 @@ def load_lesion_type(name_or_path) -> LesionType:
     else:
         path = _lesions_dir().joinpath(f"{s}.toml")
         if not path.is_file():
-            raise ValidationError("lesion type", s, "a built-in lesion type (" + ", ".join(list_lesion_types()) +
-                                  ") or a .toml path", source="load_lesion_type")
+            raise ValidationError(
+                "lesion type",
+                s,
+                "a built-in lesion type (" + ", ".join(list_lesion_types()) + ") or a .toml path",
+                source="load_lesion_type",
+            )
         src = f"models/lesions/{s}.toml"
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
@@ -369,8 +441,13 @@ def _anchor_depth(model: SkinModel, anchor: str, src: str, comp: str) -> float:
         return tops["dermis"][0]
     lname, side = anchor.rsplit(".", 1)
     if lname not in tops:
-        raise ValidationError("anchor", anchor, "a landmark (" + ", ".join(LANDMARKS) + ") or LAYER.top/bottom of "
-                              "the host: " + ", ".join(names), layer=comp, source=src)
+        raise ValidationError(
+            "anchor",
+            anchor,
+            "a landmark (" + ", ".join(LANDMARKS) + ") or LAYER.top/bottom of the host: " + ", ".join(names),
+            layer=comp,
+            source=src,
+        )
     return tops[lname][0] if side == "top" else tops[lname][1]
 
 
@@ -383,9 +460,17 @@ def _scaled_scattering(layer: Layer, scale: float) -> dict:
     return {"mus_per_mm": layer.mus_per_mm * scale}
 
 
-def compose_lesion(host: SkinModel | str, lesion_type: LesionType | str, mask=None, *, pixel_pitch_mm: float = 0.05,
-                   seed: int = 0, profiles: Mapping[str, Tensor] | None = None, dtype=torch.float64,
-                   **parameters) -> ComposedLesion:
+def compose_lesion(
+    host: SkinModel | str,
+    lesion_type: LesionType | str,
+    mask=None,
+    *,
+    pixel_pitch_mm: float = 0.05,
+    seed: int = 0,
+    profiles: Mapping[str, Tensor] | None = None,
+    dtype=torch.float64,
+    **parameters,
+) -> ComposedLesion:
     """Compose a lesion type into a host phantom on a pixel grid.
 
     Parameters
@@ -443,21 +528,32 @@ def compose_lesion(host: SkinModel | str, lesion_type: LesionType | str, mask=No
             end = _anchor_depth(model, c.bottom_anchor, src, c.name) + lt.value(c, "bottom_offset_mm")
             t = end - ref if c.grow == "down" else ref - end
             if t < 0:
-                raise ValidationError("bottom_offset_mm", lt.value(c, "bottom_offset_mm"),
-                                      f"a bottom below the top ({ref:g} mm)", layer=c.name, source=src)
+                raise ValidationError(
+                    "bottom_offset_mm",
+                    lt.value(c, "bottom_offset_mm"),
+                    f"a bottom below the top ({ref:g} mm)",
+                    layer=c.name,
+                    source=src,
+                )
         else:
             t = lt.value(c, "thickness_mm")
         top, bot = (ref, ref + t) if c.grow == "down" else (ref - t, ref)
         if top < -1e-12 or bot > total + 1e-12:
-            raise ValidationError("thickness_mm", t, f"a slab inside the host stack [0, {total:g}] mm "
-                                  f"(it spans [{top:g}, {bot:g}] mm)", layer=c.name, source=src)
+            raise ValidationError(
+                "thickness_mm",
+                t,
+                f"a slab inside the host stack [0, {total:g}] mm (it spans [{top:g}, {bot:g}] mm)",
+                layer=c.name,
+                source=src,
+            )
         spans.append((max(top, 0.0), min(bot, total), ref))
         prof = None if profiles is None else profiles.get(c.name)
         if prof is None and c.profile is not None:
             args = {k2: v for k2, v in c.profile.items() if k2 not in ("structure", "target", "floor")}
             gen = torch.Generator().manual_seed(int(seed) + k)
-            prof = STRUCTURES[c.profile["structure"]]((H, W), pixel_pitch_mm, batch_size=B, generator=gen,
-                                                      mask=mask[:, None], dtype=dtype, **args)[:, 0]
+            prof = STRUCTURES[c.profile["structure"]](
+                (H, W), pixel_pitch_mm, batch_size=B, generator=gen, mask=mask[:, None], dtype=dtype, **args
+            )[:, 0]
         if prof is not None:
             prof = torch.as_tensor(prof, dtype=dtype)
             if prof.dim() == 4:
@@ -472,10 +568,14 @@ def compose_lesion(host: SkinModel | str, lesion_type: LesionType | str, mask=No
     order = sorted(range(len(spans)), key=lambda i: spans[i][0])
     for a, b in zip(order, order[1:]):
         if spans[b][0] < spans[a][1] - 1e-12:
-            raise ValidationError("offset_mm", spans[b][0],
-                                  f"components that do not overlap ('{lt.components[a].name}' ends at "
-                                  f"{spans[a][1]:g} mm, '{lt.components[b].name}' starts at {spans[b][0]:g} mm)",
-                                  layer=lt.components[b].name, source=src)
+            raise ValidationError(
+                "offset_mm",
+                spans[b][0],
+                f"components that do not overlap ('{lt.components[a].name}' ends at "
+                f"{spans[a][1]:g} mm, '{lt.components[b].name}' starts at {spans[b][0]:g} mm)",
+                layer=lt.components[b].name,
+                source=src,
+            )
 
     layers, maps, alias_map = [], {}, {}
     for li, l in enumerate(model.layers):
@@ -514,16 +614,32 @@ def compose_lesion(host: SkinModel | str, lesion_type: LesionType | str, mask=No
             keep = 1.0 - mel_add - blood_add
             mel = l.melanin * keep + mel_add
             blood = l.blood * keep + blood_add
-            ratio = ((l.melanin * keep * l.eumelanin_ratio + mel_add * c.eumelanin_ratio) / mel) if mel > 0 \
+            ratio = (
+                ((l.melanin * keep * l.eumelanin_ratio + mel_add * c.eumelanin_ratio) / mel)
+                if mel > 0
                 else l.eumelanin_ratio
+            )
             so2 = ((l.blood * keep * l.so2 + blood_add * c.so2) / blood) if blood > 0 else l.so2
-            changes = dict(name=pname, melanin=mel, blood=blood, eumelanin_ratio=ratio, so2=so2,
-                           water=l.water * keep, fat=l.fat * keep, **_scaled_scattering(l, c.scattering_scale))
+            changes = dict(
+                name=pname,
+                melanin=mel,
+                blood=blood,
+                eumelanin_ratio=ratio,
+                so2=so2,
+                water=l.water * keep,
+                fat=l.fat * keep,
+                **_scaled_scattering(l, c.scattering_scale),
+            )
             try:
                 sub_layers.append(l.replace(**changes).validate(src))
             except ValidationError as exc:
-                raise ValidationError("melanin+blood", mel + blood, f"a component that fits host layer "
-                                      f"'{l.name}' ({exc})", layer=c.name, source=src) from None
+                raise ValidationError(
+                    "melanin+blood",
+                    mel + blood,
+                    f"a component that fits host layer '{l.name}' ({exc})",
+                    layer=c.name,
+                    source=src,
+                ) from None
             names.append(pname)
             maps[f"{pname}.thickness_mm"] = thick
             if dens is not None:
@@ -547,7 +663,14 @@ def compose_lesion(host: SkinModel | str, lesion_type: LesionType | str, mask=No
             lname, fld = t.split(".", 1)
             new += [f"{n}.{fld}" for n in alias_map.get(lname, [lname])]
         aliases[alias] = tuple(new)
-    composed = SkinModel(name=f"{model.name}+{lt.name}", layers=tuple(layers), lesion=None, n_above=model.n_above,
-                         n_below=model.n_below, map_aliases=aliases,
-                         description=f"{model.description} with lesion type {lt.name}", source=model.source)
+    composed = SkinModel(
+        name=f"{model.name}+{lt.name}",
+        layers=tuple(layers),
+        lesion=None,
+        n_above=model.n_above,
+        n_below=model.n_below,
+        map_aliases=aliases,
+        description=f"{model.description} with lesion type {lt.name}",
+        source=model.source,
+    )
     return ComposedLesion(composed, maps, mask, lt, used)

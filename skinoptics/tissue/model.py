@@ -108,8 +108,11 @@ class SkinModel:
 
     def with_media(self, n_above: float | None = None, n_below: float | None = None) -> "SkinModel":
         """A copy with other media above (e.g. immersion fluid n ≈ 1.33–1.47 under a contact plate) and below."""
-        return replace(self, n_above=self.n_above if n_above is None else n_above,
-                       n_below=self.n_below if n_below is None else n_below)
+        return replace(
+            self,
+            n_above=self.n_above if n_above is None else n_above,
+            n_below=self.n_below if n_below is None else n_below,
+        )
 
     def map_names(self) -> list[str]:
         """Every name accepted in ``maps``: aliases, lesion maps, ``layer.field`` and ``lesion.field``."""
@@ -152,8 +155,12 @@ class SkinModel:
             return [("lesion", "melanin", 1.0)]
         if "." in key:
             return [self._resolve_target(key, _SRC)]
-        raise ValidationError("maps", key, "one of " + ", ".join(list(self.map_aliases) + list(LESION_MAPS)) +
-                              ", or 'layer.field'", source=_SRC)
+        raise ValidationError(
+            "maps",
+            key,
+            "one of " + ", ".join(list(self.map_aliases) + list(LESION_MAPS)) + ", or 'layer.field'",
+            source=_SRC,
+        )
 
     def resolve_map(self, key: str) -> list[tuple[str, str]]:
         """The ``(layer, field)`` targets of a map name (:meth:`map_targets` without the factors)."""
@@ -162,6 +169,7 @@ class SkinModel:
     def with_map_value(self, key: str, value: float) -> "SkinModel":
         """A copy with the scalar map ``key`` folded into the layers (factors applied, validated)."""
         from dataclasses import replace as _replace
+
         model = self
         for lname, fld, factor in self.map_targets(key):
             v = float(value) * factor
@@ -197,10 +205,14 @@ class SkinModel:
             return out
         maps = torch.as_tensor(maps)
         if maps.dim() != 4:
-            raise ShapeError(f"{_SRC}: maps must be a (B, K, H, W) tensor (or a dict of (B, H, W)); got {tuple(maps.shape)}")
+            raise ShapeError(
+                f"{_SRC}: maps must be a (B, K, H, W) tensor (or a dict of (B, H, W)); got {tuple(maps.shape)}"
+            )
         if map_names is None or len(map_names) != maps.shape[1]:
-            raise ShapeError(f"{_SRC}: a (B, K, H, W) maps tensor needs map_names with K = {maps.shape[1]} names; "
-                             f"got {None if map_names is None else len(map_names)}")
+            raise ShapeError(
+                f"{_SRC}: a (B, K, H, W) maps tensor needs map_names with K = {maps.shape[1]} names; "
+                f"got {None if map_names is None else len(map_names)}"
+            )
         return {k: maps[:, i] for i, k in enumerate(map_names)}
 
     # ------------------------------------------------------------------ optics
@@ -224,20 +236,28 @@ class SkinModel:
                 if target is None:
                     raise ValidationError("maps", key, "a phantom with a lesion", source=_SRC)
                 if fld in SCATTER_FIELDS and target["scattering"] is None:
-                    raise ValidationError(f"maps['{key}']", fld, "a layer with a scattering law", layer=lname,
-                                          source=_SRC)
+                    raise ValidationError(
+                        f"maps['{key}']", fld, "a layer with a scattering law", layer=lname, source=_SRC
+                    )
                 lo, hi, lo_inc, hi_inc, unit = LAYER_FIELDS.get(fld) or SCATTER_FIELDS[fld]
                 _range_check(value, key, f"{lname}.{fld}", lo, hi, lo_inc, hi_inc, unit)
                 if fld == "g" and isinstance(target["g"], AnisotropyLaw):
-                    raise ValidationError(f"maps['{key}']", "g map", "layers with a constant g", layer=lname, source=_SRC)
+                    raise ValidationError(
+                        f"maps['{key}']", "g map", "layers with a constant g", layer=lname, source=_SRC
+                    )
                 target[fld] = value if factor == 1.0 else value * factor
         for name, p in zip(self.layer_names + (("lesion",) if lesion else ()), params + ([lesion] if lesion else [])):
             total = sum(p[k] for k in VOLUME_FRACTIONS)
             if isinstance(total, Tensor):
                 with torch.no_grad():
                     if bool((total > 1.0 + 1e-9).any()):
-                        raise ValidationError("+".join(VOLUME_FRACTIONS), float(total.max()), "sum ≤ 1 (volume fractions)",
-                                              layer=name, source=_SRC)
+                        raise ValidationError(
+                            "+".join(VOLUME_FRACTIONS),
+                            float(total.max()),
+                            "sum ≤ 1 (volume fractions)",
+                            layer=name,
+                            source=_SRC,
+                        )
         return params, lesion
 
     @staticmethod
@@ -276,9 +296,17 @@ class SkinModel:
             mus = torch.zeros_like(wl) + col(p["mus_per_mm"])
         return mua, mus, g
 
-    def optical_properties(self, wavelengths, maps=None, *, map_names: Sequence[str] | None = None,
-                           lesion_depth_mm=None, lesion_thickness_mm=None, extrapolate: bool = False,
-                           compact: bool = True) -> OpticalProperties:
+    def optical_properties(
+        self,
+        wavelengths,
+        maps=None,
+        *,
+        map_names: Sequence[str] | None = None,
+        lesion_depth_mm=None,
+        lesion_thickness_mm=None,
+        extrapolate: bool = False,
+        compact: bool = True,
+    ) -> OpticalProperties:
         """Optical properties of the stack on a wavelength grid, optionally per pixel and with the lesion.
 
         Parameters
@@ -336,22 +364,39 @@ class SkinModel:
             return torch.stack([c[i].expand(full) for c in coeffs], dim=-1)
 
         mua, mus, g = stack(0), stack(1), stack(2)
-        n = torch.stack([torch.full(full, l.n, dtype=dtype, device=device) if not isinstance(p["n"], Tensor)
-                         else p["n"].to(dtype).unsqueeze(-1).expand(full) for l, p in zip(self.layers, params)], -1)
-        thk = torch.stack([torch.as_tensor(p["thickness_mm"], dtype=dtype, device=device).expand(batch_shape)
-                           for p in params], -1)  # (*batch, N)
+        n = torch.stack(
+            [
+                torch.full(full, l.n, dtype=dtype, device=device)
+                if not isinstance(p["n"], Tensor)
+                else p["n"].to(dtype).unsqueeze(-1).expand(full)
+                for l, p in zip(self.layers, params)
+            ],
+            -1,
+        )
+        thk = torch.stack(
+            [torch.as_tensor(p["thickness_mm"], dtype=dtype, device=device).expand(batch_shape) for p in params], -1
+        )  # (*batch, N)
         names = self.layer_names
 
-        want_lesion = lesion_depth_mm is not None or any(k in md for k in ("lesion_mask", "lesion_depth_mm",
-                                                                            "lesion_thickness_mm"))
+        want_lesion = lesion_depth_mm is not None or any(
+            k in md for k in ("lesion_mask", "lesion_depth_mm", "lesion_thickness_mm")
+        )
         if want_lesion:
             if self.lesion is None:
-                raise ValidationError("lesion_depth_mm", lesion_depth_mm, "a phantom with a [lesion] table",
-                                      source=self.source or self.name)
+                raise ValidationError(
+                    "lesion_depth_mm",
+                    lesion_depth_mm,
+                    "a phantom with a [lesion] table",
+                    source=self.source or self.name,
+                )
             lmua, lmus, lg = self._coefficients(lesion_p, wl, basis, len(batch_shape))
-            d = md.get("lesion_depth_mm", lesion_depth_mm if lesion_depth_mm is not None else self.lesion.default_depth_mm)
-            t = md.get("lesion_thickness_mm", lesion_thickness_mm if lesion_thickness_mm is not None
-                       else self.lesion.thickness_mm)
+            d = md.get(
+                "lesion_depth_mm", lesion_depth_mm if lesion_depth_mm is not None else self.lesion.default_depth_mm
+            )
+            t = md.get(
+                "lesion_thickness_mm",
+                lesion_thickness_mm if lesion_thickness_mm is not None else self.lesion.thickness_mm,
+            )
             d = torch.as_tensor(d, dtype=dtype, device=device)
             t = torch.as_tensor(t, dtype=dtype, device=device)
             mask = md.get("lesion_mask")
@@ -359,8 +404,16 @@ class SkinModel:
             _range_check(mask, "lesion_mask", "lesion presence", 0.0, 1.0, True, True, "")
             _range_check(t, "lesion_thickness_mm", "lesion thickness", 0.0, float("inf"), True, False, "mm")
             total = thk.sum(-1)
-            _range_check(d - total, "lesion_depth_mm", "lesion top depth − stack thickness", -float("inf"), 0.0,
-                         False, False, "mm (the top must lie inside the stack)")
+            _range_check(
+                d - total,
+                "lesion_depth_mm",
+                "lesion top depth − stack thickness",
+                -float("inf"),
+                0.0,
+                False,
+                False,
+                "mm (the top must lie inside the stack)",
+            )
             _range_check(d, "lesion_depth_mm", "lesion top depth", 0.0, float("inf"), True, False, "mm")
             d, t_eff, total = torch.broadcast_tensors(d.expand(batch_shape) if d.dim() == 0 else d, mask * t, total)
             t_eff = torch.minimum(d + t_eff, total) - d
@@ -381,15 +434,30 @@ class SkinModel:
                 mua, mus, g, n, thk = (x[..., keep] for x in (mua, mus, g, n, thk))
                 names = tuple(names[i] for i in keep)
         thickness = thk.unsqueeze(-2).expand(full + (thk.shape[-1],))
-        return OpticalProperties.from_tensors(mua, mus, g, n, thickness, self.n_above, self.n_below,
-                                              wavelengths=wl, layer_names=names, source=self.source or self.name)
+        return OpticalProperties.from_tensors(
+            mua,
+            mus,
+            g,
+            n,
+            thickness,
+            self.n_above,
+            self.n_below,
+            wavelengths=wl,
+            layer_names=names,
+            source=self.source or self.name,
+        )
 
     def lesion_properties(self, wavelengths, *, extrapolate: bool = False) -> OpticalProperties:
         """Optical properties ``(L, 1)`` of the lesion material alone (thickness = lesion thickness [mm])."""
         if self.lesion is None:
             raise ValidationError("lesion", None, "a phantom with a [lesion] table", source=self.source or self.name)
-        probe = SkinModel(name=self.name + ":lesion", layers=(replace(self.lesion, name="lesion"),),
-                          n_above=self.n_above, n_below=self.n_below, source=self.source)
+        probe = SkinModel(
+            name=self.name + ":lesion",
+            layers=(replace(self.lesion, name="lesion"),),
+            n_above=self.n_above,
+            n_below=self.n_below,
+            source=self.source,
+        )
         return probe.optical_properties(wavelengths, extrapolate=extrapolate)
 
     def table(self, wavelength_nm: float = 600.0, *, lesion: bool = True) -> list[dict]:
@@ -398,18 +466,32 @@ class SkinModel:
         props = self.optical_properties(wl)
         rows = []
         for i, name in enumerate(props.layer_names):
-            rows.append(dict(layer=name, thickness_mm=float(props.thickness[0, i]), mus_per_mm=float(props.mus[0, i]),
-                             mua_per_mm=float(props.mua[0, i]), musp_per_mm=float(props.musp[0, i]),
-                             g=float(props.g[0, i]), n=float(props.n[0, i])))
+            rows.append(
+                dict(
+                    layer=name,
+                    thickness_mm=float(props.thickness[0, i]),
+                    mus_per_mm=float(props.mus[0, i]),
+                    mua_per_mm=float(props.mua[0, i]),
+                    musp_per_mm=float(props.musp[0, i]),
+                    g=float(props.g[0, i]),
+                    n=float(props.n[0, i]),
+                )
+            )
         if lesion and self.lesion is not None:
             lp = self.lesion_properties(wl)
-            rows.append(dict(layer="lesion", thickness_mm=self.lesion.thickness_mm, mus_per_mm=float(lp.mus[0, 0]),
-                             mua_per_mm=float(lp.mua[0, 0]), musp_per_mm=float(lp.musp[0, 0]), g=float(lp.g[0, 0]),
-                             n=self.lesion.n))
+            rows.append(
+                dict(
+                    layer="lesion",
+                    thickness_mm=self.lesion.thickness_mm,
+                    mus_per_mm=float(lp.mus[0, 0]),
+                    mua_per_mm=float(lp.mua[0, 0]),
+                    musp_per_mm=float(lp.musp[0, 0]),
+                    g=float(lp.g[0, 0]),
+                    n=self.lesion.n,
+                )
+            )
         return rows
 
 
 def _nonzero(v) -> bool:
     return isinstance(v, Tensor) or v != 0.0
-
-

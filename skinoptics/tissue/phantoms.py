@@ -56,21 +56,29 @@ def _read(text: str, source: str) -> dict:
 def _layer_kwargs(raw: dict, source: str, layer: str, keys: set[str]) -> dict:
     unknown = sorted(set(raw) - keys)
     if unknown:
-        raise ValidationError(unknown[0], raw[unknown[0]], "a known field: " + ", ".join(sorted(keys)),
-                              layer=layer, source=source, hint="unknown field or chromophore name")
+        raise ValidationError(
+            unknown[0],
+            raw[unknown[0]],
+            "a known field: " + ", ".join(sorted(keys)),
+            layer=layer,
+            source=source,
+            hint="unknown field or chromophore name",
+        )
     kw = dict(raw)
     if isinstance(kw.get("scattering"), dict):
         s = kw["scattering"]
         need = {"a_prime_per_mm", "f_ray", "b_mie"}
         if set(s) != need:
-            raise ValidationError("scattering", s, "a table with exactly a_prime_per_mm, f_ray, b_mie",
-                                  layer=layer, source=source)
+            raise ValidationError(
+                "scattering", s, "a table with exactly a_prime_per_mm, f_ray, b_mie", layer=layer, source=source
+            )
         kw["scattering"] = ScatteringLaw(**{k: float(v) for k, v in s.items()})
     if isinstance(kw.get("g"), dict):
         gd = kw["g"]
         if not set(gd) <= {"g0", "slope_per_nm", "wavelength0_nm"} or "g0" not in gd:
-            raise ValidationError("g", gd, "a number or a table {g0, slope_per_nm, wavelength0_nm}", layer=layer,
-                                  source=source)
+            raise ValidationError(
+                "g", gd, "a number or a table {g0, slope_per_nm, wavelength0_nm}", layer=layer, source=source
+            )
         kw["g"] = AnisotropyLaw(**{k: float(v) for k, v in gd.items()})
     return kw
 
@@ -98,15 +106,18 @@ def phantom_from_dict(data: dict, source: str = "<dict>", *, _depth: int = 0) ->
     ph = data.get("phantom", {})
     bad = sorted(set(ph) - _PHANTOM_KEYS)
     if bad:
-        raise ValidationError(f"phantom.{bad[0]}", ph[bad[0]], "a key of [phantom]: " + ", ".join(sorted(_PHANTOM_KEYS)),
-                              source=source)
+        raise ValidationError(
+            f"phantom.{bad[0]}", ph[bad[0]], "a key of [phantom]: " + ", ".join(sorted(_PHANTOM_KEYS)), source=source
+        )
     if not isinstance(data.get("calibration", {}), dict):
         raise ValidationError("calibration", data["calibration"], "a table (the calibration record)", source=source)
     name = ph.get("name", Path(source).stem)
     if "extends" in ph:
         base = load_phantom(ph["extends"], _depth=_depth + 1)
         if "layers" in data:
-            raise ValidationError("layers", "[[layers]]", "absent with 'extends' (use [overrides.LAYER])", source=source)
+            raise ValidationError(
+                "layers", "[[layers]]", "absent with 'extends' (use [overrides.LAYER])", source=source
+            )
         model = base
         for lname, changes in data.get("overrides", {}).items():
             if lname == "lesion":
@@ -122,8 +133,14 @@ def phantom_from_dict(data: dict, source: str = "<dict>", *, _depth: int = 0) ->
             merged = {f.name: getattr(base.layer(lname), f.name) for f in fields(Layer)} | kw
             layers = tuple(_build(Layer, merged, source, lname) if l.name == lname else l for l in model.layers)
             model = replace(model, layers=layers)
-        return replace(model, name=name, description=ph.get("description", base.description), source=source,
-                  n_above=float(ph.get("n_above", base.n_above)), n_below=float(ph.get("n_below", base.n_below)))
+        return replace(
+            model,
+            name=name,
+            description=ph.get("description", base.description),
+            source=source,
+            n_above=float(ph.get("n_above", base.n_above)),
+            n_below=float(ph.get("n_below", base.n_below)),
+        )
     if "overrides" in data:
         raise ValidationError("overrides", "table", "only with [phantom] extends", source=source)
     raw_layers = data.get("layers")
@@ -152,8 +169,16 @@ def phantom_from_dict(data: dict, source: str = "<dict>", *, _depth: int = 0) ->
         n_below = float(ph.get("n_below", 1.0))
     except (TypeError, ValueError) as exc:
         raise SkinOpticsError(f"{source}: [phantom] n_above/n_below must be numbers") from exc
-    return SkinModel(name=name, layers=tuple(layers), lesion=lesion, n_above=n_above, n_below=n_below,
-                     map_aliases=aliases, description=ph.get("description", ""), source=source)
+    return SkinModel(
+        name=name,
+        layers=tuple(layers),
+        lesion=lesion,
+        n_above=n_above,
+        n_below=n_below,
+        map_aliases=aliases,
+        description=ph.get("description", ""),
+        source=source,
+    )
 
 
 def load_phantom(name_or_path, *, _depth: int = 0) -> SkinModel:
@@ -171,7 +196,12 @@ def load_phantom(name_or_path, *, _depth: int = 0) -> SkinModel:
         return phantom_from_dict(_read(path.read_text(encoding="utf-8"), str(path)), str(path), _depth=_depth)
     entry = _builtin_dir().joinpath(f"{s}.toml")
     if not entry.is_file():
-        raise ValidationError("phantom", s, "a built-in phantom (" + ", ".join(list_phantoms()) + ") or a .toml path",
-                              source="load_phantom")
-    return phantom_from_dict(_read(entry.read_text(encoding="utf-8"), f"models/{s}.toml"), f"models/{s}.toml",
-                             _depth=_depth)
+        raise ValidationError(
+            "phantom",
+            s,
+            "a built-in phantom (" + ", ".join(list_phantoms()) + ") or a .toml path",
+            source="load_phantom",
+        )
+    return phantom_from_dict(
+        _read(entry.read_text(encoding="utf-8"), f"models/{s}.toml"), f"models/{s}.toml", _depth=_depth
+    )

@@ -90,8 +90,11 @@ class Population:
         s = 1.0 / (1.0 + np.exp(-np.asarray(u, float)))
         out = np.empty_like(s)
         for j, (lo, hi, scale) in enumerate(self.bounds):
-            out[:, j] = lo + (hi - lo) * s[:, j] if scale == "linear" else \
-                np.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * s[:, j])
+            out[:, j] = (
+                lo + (hi - lo) * s[:, j]
+                if scale == "linear"
+                else np.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * s[:, j])
+            )
         return out
 
     def sample_u(self, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -119,8 +122,9 @@ def load_population(name_or_path) -> Population:
     else:
         entry = _dir().joinpath(f"{s}.json")
         if not entry.is_file():
-            raise ValidationError("population", s, "one of " + ", ".join(list_populations()) + " or a .json path",
-                                  source=_SRC)
+            raise ValidationError(
+                "population", s, "one of " + ", ".join(list_populations()) + " or a .json path", source=_SRC
+            )
         text, src = entry.read_text(encoding="utf-8"), f"models/populations/{s}.json"
     try:
         raw = json.loads(text)
@@ -133,8 +137,9 @@ def load_population(name_or_path) -> Population:
     bounds = tuple((float(p["lo"]), float(p["hi"]), str(p["scale"])) for p in raw["parameters"])
     for (lo, hi, scale), nm in zip(bounds, names):
         if not lo < hi or scale not in ("linear", "log") or (scale == "log" and lo <= 0):
-            raise ValidationError(f"parameters.{nm}", (lo, hi, scale), "lo < hi, scale linear/log (lo > 0 for log)",
-                                  source=src)
+            raise ValidationError(
+                f"parameters.{nm}", (lo, hi, scale), "lo < hi, scale linear/log (lo > 0 for log)", source=src
+            )
     pts = np.asarray(raw["points_u"], float)
     chol = np.asarray(raw["kernel_cholesky_u"], float)
     P = len(names)
@@ -142,8 +147,16 @@ def load_population(name_or_path) -> Population:
         raise ValidationError("points_u", f"shape {pts.shape}", f"(M ≥ 1, {P})", source=src)
     if chol.shape != (P, P):
         raise ValidationError("kernel_cholesky_u", f"shape {chol.shape}", f"({P}, {P})", source=src)
-    return Population(name=raw["name"], base_phantom=raw["base_phantom"], names=names, bounds=bounds, points=pts,
-                      chol=chol, specular_weight=float(raw["specular_weight"]), source=src)
+    return Population(
+        name=raw["name"],
+        base_phantom=raw["base_phantom"],
+        names=names,
+        bounds=bounds,
+        points=pts,
+        chol=chol,
+        specular_weight=float(raw["specular_weight"]),
+        source=src,
+    )
 
 
 def sample_patients(population: str, n: int, seed: int) -> list[dict]:
@@ -172,8 +185,7 @@ def sample_patients(population: str, n: int, seed: int) -> list[dict]:
     pop = load_population(population)
     rng = np.random.Generator(np.random.PCG64(seed))
     vals = pop.to_values(pop.sample_u(n, rng))
-    return [dict(zip(pop.names, map(float, row)), population=pop.name, base_phantom=pop.base_phantom)
-            for row in vals]
+    return [dict(zip(pop.names, map(float, row)), population=pop.name, base_phantom=pop.base_phantom) for row in vals]
 
 
 def patient_model(params: dict, base: SkinModel | str | None = None) -> SkinModel:

@@ -65,8 +65,21 @@ class OpticalProperties:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_tensors(cls, mua, mus, g, n, thickness, n_above=1.0, n_below=1.0, *, wavelengths=None,
-                     layer_names=None, validate: bool = True, source: str = "OpticalProperties") -> "OpticalProperties":
+    def from_tensors(
+        cls,
+        mua,
+        mus,
+        g,
+        n,
+        thickness,
+        n_above=1.0,
+        n_below=1.0,
+        *,
+        wavelengths=None,
+        layer_names=None,
+        validate: bool = True,
+        source: str = "OpticalProperties",
+    ) -> "OpticalProperties":
         """Build from anything broadcastable to ``(*batch, L, N)``.
 
         ``thickness`` may be ``(N,)`` or ``(*batch, 1, N)``; it is broadcast over wavelengths. ``n_above`` and
@@ -83,8 +96,10 @@ class OpticalProperties:
         try:
             shape = torch.broadcast_shapes(mua.shape, mus.shape, g.shape, n.shape, thickness.shape)
         except RuntimeError as exc:
-            raise ShapeError(f"{source}: mua {tuple(mua.shape)}, mus {tuple(mus.shape)}, g {tuple(g.shape)}, "
-                             f"n {tuple(n.shape)}, thickness {tuple(thickness.shape)} do not broadcast to (*batch, L, N)") from exc
+            raise ShapeError(
+                f"{source}: mua {tuple(mua.shape)}, mus {tuple(mus.shape)}, g {tuple(g.shape)}, "
+                f"n {tuple(n.shape)}, thickness {tuple(thickness.shape)} do not broadcast to (*batch, L, N)"
+            ) from exc
         if len(shape) == 0:
             raise ShapeError(f"{source}: at least one of mua, mus, g, n, thickness needs a layer axis (*batch, L, N)")
         if len(shape) < 2:
@@ -97,8 +112,10 @@ class OpticalProperties:
             na = na.expand(shape[:-1])
             nb = nb.expand(shape[:-1])
         except RuntimeError as exc:
-            raise ShapeError(f"{source}: n_above {tuple(na.shape)} / n_below {tuple(nb.shape)} must broadcast to "
-                             f"(*batch, L) = {tuple(shape[:-1])}") from exc
+            raise ShapeError(
+                f"{source}: n_above {tuple(na.shape)} / n_below {tuple(nb.shape)} must broadcast to "
+                f"(*batch, L) = {tuple(shape[:-1])}"
+            ) from exc
         names = tuple(layer_names) if layer_names is not None else tuple(f"layer{i}" for i in range(shape[-1]))
         if len(names) != shape[-1]:
             raise ShapeError(f"{source}: {len(names)} layer names for {shape[-1]} layers")
@@ -149,8 +166,13 @@ class OpticalProperties:
             if self.thickness.shape[-1] > 1:
                 inner = self.thickness[..., :-1]
                 if bool(torch.isinf(inner).any()):
-                    raise ValidationError("thickness", math.inf, "finite for every layer but the last", source=source,
-                                          layer=self.layer_names[int(torch.isinf(inner).nonzero()[0][-1])])
+                    raise ValidationError(
+                        "thickness",
+                        math.inf,
+                        "finite for every layer but the last",
+                        source=source,
+                        layer=self.layer_names[int(torch.isinf(inner).nonzero()[0][-1])],
+                    )
         return self
 
     # ------------------------------------------------------------------ derived
@@ -182,7 +204,9 @@ class OpticalProperties:
 
     def to(self, *args, **kwargs) -> "OpticalProperties":
         """Move/cast every tensor (as :meth:`torch.Tensor.to`)."""
-        conv = {k: getattr(self, k).to(*args, **kwargs) for k in ("mua", "mus", "g", "n", "thickness", "n_above", "n_below")}
+        conv = {
+            k: getattr(self, k).to(*args, **kwargs) for k in ("mua", "mus", "g", "n", "thickness", "n_above", "n_below")
+        }
         wl = self.wavelengths.to(*args, **kwargs) if self.wavelengths is not None else None
         return replace(self, wavelengths=wl, **conv)
 
@@ -208,8 +232,11 @@ class OpticalProperties:
                 if j == len(idx) or idx[j] != idx[j - 1] + 1:
                     runs.append((idx[start], j - start))
                     start = j
-            pick = (lambda x: x.narrow(-1, *runs[0])) if len(runs) == 1 else (
-                lambda x: torch.cat([x.narrow(-1, a, m) for a, m in runs], -1))
+            pick = (
+                (lambda x: x.narrow(-1, *runs[0]))
+                if len(runs) == 1
+                else (lambda x: torch.cat([x.narrow(-1, a, m) for a, m in runs], -1))
+            )
             conv = {k: pick(getattr(self, k)) for k in ("mua", "mus", "g", "n", "thickness")}
         names = tuple(self.layer_names[i] for i in range(self.n_layers))
         return replace(self, layer_names=tuple(names[i] for i in idx), **conv)

@@ -24,8 +24,18 @@ from torch import Tensor
 
 from ..errors import ValidationError
 
-__all__ = ["STRUCTURES", "pigment_network", "dots_globules", "streaks", "blue_white_veil", "regression_areas",
-           "peppering", "vessels", "blood_lakes", "smooth_noise"]
+__all__ = [
+    "STRUCTURES",
+    "pigment_network",
+    "dots_globules",
+    "streaks",
+    "blue_white_veil",
+    "regression_areas",
+    "peppering",
+    "vessels",
+    "blood_lakes",
+    "smooth_noise",
+]
 
 _SRC = "skinoptics.tissue.structures"
 
@@ -44,8 +54,13 @@ def _grid(image_size, pixel_pitch_mm, dtype, device):
 
 
 def _positive(name, v, lo=0.0, hi=math.inf, inclusive_lo=False):
-    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v)) and \
-        (float(v) >= lo if inclusive_lo else float(v) > lo) and float(v) <= hi
+    ok = (
+        isinstance(v, (int, float))
+        and not isinstance(v, bool)
+        and math.isfinite(float(v))
+        and (float(v) >= lo if inclusive_lo else float(v) > lo)
+        and float(v) <= hi
+    )
     if not ok:
         raise ValidationError(name, v, f"{'[' if inclusive_lo else '('}{lo:g}, {hi:g}]", source=_SRC)
     return float(v)
@@ -86,8 +101,9 @@ def _soft_edge(d, p):
     return (0.5 - d / p).clamp(0.0, 1.0)
 
 
-def smooth_noise(image_size, pixel_pitch_mm, *, scale_mm=1.0, batch_size=1, generator=None, dtype=torch.float64,
-                 device=None) -> Tensor:
+def smooth_noise(
+    image_size, pixel_pitch_mm, *, scale_mm=1.0, batch_size=1, generator=None, dtype=torch.float64, device=None
+) -> Tensor:
     """Smooth random field ``(B, 1, H, W)``, zero mean, unit std, correlation length about ``scale_mm`` [mm].
 
     Gaussian values on a lattice of spacing ``scale_mm`` [mm], bicubic-interpolated to the pixels.
@@ -95,10 +111,12 @@ def smooth_noise(image_size, pixel_pitch_mm, *, scale_mm=1.0, batch_size=1, gene
     h, w, p, _, _ = _grid(image_size, pixel_pitch_mm, dtype, device)
     s = _positive("scale_mm", scale_mm)
     gh, gw = max(2, int(math.ceil(h * p / s)) + 2), max(2, int(math.ceil(w * p / s)) + 2)
-    g = torch.randn(batch_size, 1, gh, gw, generator=_gen(generator), dtype=torch.float64).to(dtype=dtype,
-                                                                                             device=device)
-    up = torch.nn.functional.interpolate(g, size=(int(gh * s / p), int(gw * s / p)), mode="bicubic",
-                                         align_corners=True)[..., :h, :w]
+    g = torch.randn(batch_size, 1, gh, gw, generator=_gen(generator), dtype=torch.float64).to(
+        dtype=dtype, device=device
+    )
+    up = torch.nn.functional.interpolate(
+        g, size=(int(gh * s / p), int(gw * s / p)), mode="bicubic", align_corners=True
+    )[..., :h, :w]
     up = up - up.mean((-2, -1), keepdim=True)
     return up / up.std((-2, -1), keepdim=True).clamp_min(1e-12)
 
@@ -106,8 +124,11 @@ def smooth_noise(image_size, pixel_pitch_mm, *, scale_mm=1.0, batch_size=1, gene
 def _coverage_threshold(field, mask, coverage):
     """Threshold ``field`` so that ``coverage`` of the mask (or image) is 1, with a one-σ/8 soft edge."""
     B = field.shape[0]
-    inside = torch.ones_like(field, dtype=torch.bool) if mask is None else \
-        (torch.as_tensor(mask, device=field.device).reshape(-1, 1, *field.shape[-2:]) > 0).expand(field.shape)
+    inside = (
+        torch.ones_like(field, dtype=torch.bool)
+        if mask is None
+        else (torch.as_tensor(mask, device=field.device).reshape(-1, 1, *field.shape[-2:]) > 0).expand(field.shape)
+    )
     out = torch.empty_like(field)
     for b in range(B):
         vals = field[b][inside[b]]
@@ -116,8 +137,19 @@ def _coverage_threshold(field, mask, coverage):
     return out
 
 
-def pigment_network(image_size, pixel_pitch_mm, *, mesh_mm=0.3, line_width_mm=0.06, jitter=0.35, batch_size=1,
-                    generator=None, mask=None, dtype=torch.float64, device=None) -> Tensor:
+def pigment_network(
+    image_size,
+    pixel_pitch_mm,
+    *,
+    mesh_mm=0.3,
+    line_width_mm=0.06,
+    jitter=0.35,
+    batch_size=1,
+    generator=None,
+    mask=None,
+    dtype=torch.float64,
+    device=None,
+) -> Tensor:
     """Pigment network: the rete ridges seen from above, a honeycomb of pigmented lines around paler holes.
 
     Set by ``mesh_mm`` [mm], the mean hole-to-hole spacing (the rete-ridge period; typical networks have holes of
@@ -133,8 +165,11 @@ def pigment_network(image_size, pixel_pitch_mm, *, mesh_mm=0.3, line_width_mm=0.
     j = _positive("jitter", jitter, 0.0, 0.5, inclusive_lo=True)
     gen = _gen(generator)
     ny, nx = int(math.ceil(h * p / m)) + 2, int(math.ceil(w * p / m)) + 2
-    gy, gx = torch.meshgrid(torch.arange(ny, dtype=dtype, device=device) - 0.5,
-                            torch.arange(nx, dtype=dtype, device=device) - 0.5, indexing="ij")
+    gy, gx = torch.meshgrid(
+        torch.arange(ny, dtype=dtype, device=device) - 0.5,
+        torch.arange(nx, dtype=dtype, device=device) - 0.5,
+        indexing="ij",
+    )
     pts = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1) * m
     out = []
     flat = torch.stack([xx.reshape(-1), yy.reshape(-1)], -1)
@@ -181,8 +216,18 @@ def _mask_b(mask, b, h, w, dtype, device):
     return m[min(b, m.shape[0] - 1)]
 
 
-def dots_globules(image_size, pixel_pitch_mm, *, density_per_mm2=3.0, radius_mm=(0.03, 0.15), batch_size=1,
-                  generator=None, mask=None, dtype=torch.float64, device=None) -> Tensor:
+def dots_globules(
+    image_size,
+    pixel_pitch_mm,
+    *,
+    density_per_mm2=3.0,
+    radius_mm=(0.03, 0.15),
+    batch_size=1,
+    generator=None,
+    mask=None,
+    dtype=torch.float64,
+    device=None,
+) -> Tensor:
     """Dots (radius < 0.05 mm) and globules (0.05–0.15 mm, nests of melanocytes): random disks in the lesion.
 
     Set by ``density_per_mm2`` [1/mm²], the mean number per mm² of lesion area (Poisson count), and ``radius_mm``
@@ -217,8 +262,20 @@ def _segments_distance(xx, yy, a, b):
     return d.min(-1).values.reshape(xx.shape)
 
 
-def streaks(image_size, pixel_pitch_mm, *, count=12, length_mm=0.6, width_mm=0.06, start=0.8, batch_size=1,
-            generator=None, mask=None, dtype=torch.float64, device=None) -> Tensor:
+def streaks(
+    image_size,
+    pixel_pitch_mm,
+    *,
+    count=12,
+    length_mm=0.6,
+    width_mm=0.06,
+    start=0.8,
+    batch_size=1,
+    generator=None,
+    mask=None,
+    dtype=torch.float64,
+    device=None,
+) -> Tensor:
     """Streaks (radial streaming / pseudopods): radial lines at the lesion periphery.
 
     Set by ``count`` (number of streaks, placed at random angles), ``length_mm`` [mm] (radial length, ±30 %
@@ -244,8 +301,18 @@ def streaks(image_size, pixel_pitch_mm, *, count=12, length_mm=0.6, width_mm=0.0
     return torch.stack(out)[:, None]
 
 
-def blue_white_veil(image_size, pixel_pitch_mm, *, coverage=0.4, scale_mm=1.0, batch_size=1, generator=None,
-                    mask=None, dtype=torch.float64, device=None) -> Tensor:
+def blue_white_veil(
+    image_size,
+    pixel_pitch_mm,
+    *,
+    coverage=0.4,
+    scale_mm=1.0,
+    batch_size=1,
+    generator=None,
+    mask=None,
+    dtype=torch.float64,
+    device=None,
+) -> Tensor:
     """Blue-white veil: a confluent, structureless patch over part of the lesion.
 
     Set by ``coverage`` in (0, 1], the fraction of the lesion (mask) it covers, and ``scale_mm`` [mm], the
@@ -253,24 +320,62 @@ def blue_white_veil(image_size, pixel_pitch_mm, *, coverage=0.4, scale_mm=1.0, b
     rounder patches). Confined to ``mask``.
     """
     cov = _positive("coverage", coverage, 0.0, 1.0)
-    f = smooth_noise(image_size, pixel_pitch_mm, scale_mm=scale_mm, batch_size=batch_size, generator=generator,
-                     dtype=dtype, device=device)
+    f = smooth_noise(
+        image_size,
+        pixel_pitch_mm,
+        scale_mm=scale_mm,
+        batch_size=batch_size,
+        generator=generator,
+        dtype=dtype,
+        device=device,
+    )
     return _confine(_coverage_threshold(f, mask, cov), mask)
 
 
-def regression_areas(image_size, pixel_pitch_mm, *, coverage=0.3, scale_mm=0.8, batch_size=1, generator=None,
-                     mask=None, dtype=torch.float64, device=None) -> Tensor:
+def regression_areas(
+    image_size,
+    pixel_pitch_mm,
+    *,
+    coverage=0.3,
+    scale_mm=0.8,
+    batch_size=1,
+    generator=None,
+    mask=None,
+    dtype=torch.float64,
+    device=None,
+) -> Tensor:
     """Regression areas (scar-like depigmentation): irregular patches over part of the lesion.
 
     Set by ``coverage`` in (0, 1], the lesion fraction covered, and ``scale_mm`` [mm], the patch size scale (as
     :func:`blue_white_veil`, from an independent draw). Confined to ``mask``.
     """
-    return blue_white_veil(image_size, pixel_pitch_mm, coverage=coverage, scale_mm=scale_mm, batch_size=batch_size,
-                           generator=generator, mask=mask, dtype=dtype, device=device)
+    return blue_white_veil(
+        image_size,
+        pixel_pitch_mm,
+        coverage=coverage,
+        scale_mm=scale_mm,
+        batch_size=batch_size,
+        generator=generator,
+        mask=mask,
+        dtype=dtype,
+        device=device,
+    )
 
 
-def peppering(image_size, pixel_pitch_mm, *, density_per_mm2=40.0, radius_mm=0.02, coverage=0.5, scale_mm=0.8,
-              batch_size=1, generator=None, mask=None, dtype=torch.float64, device=None) -> Tensor:
+def peppering(
+    image_size,
+    pixel_pitch_mm,
+    *,
+    density_per_mm2=40.0,
+    radius_mm=0.02,
+    coverage=0.5,
+    scale_mm=0.8,
+    batch_size=1,
+    generator=None,
+    mask=None,
+    dtype=torch.float64,
+    device=None,
+) -> Tensor:
     """Peppering (granularity): fine grey granules of melanophages, clustered in regression areas.
 
     Set by ``density_per_mm2`` [1/mm²] (granules per mm² inside the clusters), ``radius_mm`` [mm] (granule radius,
@@ -281,8 +386,17 @@ def peppering(image_size, pixel_pitch_mm, *, density_per_mm2=40.0, radius_mm=0.0
     dens = _positive("density_per_mm2", density_per_mm2, inclusive_lo=True)
     r = _positive("radius_mm", radius_mm)
     gen = _gen(generator)
-    areas = regression_areas(image_size, pixel_pitch_mm, coverage=coverage, scale_mm=scale_mm,
-                             batch_size=batch_size, generator=gen, mask=mask, dtype=dtype, device=device)
+    areas = regression_areas(
+        image_size,
+        pixel_pitch_mm,
+        coverage=coverage,
+        scale_mm=scale_mm,
+        batch_size=batch_size,
+        generator=gen,
+        mask=mask,
+        dtype=dtype,
+        device=device,
+    )
     out = []
     for b in range(batch_size):
         reg = areas[b, 0]
@@ -293,9 +407,24 @@ def peppering(image_size, pixel_pitch_mm, *, density_per_mm2=40.0, radius_mm=0.0
     return _confine(torch.stack(out)[:, None], mask)
 
 
-def vessels(image_size, pixel_pitch_mm, *, kind="dotted", spacing_mm=0.25, radius_mm=0.03, count=6,
-            width_mm=0.04, length_mm=2.0, tortuosity=0.4, branch_levels=3, batch_size=1, generator=None, mask=None,
-            dtype=torch.float64, device=None) -> Tensor:
+def vessels(
+    image_size,
+    pixel_pitch_mm,
+    *,
+    kind="dotted",
+    spacing_mm=0.25,
+    radius_mm=0.03,
+    count=6,
+    width_mm=0.04,
+    length_mm=2.0,
+    tortuosity=0.4,
+    branch_levels=3,
+    batch_size=1,
+    generator=None,
+    mask=None,
+    dtype=torch.float64,
+    device=None,
+) -> Tensor:
     """Vessels seen from above: dotted, linear (serpentine) or arborising (tree-like).
 
     ``kind="dotted"``: capillary loops seen end-on, dots of radius ``radius_mm`` [mm] on a jittered lattice of
@@ -315,8 +444,11 @@ def vessels(image_size, pixel_pitch_mm, *, kind="dotted", spacing_mm=0.25, radiu
         if kind == "dotted":
             s = _positive("spacing_mm", spacing_mm)
             r = _positive("radius_mm", radius_mm, hi=s)
-            gy, gx = torch.meshgrid(torch.arange(int(h * p / s) + 1, dtype=dtype),
-                                    torch.arange(int(w * p / s) + 1, dtype=dtype), indexing="ij")
+            gy, gx = torch.meshgrid(
+                torch.arange(int(h * p / s) + 1, dtype=dtype),
+                torch.arange(int(w * p / s) + 1, dtype=dtype),
+                indexing="ij",
+            )
             c = (torch.stack([gx.reshape(-1), gy.reshape(-1)], -1) + 0.5) * s
             c = (c + (_uniform(gen, *c.shape, dtype=dtype) - 0.5) * 0.4 * s).to(device)
             out.append(_disks(xx, yy, c, torch.full((c.shape[0],), r, dtype=dtype, device=device), p))
@@ -362,15 +494,34 @@ def vessels(image_size, pixel_pitch_mm, *, kind="dotted", spacing_mm=0.25, radiu
     return _confine(res, mask) if kind == "dotted" else res
 
 
-def blood_lakes(image_size, pixel_pitch_mm, *, density_per_mm2=1.5, radius_mm=(0.15, 0.4), batch_size=1,
-                generator=None, mask=None, dtype=torch.float64, device=None) -> Tensor:
+def blood_lakes(
+    image_size,
+    pixel_pitch_mm,
+    *,
+    density_per_mm2=1.5,
+    radius_mm=(0.15, 0.4),
+    batch_size=1,
+    generator=None,
+    mask=None,
+    dtype=torch.float64,
+    device=None,
+) -> Tensor:
     """Red lacunae (blood lakes) of a haemangioma: well-demarcated round-to-oval blood-filled spaces.
 
     Set by ``density_per_mm2`` [1/mm²] (lacunae per mm² of lesion) and ``radius_mm`` ``(min, max)`` [mm]
     (lacuna radii, drawn uniformly; lacunae are ~0.2–1 mm across). As :func:`dots_globules`, larger.
     """
-    return dots_globules(image_size, pixel_pitch_mm, density_per_mm2=density_per_mm2, radius_mm=radius_mm,
-                         batch_size=batch_size, generator=generator, mask=mask, dtype=dtype, device=device)
+    return dots_globules(
+        image_size,
+        pixel_pitch_mm,
+        density_per_mm2=density_per_mm2,
+        radius_mm=radius_mm,
+        batch_size=batch_size,
+        generator=generator,
+        mask=mask,
+        dtype=dtype,
+        device=device,
+    )
 
 
 #: Structure name → generator (the names a lesion type's ``profile.structure`` may use).

@@ -19,5 +19,14 @@ from .manifest import plan_trial
 from .report import write_report
 from .spec import TrialSpec, load_spec, spec_from_dict
 
-__all__ = ["TrialSpec", "load_spec", "spec_from_dict", "plan_trial", "run_trial", "trial_status", "read_results",
-           "write_report", "make_executor"]
+__all__ = [
+    "TrialSpec",
+    "load_spec",
+    "spec_from_dict",
+    "plan_trial",
+    "run_trial",
+    "trial_status",
+    "read_results",
+    "write_report",
+    "make_executor",
+]

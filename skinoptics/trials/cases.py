@@ -27,8 +27,22 @@ import numpy as np
 __all__ = ["render_case", "make_dermatoscope", "METRIC_COLUMNS", "STRING_COLUMNS"]
 
 #: Float metric columns of a result part (NaN where a case failed or a metric is switched off).
-METRIC_COLUMNS = ("mean_grey", "contrast", "lesion_L", "lesion_a", "lesion_b", "skin_L", "skin_a", "skin_b",
-                  "de00_lesion", "de00_skin", "de00_lesion_skin", "abcd_count", "truth_abcd_count", "abcd_agree")
+METRIC_COLUMNS = (
+    "mean_grey",
+    "contrast",
+    "lesion_L",
+    "lesion_a",
+    "lesion_b",
+    "skin_L",
+    "skin_a",
+    "skin_b",
+    "de00_lesion",
+    "de00_skin",
+    "de00_lesion_skin",
+    "abcd_count",
+    "truth_abcd_count",
+    "abcd_agree",
+)
 STRING_COLUMNS = ("abcd_colours", "truth_abcd_colours")
 
 
@@ -48,15 +62,28 @@ def make_dermatoscope(device_json: str, imaging_json: str):
     lo, hi, n = im["wavelengths_nm"]
     wl = torch.linspace(lo, hi, int(n), dtype=torch.float64)
     noise = d["noise"] if isinstance(d["noise"], dict) else None
-    cam = Camera(wl, illuminant=d["illuminant"], sensitivities=d["camera"], response=d["response"], gamma=d["gamma"],
-                 exposure=d["exposure"], blur_sigma_mm=d["blur_sigma_mm"] or None,
-                 colour_correction=d["colour_correction"],
-                 geometry=CameraGeometry(im["field_of_view_mm"], (im["pixels"], im["pixels"]),
-                                         im["working_distance_mm"]),
-                 noise=noise is not None, **(noise or {}))
+    cam = Camera(
+        wl,
+        illuminant=d["illuminant"],
+        sensitivities=d["camera"],
+        response=d["response"],
+        gamma=d["gamma"],
+        exposure=d["exposure"],
+        blur_sigma_mm=d["blur_sigma_mm"] or None,
+        colour_correction=d["colour_correction"],
+        geometry=CameraGeometry(im["field_of_view_mm"], (im["pixels"], im["pixels"]), im["working_distance_mm"]),
+        noise=noise is not None,
+        **(noise or {}),
+    )
     plate = ContactPlate(**d["contact_plate"]) if isinstance(d["contact_plate"], dict) else None
-    return Dermatoscope(cam, method=im["method"], polarised=d["polarised"], contact_plate=plate,
-                        lateral=im["lateral"], extinction_ratio=d["extinction_ratio"])
+    return Dermatoscope(
+        cam,
+        method=im["method"],
+        polarised=d["polarised"],
+        contact_plate=plate,
+        lateral=im["lateral"],
+        extinction_ratio=d["extinction_ratio"],
+    )
 
 
 @lru_cache(maxsize=32)
@@ -89,9 +116,15 @@ def _measure(linear, core_m, skin_m, crop, metrics: dict) -> dict:
     core, skin = core_m[0].numpy() > 0.5, skin_m[0].numpy() < 0.5
     les_lin, skin_lin = img[core].mean(0), img[skin].mean(0)
     les_lab, skin_lab = linear_srgb_to_lab_array(les_lin), linear_srgb_to_lab_array(skin_lin)
-    out = dict(lesion_L=float(les_lab[0]), lesion_a=float(les_lab[1]), lesion_b=float(les_lab[2]),
-               skin_L=float(skin_lab[0]), skin_a=float(skin_lab[1]), skin_b=float(skin_lab[2]),
-               de00_lesion_skin=float(delta_e2000_array(les_lab, skin_lab)))
+    out = dict(
+        lesion_L=float(les_lab[0]),
+        lesion_a=float(les_lab[1]),
+        lesion_b=float(les_lab[2]),
+        skin_L=float(skin_lab[0]),
+        skin_a=float(skin_lab[1]),
+        skin_b=float(skin_lab[2]),
+        de00_lesion_skin=float(delta_e2000_array(les_lab, skin_lab)),
+    )
     if metrics["mean_grey"]:
         out["mean_grey"] = float((rgb2gray(img) * 255.0)[crop].mean())
     if metrics["contrast"]:
@@ -112,8 +145,9 @@ def _composed(pkey: str, pixels: int, pitch: float, core: float, skin: float):
     row = json.loads(pkey)
     mask = _geometry(pkey, pixels, pitch, core, skin)[0]
     model = build_patient(row["phantom"], row["overrides"])
-    return compose_lesion(model, row["lesion_library"], mask, pixel_pitch_mm=pitch,
-                          seed=int(row["lesion_shape_seed"]) % (2 ** 31))
+    return compose_lesion(
+        model, row["lesion_library"], mask, pixel_pitch_mm=pitch, seed=int(row["lesion_shape_seed"]) % (2**31)
+    )
 
 
 def _render(scope, row: dict, pkey: str, pixels: int, metrics: dict, generator=None):
@@ -178,8 +212,9 @@ def render_case(case: dict, ctx: dict) -> tuple[dict, np.ndarray | None, np.ndar
     out, les_lab, skin_lab = _measure(res.linear, core_m, skin_m, crop, metrics)
     ref_image = None
     if metrics["colour"] or metrics["abcd"]:
-        ref, ref_les, ref_skin, ref_image = _reference(pkey, ctx["reference_json"], ctx["imaging_json"],
-                                                       json.dumps(metrics, sort_keys=True))
+        ref, ref_les, ref_skin, ref_image = _reference(
+            pkey, ctx["reference_json"], ctx["imaging_json"], json.dumps(metrics, sort_keys=True)
+        )
         if metrics["colour"]:
             out["de00_lesion"] = float(delta_e2000_array(les_lab, ref_les))
             out["de00_skin"] = float(delta_e2000_array(skin_lab, ref_skin))
@@ -194,4 +229,3 @@ def render_case(case: dict, ctx: dict) -> tuple[dict, np.ndarray | None, np.ndar
 def empty_metrics() -> dict:
     """NaN/empty metric columns (a failed case)."""
     return {**{k: math.nan for k in METRIC_COLUMNS}, **{k: "" for k in STRING_COLUMNS}}
-

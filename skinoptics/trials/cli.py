@@ -19,8 +19,9 @@ def _security(args):
         return None
     from distributed.security import Security
 
-    return Security(tls_ca_file=args.tls_ca, tls_client_cert=args.tls_cert, tls_client_key=args.tls_key,
-                    require_encryption=True)
+    return Security(
+        tls_ca_file=args.tls_ca, tls_client_cert=args.tls_cert, tls_client_key=args.tls_key, require_encryption=True
+    )
 
 
 def _plan(args) -> int:
@@ -29,8 +30,10 @@ def _plan(args) -> int:
     spec = load_spec(args.spec)
     run = args.run or _default_run(args.spec)
     meta = plan_trial(spec, run, force=args.force)
-    print(f"{run}: {meta['cases']} cases ({meta['patients']} patients × {len(meta['devices'])} devices, "
-          f"{spec.data['trial']['design']}), {meta['shards']} shards, spec {meta['spec_hash'][:12]}")
+    print(
+        f"{run}: {meta['cases']} cases ({meta['patients']} patients × {len(meta['devices'])} devices, "
+        f"{spec.data['trial']['design']}), {meta['shards']} shards, spec {meta['spec_hash'][:12]}"
+    )
     return 0
 
 
@@ -45,11 +48,21 @@ def _run(args) -> int:
     resources = dict(kv.split("=", 1) for kv in args.resources.split(",")) if args.resources else None
     if resources:
         resources = {k: float(v) for k, v in resources.items()}
-    rec = run_trial(run, engine=args.engine, workers=args.workers, address=args.address, security=_security(args),
-                    resources=resources, progress=not args.quiet, limit_shards=args.limit_shards)
-    print(f"{run}: {rec['cases_done']} / {rec['cases']} cases done ({rec['cases_run']} now, {rec['errors']} errors) "
-          f"in {rec['wall_s']:.1f} s on {args.engine} × {rec['workers']}; engine overhead "
-          f"{rec['overhead_fraction'] * 100:.1f} % of compute per case")
+    rec = run_trial(
+        run,
+        engine=args.engine,
+        workers=args.workers,
+        address=args.address,
+        security=_security(args),
+        resources=resources,
+        progress=not args.quiet,
+        limit_shards=args.limit_shards,
+    )
+    print(
+        f"{run}: {rec['cases_done']} / {rec['cases']} cases done ({rec['cases_run']} now, {rec['errors']} errors) "
+        f"in {rec['wall_s']:.1f} s on {args.engine} × {rec['workers']}; engine overhead "
+        f"{rec['overhead_fraction'] * 100:.1f} % of compute per case"
+    )
     return 0
 
 
@@ -60,8 +73,10 @@ def _status(args) -> int:
     if args.json:
         print(json.dumps(s, indent=1))
     else:
-        print(f"{args.run}: {s['name']}: {s['cases_done']} / {s['cases']} cases, {s['shards_done']} / {s['shards']} "
-              f"shards, {s['errors']} case errors{' (complete)' if s['complete'] else ''}")
+        print(
+            f"{args.run}: {s['name']}: {s['cases_done']} / {s['cases']} cases, {s['shards_done']} / {s['shards']} "
+            f"shards, {s['errors']} case errors{' (complete)' if s['complete'] else ''}"
+        )
     return 0
 
 
@@ -77,9 +92,11 @@ def _report(args) -> int:
 def add_parser(subparsers) -> None:
     """Register ``skinoptics trial``."""
     p = subparsers.add_parser(
-        "trial", help="virtual clinical trials: population × devices → results table → report",
+        "trial",
+        help="virtual clinical trials: population × devices → results table → report",
         description="Plan, run (process pool or Dask), follow and report a virtual clinical trial described by a "
-                    "TOML spec (built-ins: demo, vct-derma-sweep; or a path). Runs resume where they stopped.")
+        "TOML spec (built-ins: demo, vct-derma-sweep; or a path). Runs resume where they stopped.",
+    )
     sub = p.add_subparsers(dest="action", metavar="ACTION")
     pl = sub.add_parser("plan", help="write the manifest (one row per case) into the run folder")
     pl.add_argument("spec", nargs="?", default=DEFAULT_SPEC, help="built-in spec name or .toml path (default demo)")
@@ -87,11 +104,19 @@ def add_parser(subparsers) -> None:
     pl.add_argument("--force", action="store_true", help="replace a run folder that holds another spec")
     pl.set_defaults(func=_plan)
     r = sub.add_parser("run", help="run or resume the cases (plans first when needed)")
-    r.add_argument("spec", nargs="?", default=None,
-                   help="spec (default demo); checked against the run folder's plan when both exist")
+    r.add_argument(
+        "spec",
+        nargs="?",
+        default=None,
+        help="spec (default demo); checked against the run folder's plan when both exist",
+    )
     r.add_argument("--run", default=None, help="run folder (default ./trial-SPEC)")
-    r.add_argument("--engine", choices=("process", "dask", "serial"), default="process",
-                   help="process pool (default), Dask (local 127.0.0.1 cluster or --address) or serial")
+    r.add_argument(
+        "--engine",
+        choices=("process", "dask", "serial"),
+        default="process",
+        help="process pool (default), Dask (local 127.0.0.1 cluster or --address) or serial",
+    )
     r.add_argument("--workers", type=int, default=2, help="worker processes, 1 torch thread each (default 2)")
     r.add_argument("--address", default=None, help="Dask scheduler address (tcp://host:8786 or tls://…)")
     r.add_argument("--tls-ca", default=None, help="TLS CA file for a tls:// scheduler")

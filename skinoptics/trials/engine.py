@@ -34,17 +34,36 @@ from pathlib import Path
 from ..errors import SkinOpticsError
 from .manifest import MANIFEST, read_meta, software_versions
 
-__all__ = ["run_trial", "trial_status", "run_shard", "make_executor", "InlineExecutor", "result_schema",
-           "quiet_dask_config", "output_folders", "PROVENANCE_COLUMNS",
-           "read_results", "done_shards", "ENGINES"]
+__all__ = [
+    "run_trial",
+    "trial_status",
+    "run_shard",
+    "make_executor",
+    "InlineExecutor",
+    "result_schema",
+    "quiet_dask_config",
+    "output_folders",
+    "PROVENANCE_COLUMNS",
+    "read_results",
+    "done_shards",
+    "ENGINES",
+]
 
 ENGINES = ("process", "dask", "serial")
 RUNS_LOG = "runs.jsonl"
 #: Modules a process-pool worker needs, imported once in the forkserver (colour-science alone takes seconds).
-WORKER_PRELOAD = ["torch", "colour", "skimage.color", "skimage.io", "pyarrow.parquet",
-                  "skinoptics.imaging.dermatoscope", "skinoptics.imaging.reader", "skinoptics.imaging.colour",
-                  "skinoptics.trials.cases", "skinoptics.trials.engine"]
-
+WORKER_PRELOAD = [
+    "torch",
+    "colour",
+    "skimage.color",
+    "skimage.io",
+    "pyarrow.parquet",
+    "skinoptics.imaging.dermatoscope",
+    "skinoptics.imaging.reader",
+    "skinoptics.imaging.colour",
+    "skinoptics.trials.cases",
+    "skinoptics.trials.engine",
+]
 
 
 def start_forkserver(ctx, preload) -> None:
@@ -75,6 +94,7 @@ def start_forkserver(ctx, preload) -> None:
             else:
                 os.environ[k] = v
 
+
 class InlineExecutor(Executor):
     """Runs each call at submit time in this process (the ``serial`` engine)."""
 
@@ -103,10 +123,12 @@ def result_schema():
 
     from .cases import METRIC_COLUMNS, STRING_COLUMNS
 
-    return pa.schema([("case_index", pa.int64()), ("case_id", pa.string()), ("status", pa.string())]
-                     + [(k, pa.float64()) for k in METRIC_COLUMNS] + [(k, pa.string()) for k in STRING_COLUMNS]
-                     + [("image", pa.string()), ("compute_s", pa.float64()), ("cpu_s", pa.float64()),
-                        ("worker", pa.string())])
+    return pa.schema(
+        [("case_index", pa.int64()), ("case_id", pa.string()), ("status", pa.string())]
+        + [(k, pa.float64()) for k in METRIC_COLUMNS]
+        + [(k, pa.string()) for k in STRING_COLUMNS]
+        + [("image", pa.string()), ("compute_s", pa.float64()), ("cpu_s", pa.float64()), ("worker", pa.string())]
+    )
 
 
 #: Result columns that depend on where/when a case ran (excluded from determinism checks).
@@ -152,8 +174,11 @@ def run_shard(run_dir: str, shard: int) -> dict:
     spec = meta["spec"]
     parts, images = output_folders(run, spec)
     rows = pq.ParquetFile(run / MANIFEST).read_row_group(shard).to_pylist()
-    ctx = dict(imaging_json=json.dumps(spec["imaging"], sort_keys=True),
-               reference_json=json.dumps(spec["reference"], sort_keys=True), metrics=spec["metrics"])
+    ctx = dict(
+        imaging_json=json.dumps(spec["imaging"], sort_keys=True),
+        reference_json=json.dumps(spec["reference"], sort_keys=True),
+        metrics=spec["metrics"],
+    )
     save = spec["outputs"]["images"] == "png"
     tag = uuid.uuid4().hex[:8]
     tmp_img = images / f".tmp-shard-{shard:05d}-{tag}"
@@ -182,10 +207,19 @@ def run_shard(run_dir: str, shard: int) -> dict:
             if ref is not None and not (tmp_img / f"reference-{case['patient_id']}.png").exists():
                 _write_png(tmp_img / f"reference-{case['patient_id']}.png", ref)
         full = dict(empty_metrics(), **metrics)
-        out_rows.append(dict(case_index=case["case_index"], case_id=case["case_id"], status=status,
-                             **{k: float(full[k]) for k in METRIC_COLUMNS},
-                             **{k: str(full[k]) for k in STRING_COLUMNS}, image=rel, compute_s=dt, cpu_s=dc,
-                             worker=worker))
+        out_rows.append(
+            dict(
+                case_index=case["case_index"],
+                case_id=case["case_id"],
+                status=status,
+                **{k: float(full[k]) for k in METRIC_COLUMNS},
+                **{k: str(full[k]) for k in STRING_COLUMNS},
+                image=rel,
+                compute_s=dt,
+                cpu_s=dc,
+                worker=worker,
+            )
+        )
     parts.mkdir(parents=True, exist_ok=True)
     tmp_part = parts / f".tmp-part-{shard:05d}-{tag}.parquet"
     pq.write_table(pa.Table.from_pylist(out_rows, schema=result_schema()), tmp_part, compression="zstd")
@@ -194,8 +228,15 @@ def run_shard(run_dir: str, shard: int) -> dict:
             shutil.rmtree(final_img, ignore_errors=True)
         os.replace(tmp_img, final_img)
     os.replace(tmp_part, parts / f"part-{shard:05d}.parquet")  # the commit
-    return dict(shard=shard, cases=len(rows), errors=errors, compute_s=compute, cpu_s=cpu,
-                wall_s=time.perf_counter() - t_start, worker=worker)
+    return dict(
+        shard=shard,
+        cases=len(rows),
+        errors=errors,
+        compute_s=compute,
+        cpu_s=cpu,
+        wall_s=time.perf_counter() - t_start,
+        worker=worker,
+    )
 
 
 def done_shards(run_dir) -> set[int]:
@@ -207,8 +248,14 @@ def done_shards(run_dir) -> set[int]:
     return {int(p.name[5:10]) for p in parts.glob("part-*.parquet")}
 
 
-def make_executor(engine: str = "process", workers: int = 2, *, address: str | None = None, security=None,
-                  resources: dict | None = None):
+def make_executor(
+    engine: str = "process",
+    workers: int = 2,
+    *,
+    address: str | None = None,
+    security=None,
+    resources: dict | None = None,
+):
     """An executor for ``engine`` and a function that shuts it (and any local cluster) down.
 
     Parameters
@@ -250,8 +297,11 @@ def make_executor(engine: str = "process", workers: int = 2, *, address: str | N
             os.environ.setdefault("OMP_NUM_THREADS", "1")
             # the statistical profiler wakes every 10 ms and takes the GIL: on a busy box it slows the cases
             # and Dask's low MALLOC_TRIM_THRESHOLD_ (64 KiB) returns every freed image buffer to the OS
-            environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
-                       if k != "MALLOC_TRIM_THRESHOLD_"}
+            environ = {
+                k: v
+                for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
+                if k != "MALLOC_TRIM_THRESHOLD_"
+            }
             cfg = dict(quiet_dask_config(environ), **{"distributed.worker.multiprocessing-method": "forkserver"})
             with dask.config.set(cfg):
                 from distributed.utils import get_mp_context
@@ -259,9 +309,16 @@ def make_executor(engine: str = "process", workers: int = 2, *, address: str | N
                 # workers fork from one forkserver that has imported torch, colour-science and the case code once
                 # (as the process pool does) instead of each spawning and importing them itself
                 start_forkserver(get_mp_context(), ["distributed", *WORKER_PRELOAD])
-                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                       dashboard_address="127.0.0.1:0", silence_logs=40, security=security,
-                                       preload=WORKER_PRELOAD)  # imports before the first shard, as the pool
+                cluster = LocalCluster(
+                    n_workers=workers,
+                    threads_per_worker=1,
+                    processes=True,
+                    host="127.0.0.1",
+                    dashboard_address="127.0.0.1:0",
+                    silence_logs=40,
+                    security=security,
+                    preload=WORKER_PRELOAD,
+                )  # imports before the first shard, as the pool
             client = Client(cluster, set_as_default=False)
         ex = client.get_executor(pure=False, **({"resources": resources} if resources else {}))
 
@@ -282,8 +339,12 @@ def quiet_dask_config(environ: dict | None = None) -> dict:
     10 ms (statistical profiler); each wake-up takes the GIL from the case being rendered, which costs little on an
     idle core and a lot on an oversubscribed one. These settings wake it every second and switch the profiler off.
     """
-    cfg = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
-           "distributed.admin.system-monitor.interval": "1s", "distributed.worker.memory.monitor-interval": "1s"}
+    cfg = {
+        "distributed.worker.profile.enabled": False,
+        "distributed.admin.tick.interval": "1s",
+        "distributed.admin.system-monitor.interval": "1s",
+        "distributed.worker.memory.monitor-interval": "1s",
+    }
     if environ is not None:
         cfg["distributed.nanny.pre-spawn-environ"] = environ
     return cfg
@@ -296,9 +357,20 @@ def _clean_temporaries(run: Path, spec: dict) -> None:
                 shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
 
 
-def run_trial(run_dir, *, engine: str = "process", workers: int = 2, address: str | None = None, security=None,
-              resources: dict | None = None, max_in_flight: int | None = None, max_retries: int = 3,
-              progress: bool = True, executor: Executor | None = None, limit_shards: int | None = None) -> dict:
+def run_trial(
+    run_dir,
+    *,
+    engine: str = "process",
+    workers: int = 2,
+    address: str | None = None,
+    security=None,
+    resources: dict | None = None,
+    max_in_flight: int | None = None,
+    max_retries: int = 3,
+    progress: bool = True,
+    executor: Executor | None = None,
+    limit_shards: int | None = None,
+) -> dict:
     """Run (or resume) a planned trial.
 
     Parameters
@@ -349,8 +421,14 @@ def run_trial(run_dir, *, engine: str = "process", workers: int = 2, address: st
         close = lambda: None  # noqa: E731
     n_workers = workers if engine != "serial" else 1
     cap = max_in_flight or 2 * n_workers
-    bar = tqdm(total=meta["cases"], initial=sum(sizes[s] for s in done), unit="case", desc=meta["name"],
-               disable=not progress, smoothing=0.05)
+    bar = tqdm(
+        total=meta["cases"],
+        initial=sum(sizes[s] for s in done),
+        unit="case",
+        desc=meta["name"],
+        disable=not progress,
+        smoothing=0.05,
+    )
     pending, in_flight, tries, failed = list(reversed(todo)), {}, {}, []
     cases_run = errors = 0
     compute = task = cpu = 0.0
@@ -406,19 +484,34 @@ def run_trial(run_dir, *, engine: str = "process", workers: int = 2, address: st
         _clean_temporaries(run, spec)  # left by a worker killed mid-shard (its shard was redone)
     per_case = (wall * n_workers - compute) / cases_run if cases_run else math.nan
     compute_case = compute / cases_run if cases_run else math.nan
-    rec = dict(engine=engine, workers=n_workers, address=address, cases_run=cases_run, errors=errors, wall_s=wall,
-               compute_s=compute, cpu_s=cpu, overhead_per_case_s=per_case,
-               overhead_fraction=per_case / compute_case if cases_run else math.nan, task_s=task,
-               task_overhead_fraction=(task - compute) / compute if compute else math.nan,
-               first_shard_s=first_shard_s, cases_after_first=cases_run - (cases_first or 0),
-               failed_shards=failed, load_avg=os.getloadavg(), time=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
+    rec = dict(
+        engine=engine,
+        workers=n_workers,
+        address=address,
+        cases_run=cases_run,
+        errors=errors,
+        wall_s=wall,
+        compute_s=compute,
+        cpu_s=cpu,
+        overhead_per_case_s=per_case,
+        overhead_fraction=per_case / compute_case if cases_run else math.nan,
+        task_s=task,
+        task_overhead_fraction=(task - compute) / compute if compute else math.nan,
+        first_shard_s=first_shard_s,
+        cases_after_first=cases_run - (cases_first or 0),
+        failed_shards=failed,
+        load_avg=os.getloadavg(),
+        time=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    )
     with open(run / RUNS_LOG, "a") as fh:
         fh.write(json.dumps(rec) + "\n")
     status = trial_status(run)
     rec.update(cases_done=status["cases_done"], cases=status["cases"])
     if failed:
-        raise SkinOpticsError(f"{run}: {len(failed)} shard(s) failed after {max_retries} retries "
-                              f"(first: shard {failed[0][0]}: {failed[0][1]}); run again to resume")
+        raise SkinOpticsError(
+            f"{run}: {len(failed)} shard(s) failed after {max_retries} retries "
+            f"(first: shard {failed[0][0]}: {failed[0][1]}); run again to resume"
+        )
     return rec
 
 
@@ -455,5 +548,13 @@ def trial_status(run_dir) -> dict:
         t = pq.read_table(parts / f"part-{s:05d}.parquet", columns=["status"])
         n_done += t.num_rows
         errs += int(pc.sum(pc.not_equal(t["status"], "ok")).as_py() or 0)
-    return dict(name=meta["name"], spec_hash=meta["spec_hash"], cases=meta["cases"], cases_done=n_done,
-                shards=meta["shards"], shards_done=len(done), errors=errs, complete=n_done == meta["cases"])
+    return dict(
+        name=meta["name"],
+        spec_hash=meta["spec_hash"],
+        cases=meta["cases"],
+        cases_done=n_done,
+        shards=meta["shards"],
+        shards_done=len(done),
+        errors=errs,
+        complete=n_done == meta["cases"],
+    )

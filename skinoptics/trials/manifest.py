@@ -34,23 +34,49 @@ def software_versions() -> dict:
 
     from .. import __version__
 
-    return dict(skinoptics=__version__, torch=torch.__version__, numpy=numpy.__version__,
-                colour_science=colour.__version__, scikit_image=skimage.__version__, pyarrow=pyarrow.__version__,
-                python=platform.python_version())
+    return dict(
+        skinoptics=__version__,
+        torch=torch.__version__,
+        numpy=numpy.__version__,
+        colour_science=colour.__version__,
+        scikit_image=skimage.__version__,
+        pyarrow=pyarrow.__version__,
+        python=platform.python_version(),
+    )
 
 
 def manifest_schema():
     import pyarrow as pa
 
     f64, i64, s = pa.float64(), pa.int64(), pa.string()
-    return pa.schema([
-        ("case_index", i64), ("case_id", s), ("shard", i64), ("patient_index", i64), ("patient_id", s),
-        ("device", s), ("seed", i64), ("skin_type", s), ("phantom", s), ("lesion_type", s), ("lesion_library", s),
-        ("lesion_shape", s),
-        ("lesion_depth_mm", f64), ("lesion_radius_mm", f64), ("lesion_melanin_scale", f64), ("lesion_aspect", f64),
-        ("lesion_angle_deg", f64), ("lesion_irregularity", f64), ("lesion_shape_seed", i64),
-        ("overrides_json", s), ("jitter_json", s), ("device_json", s), ("spec_hash", s), ("versions_json", s),
-    ])
+    return pa.schema(
+        [
+            ("case_index", i64),
+            ("case_id", s),
+            ("shard", i64),
+            ("patient_index", i64),
+            ("patient_id", s),
+            ("device", s),
+            ("seed", i64),
+            ("skin_type", s),
+            ("phantom", s),
+            ("lesion_type", s),
+            ("lesion_library", s),
+            ("lesion_shape", s),
+            ("lesion_depth_mm", f64),
+            ("lesion_radius_mm", f64),
+            ("lesion_melanin_scale", f64),
+            ("lesion_aspect", f64),
+            ("lesion_angle_deg", f64),
+            ("lesion_irregularity", f64),
+            ("lesion_shape_seed", i64),
+            ("overrides_json", s),
+            ("jitter_json", s),
+            ("device_json", s),
+            ("spec_hash", s),
+            ("versions_json", s),
+        ]
+    )
 
 
 def _cases(spec: TrialSpec):
@@ -67,17 +93,32 @@ def _cases(spec: TrialSpec):
         devs = devices if paired else [devices[p["patient_index"] % len(devices)]]
         for d in devs:
             case_id = f"{p['patient_id']}-{d['name']}"
-            yield dict(case_index=k, case_id=case_id, shard=k // shard_size, patient_index=p["patient_index"],
-                       patient_id=p["patient_id"], device=d["name"], seed=derive_seed(seed, "case", case_id),
-                       skin_type=p["skin_type"], phantom=p["phantom"], lesion_type=p["lesion_type"],
-                       lesion_library=p["lesion_library"],
-                       lesion_shape=p["lesion_shape"], lesion_depth_mm=p["lesion_depth_mm"],
-                       lesion_radius_mm=p["lesion_radius_mm"], lesion_melanin_scale=p["lesion_melanin_scale"],
-                       lesion_aspect=p["lesion_aspect"], lesion_angle_deg=p["lesion_angle_deg"],
-                       lesion_irregularity=p["lesion_irregularity"], lesion_shape_seed=p["lesion_shape_seed"],
-                       overrides_json=json.dumps(p["overrides"], sort_keys=True),
-                       jitter_json=json.dumps(p["jitter"], sort_keys=True),
-                       device_json=json.dumps(d, sort_keys=True), spec_hash=spec.hash, versions_json=versions)
+            yield dict(
+                case_index=k,
+                case_id=case_id,
+                shard=k // shard_size,
+                patient_index=p["patient_index"],
+                patient_id=p["patient_id"],
+                device=d["name"],
+                seed=derive_seed(seed, "case", case_id),
+                skin_type=p["skin_type"],
+                phantom=p["phantom"],
+                lesion_type=p["lesion_type"],
+                lesion_library=p["lesion_library"],
+                lesion_shape=p["lesion_shape"],
+                lesion_depth_mm=p["lesion_depth_mm"],
+                lesion_radius_mm=p["lesion_radius_mm"],
+                lesion_melanin_scale=p["lesion_melanin_scale"],
+                lesion_aspect=p["lesion_aspect"],
+                lesion_angle_deg=p["lesion_angle_deg"],
+                lesion_irregularity=p["lesion_irregularity"],
+                lesion_shape_seed=p["lesion_shape_seed"],
+                overrides_json=json.dumps(p["overrides"], sort_keys=True),
+                jitter_json=json.dumps(p["jitter"], sort_keys=True),
+                device_json=json.dumps(d, sort_keys=True),
+                spec_hash=spec.hash,
+                versions_json=versions,
+            )
             k += 1
 
 
@@ -108,8 +149,10 @@ def plan_trial(spec: TrialSpec, run_dir, *, force: bool = False) -> dict:
         if meta["spec_hash"] == spec.hash and not force:
             return meta
         if not force:
-            raise SkinOpticsError(f"{run}: holds a run of another spec (hash {meta['spec_hash'][:12]} ≠ "
-                                  f"{spec.hash[:12]}); choose another folder or pass --force to replace it")
+            raise SkinOpticsError(
+                f"{run}: holds a run of another spec (hash {meta['spec_hash'][:12]} ≠ "
+                f"{spec.hash[:12]}); choose another folder or pass --force to replace it"
+            )
     elif run.exists() and any(run.iterdir()) and not force:
         raise SkinOpticsError(f"{run}: exists and is not a trial run folder; choose another folder or pass --force")
     run.parent.mkdir(parents=True, exist_ok=True)
@@ -128,10 +171,19 @@ def plan_trial(spec: TrialSpec, run_dir, *, force: bool = False) -> dict:
             if batch:
                 w.write_table(pa.Table.from_pylist(batch, schema=schema), row_group_size=shard_size)
                 n += len(batch)
-        meta = dict(name=spec.name, spec_hash=spec.hash, source=spec.source, cases=n,
-                    patients=spec.population["patients"], devices=[d["name"] for d in spec.devices],
-                    shards=-(-n // shard_size), shard_size=shard_size, seed=spec.seed,
-                    versions=software_versions(), spec=spec.data)
+        meta = dict(
+            name=spec.name,
+            spec_hash=spec.hash,
+            source=spec.source,
+            cases=n,
+            patients=spec.population["patients"],
+            devices=[d["name"] for d in spec.devices],
+            shards=-(-n // shard_size),
+            shard_size=shard_size,
+            seed=spec.seed,
+            versions=software_versions(),
+            spec=spec.data,
+        )
         (tmp / SPEC_COPY).write_text(spec.text, encoding="utf-8")
         (tmp / META).write_text(json.dumps(meta, indent=1, sort_keys=True))
     return meta

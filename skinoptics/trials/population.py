@@ -34,8 +34,16 @@ import numpy as np
 
 from ..errors import ValidationError
 
-__all__ = ["derive_seed", "sample_patients", "build_patient", "grid_size", "SAMPLERS", "skin_type_label",
-           "lesion_geometry", "patient_key"]
+__all__ = [
+    "derive_seed",
+    "sample_patients",
+    "build_patient",
+    "grid_size",
+    "SAMPLERS",
+    "skin_type_label",
+    "lesion_geometry",
+    "patient_key",
+]
 
 #: Lesion range keys in the order of the sampling dimensions.
 _RANGE_KEYS = ("depth_mm", "radius_mm", "melanin_scale", "aspect", "angle_deg", "irregularity", "thickness_mm")
@@ -146,15 +154,24 @@ def _phantom_mix(pop: dict, n: int, seed: int) -> list[dict]:
                 overrides["lesion.melanin"] = float(model.lesion.melanin) * vals["melanin_scale"]
             if "thickness_mm" in vals:
                 overrides["lesion.thickness_mm"] = float(vals["thickness_mm"])
-        rows.append(dict(
-            skin_type=skin_type_label(ph), phantom=ph, overrides=overrides, lesion_type=lname,
-            lesion_library=les["library"] or "",
-            lesion_shape=les["shape"], lesion_depth_mm=float(vals["depth_mm"]),
-            lesion_radius_mm=float(vals["radius_mm"]), lesion_melanin_scale=float(vals.get("melanin_scale", 1.0)),
-            lesion_aspect=float(vals.get("aspect", 1.0)), lesion_angle_deg=float(vals.get("angle_deg", 0.0)),
-            lesion_irregularity=float(vals.get("irregularity", 0.0)),
-            lesion_shape_seed=derive_seed(seed, "shape", i) >> 32,
-            jitter={k: float(vals[k]) for k in jit}))
+        rows.append(
+            dict(
+                skin_type=skin_type_label(ph),
+                phantom=ph,
+                overrides=overrides,
+                lesion_type=lname,
+                lesion_library=les["library"] or "",
+                lesion_shape=les["shape"],
+                lesion_depth_mm=float(vals["depth_mm"]),
+                lesion_radius_mm=float(vals["radius_mm"]),
+                lesion_melanin_scale=float(vals.get("melanin_scale", 1.0)),
+                lesion_aspect=float(vals.get("aspect", 1.0)),
+                lesion_angle_deg=float(vals.get("angle_deg", 0.0)),
+                lesion_irregularity=float(vals.get("irregularity", 0.0)),
+                lesion_shape_seed=derive_seed(seed, "shape", i) >> 32,
+                jitter={k: float(vals[k]) for k in jit},
+            )
+        )
     return rows
 
 
@@ -246,17 +263,31 @@ def lesion_geometry(row: dict, pixels: int, pitch_mm: float, scale: float = 1.0,
     if shape == "disk":
         return disk_mask(size, pitch_mm, r, edge_width_px=edge_width_px)[:, 0]
     if shape == "ellipse":
-        return ellipse_mask(size, pitch_mm, (r, r * row["lesion_aspect"]), angle_deg=row["lesion_angle_deg"],
-                            edge_width_px=edge_width_px)[:, 0]
-    coef = irregular_border_coefficients(1, irregularity=row["lesion_irregularity"],
-                                         seed=int(row["lesion_shape_seed"]) % (2 ** 31))
+        return ellipse_mask(
+            size,
+            pitch_mm,
+            (r, r * row["lesion_aspect"]),
+            angle_deg=row["lesion_angle_deg"],
+            edge_width_px=edge_width_px,
+        )[:, 0]
+    coef = irregular_border_coefficients(
+        1, irregularity=row["lesion_irregularity"], seed=int(row["lesion_shape_seed"]) % (2**31)
+    )
     return irregular_mask(size, pitch_mm, r, coefficients=coef, edge_width_px=edge_width_px)[:, 0]
 
 
 def patient_key(row: dict) -> str:
     """Canonical JSON of a patient's parameters (cache key; identical patients render identically)."""
-    keys = ("phantom", "overrides", "lesion_library", "lesion_shape", "lesion_depth_mm", "lesion_radius_mm",
-            "lesion_aspect",
-            "lesion_angle_deg", "lesion_irregularity", "lesion_shape_seed")
+    keys = (
+        "phantom",
+        "overrides",
+        "lesion_library",
+        "lesion_shape",
+        "lesion_depth_mm",
+        "lesion_radius_mm",
+        "lesion_aspect",
+        "lesion_angle_deg",
+        "lesion_irregularity",
+        "lesion_shape_seed",
+    )
     return json.dumps({k: row[k] for k in keys}, sort_keys=True)
-

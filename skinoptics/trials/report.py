@@ -25,9 +25,14 @@ from .population import derive_seed
 __all__ = ["write_report", "best_device_table", "HIGHER_IS_BETTER"]
 
 HIGHER_IS_BETTER = {"de00_lesion": False, "de00_skin": False, "contrast": True, "abcd_agree": True}
-_LABELS = {"de00_lesion": "ΔE00 lesion vs truth", "de00_skin": "ΔE00 skin vs truth", "contrast": "lesion contrast",
-           "abcd_agree": "ABCD count agrees with truth", "mean_grey": "mean grey of the lesion crop [0-255]",
-           "abcd_count": "ABCD colour count"}
+_LABELS = {
+    "de00_lesion": "ΔE00 lesion vs truth",
+    "de00_skin": "ΔE00 skin vs truth",
+    "contrast": "lesion contrast",
+    "abcd_agree": "ABCD count agrees with truth",
+    "mean_grey": "mean grey of the lesion crop [0-255]",
+    "abcd_count": "ABCD colour count",
+}
 
 
 def _matrix(patients: np.ndarray, devices: np.ndarray, values: np.ndarray, dev_names: list[str]):
@@ -39,8 +44,9 @@ def _matrix(patients: np.ndarray, devices: np.ndarray, values: np.ndarray, dev_n
     return m
 
 
-def best_device_table(patients, devices, values, groups, dev_names, *, higher_is_better=False, n_boot=1000,
-                      seed=0) -> list[dict]:
+def best_device_table(
+    patients, devices, values, groups, dev_names, *, higher_is_better=False, n_boot=1000, seed=0
+) -> list[dict]:
     """Best device per subgroup with bootstrap-over-patients intervals (see the module docstring).
 
     Parameters
@@ -79,16 +85,27 @@ def best_device_table(patients, devices, values, groups, dev_names, *, higher_is
             if not order:
                 continue
             b = order[0]
-            row = dict(grouping=grouping, group=g, patients=n, best=dev_names[b],
-                       mean={d: float(mean[i]) for i, d in enumerate(dev_names)},
-                       ci={d: [float(np.nanpercentile(boot[:, i], 2.5)), float(np.nanpercentile(boot[:, i], 97.5))]
-                           for i, d in enumerate(dev_names) if np.isfinite(boot[:, i]).any()},
-                       p_best=float(np.mean(np.argmin(np.where(np.isfinite(boot), sign * boot, np.inf), axis=1) == b)))
+            row = dict(
+                grouping=grouping,
+                group=g,
+                patients=n,
+                best=dev_names[b],
+                mean={d: float(mean[i]) for i, d in enumerate(dev_names)},
+                ci={
+                    d: [float(np.nanpercentile(boot[:, i], 2.5)), float(np.nanpercentile(boot[:, i], 97.5))]
+                    for i, d in enumerate(dev_names)
+                    if np.isfinite(boot[:, i]).any()
+                },
+                p_best=float(np.mean(np.argmin(np.where(np.isfinite(boot), sign * boot, np.inf), axis=1) == b)),
+            )
             if len(order) > 1:
                 r = order[1]
                 gap = sign * (boot[:, r] - boot[:, b])
-                row.update(runner_up=dev_names[r], gap=float(sign * (mean[r] - mean[b])),
-                           gap_ci=[float(np.nanpercentile(gap, 2.5)), float(np.nanpercentile(gap, 97.5))])
+                row.update(
+                    runner_up=dev_names[r],
+                    gap=float(sign * (mean[r] - mean[b])),
+                    gap_ci=[float(np.nanpercentile(gap, 2.5)), float(np.nanpercentile(gap, 97.5))],
+                )
             out.append(row)
     return out
 
@@ -112,8 +129,9 @@ def _grouped(ax, cols, metric, group_col, dev_names, title):
             v = cols[metric][(cols[group_col] == g) & (cols["device"] == d)]
             data.append(v[np.isfinite(v)])
             pos.append(i + (j - (len(dev_names) - 1) / 2) * width)
-        bp = ax.boxplot(data, positions=pos, widths=width * 0.9, patch_artist=True, showfliers=False,
-                        manage_ticks=False)
+        bp = ax.boxplot(
+            data, positions=pos, widths=width * 0.9, patch_artist=True, showfliers=False, manage_ticks=False
+        )
         for patch in bp["boxes"]:
             patch.set_facecolor(colours[j % len(colours)])
             patch.set_alpha(0.6)
@@ -160,8 +178,10 @@ def write_report(run_dir, *, out: str | None = None) -> dict:
     ok = cols["status"] == "ok"
     if not ok.any():
         first = next(iter(cols["status"]), "")
-        raise SkinOpticsError(f"{run}: every one of the {len(ok)} finished cases failed, nothing to report; the first "
-                              f"case's status: {first[:300]}")
+        raise SkinOpticsError(
+            f"{run}: every one of the {len(ok)} finished cases failed, nothing to report; the first "
+            f"case's status: {first[:300]}"
+        )
     dev_names = [d["name"] for d in spec["devices"]]
     metric = spec["metrics"]["metric"]
     higher = HIGHER_IS_BETTER[metric]
@@ -178,8 +198,10 @@ def write_report(run_dir, *, out: str | None = None) -> dict:
         plt.close(fig)
         files.append("metrics_by_device.png")
         # by skin type and by lesion type
-        for group_col, fname, what in (("skin_type", "by_skin_type.png", "skin type"),
-                                       ("lesion_type", "by_lesion_type.png", "lesion type")):
+        for group_col, fname, what in (
+            ("skin_type", "by_skin_type.png", "skin type"),
+            ("lesion_type", "by_lesion_type.png", "lesion type"),
+        ):
             sub = {k: v[ok] for k, v in cols.items()}
             fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
             _grouped(axes[0], sub, metric, group_col, dev_names, f"{_LABELS[metric]} by {what}")
@@ -210,11 +232,22 @@ def write_report(run_dir, *, out: str | None = None) -> dict:
             if f:
                 files.append("contact_sheet.png")
         # best device per subgroup
-        groups = {"all": np.array(["all"] * len(cols["case_index"])), "skin type": cols["skin_type"],
-                  "lesion type": cols["lesion_type"]}
+        groups = {
+            "all": np.array(["all"] * len(cols["case_index"])),
+            "skin type": cols["skin_type"],
+            "lesion type": cols["lesion_type"],
+        }
         vals = np.where(ok, cols[metric], np.nan)
-        best = best_device_table(cols["patient_id"], cols["device"], vals, groups, dev_names,
-                                 higher_is_better=higher, n_boot=spec["outputs"]["bootstrap"], seed=meta["seed"])
+        best = best_device_table(
+            cols["patient_id"],
+            cols["device"],
+            vals,
+            groups,
+            dev_names,
+            higher_is_better=higher,
+            n_boot=spec["outputs"]["bootstrap"],
+            seed=meta["seed"],
+        )
         (tmp / "best_device.json").write_text(json.dumps(best, indent=1))
         files.append("best_device.json")
         if best:
@@ -264,8 +297,14 @@ def _best_figure(best, dev_names, metric, path) -> None:
         hi = np.array([r["ci"].get(d, [np.nan, np.nan])[1] for r in best])
         ax.errorbar(m, y, xerr=[m - lo, hi - m], fmt="o", ms=4, capsize=2, color=colours[j % len(colours)], label=d)
     for i, r in enumerate(best):
-        ax.text(1.01, i, f"best: {r['best']} (P {r['p_best']:.2f})", transform=ax.get_yaxis_transform(), fontsize=6,
-                va="center")
+        ax.text(
+            1.01,
+            i,
+            f"best: {r['best']} (P {r['p_best']:.2f})",
+            transform=ax.get_yaxis_transform(),
+            fontsize=6,
+            va="center",
+        )
     ax.set_yticks(range(len(best)), [f"{lab} (n={r['patients']})" for lab, r in zip(labels, best)], fontsize=7)
     ax.invert_yaxis()
     ax.set_xlabel(f"{_LABELS[metric]}: mean and 95 % bootstrap CI over patients")
@@ -282,8 +321,9 @@ def _contact_sheet(run, spec, cols, ok, dev_names, n_sheet, path) -> bool:
 
     pick = _sample_patients(cols, ok, max(1, math.ceil(n_sheet / len(dev_names))))
     _, images = output_folders(run, spec)
-    fig, axes = plt.subplots(len(pick), len(dev_names) + 1, figsize=(1.6 * (len(dev_names) + 1), 1.75 * len(pick)),
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        len(pick), len(dev_names) + 1, figsize=(1.6 * (len(dev_names) + 1), 1.75 * len(pick)), squeeze=False
+    )
     for ax in axes.flat:
         ax.axis("off")
     any_image = False
@@ -304,8 +344,9 @@ def _contact_sheet(run, spec, cols, ok, dev_names, n_sheet, path) -> bool:
                 k = sel[0]
                 lib = cols["lesion_library"][k]
                 what = lib if lib else f"{cols['lesion_type'][k]} {cols['lesion_depth_mm'][k] * 1000:.0f} µm"
-                axes[i, 0].set_title(f"truth {p}\n{cols['skin_type'][k].replace('fitzpatrick-', 'FP ')}, {what}",
-                                     fontsize=6)
+                axes[i, 0].set_title(
+                    f"truth {p}\n{cols['skin_type'][k].replace('fitzpatrick-', 'FP ')}, {what}", fontsize=6
+                )
     fig.suptitle("Contact sheet: ground truth (left) and each device", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -318,36 +359,54 @@ def _fmt_ci(m, ci):
 
 
 def _markdown(meta, spec, status, cols, ok, dev_names, metric, higher, best, files) -> str:
-    lines = [f"# Trial report: {meta['name']}", "", spec["trial"]["description"], "",
-             f"- spec hash `{meta['spec_hash'][:16]}`, seed {meta['seed']}, design {spec['trial']['design']}",
-             f"- cases done {status['cases_done']} / {status['cases']} (shards {status['shards_done']} / "
-             f"{status['shards']}), case errors {status['errors']}",
-             f"- patients {meta['patients']}, devices {', '.join(dev_names)}",
-             f"- software: {', '.join(f'{k} {v}' for k, v in sorted(meta['versions'].items()))}", "",
-             "## Metrics by device (mean over cases)", "",
-             "| device | cases | ΔE00 lesion | ΔE00 skin | ABCD agreement | contrast | mean grey |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        f"# Trial report: {meta['name']}",
+        "",
+        spec["trial"]["description"],
+        "",
+        f"- spec hash `{meta['spec_hash'][:16]}`, seed {meta['seed']}, design {spec['trial']['design']}",
+        f"- cases done {status['cases_done']} / {status['cases']} (shards {status['shards_done']} / "
+        f"{status['shards']}), case errors {status['errors']}",
+        f"- patients {meta['patients']}, devices {', '.join(dev_names)}",
+        f"- software: {', '.join(f'{k} {v}' for k, v in sorted(meta['versions'].items()))}",
+        "",
+        "## Metrics by device (mean over cases)",
+        "",
+        "| device | cases | ΔE00 lesion | ΔE00 skin | ABCD agreement | contrast | mean grey |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for d in dev_names:
         sel = ok & (cols["device"] == d)
         f = lambda k, sel=sel: f"{np.nanmean(cols[k][sel]):.2f}" if np.isfinite(cols[k][sel]).any() else "–"  # noqa: E731
-        lines.append(f"| {d} | {int(sel.sum())} | {f('de00_lesion')} | {f('de00_skin')} | {f('abcd_agree')} | "
-                     f"{f('contrast')} | {f('mean_grey')} |")
+        lines.append(
+            f"| {d} | {int(sel.sum())} | {f('de00_lesion')} | {f('de00_skin')} | {f('abcd_agree')} | "
+            f"{f('contrast')} | {f('mean_grey')} |"
+        )
     word = "highest" if higher else "lowest"
-    lines += ["", f"## Best device per subgroup ({_LABELS[metric]}, {word} wins)", "",
-              f"Mean [95 % bootstrap CI over patients, {spec['outputs']['bootstrap']} resamples]; gap = runner-up − "
-              "best in the losing direction (CI excluding 0: the ranking holds); P(best): share of resamples where "
-              "the best stays best.", "",
-              "| grouping | group | patients | best | " + " | ".join(dev_names) + " | gap to runner-up | P(best) |",
-              "|---|---|---|---|" + "---|" * len(dev_names) + "---|---|"]
+    lines += [
+        "",
+        f"## Best device per subgroup ({_LABELS[metric]}, {word} wins)",
+        "",
+        f"Mean [95 % bootstrap CI over patients, {spec['outputs']['bootstrap']} resamples]; gap = runner-up − "
+        "best in the losing direction (CI excluding 0: the ranking holds); P(best): share of resamples where "
+        "the best stays best.",
+        "",
+        "| grouping | group | patients | best | " + " | ".join(dev_names) + " | gap to runner-up | P(best) |",
+        "|---|---|---|---|" + "---|" * len(dev_names) + "---|---|",
+    ]
     for r in best:
         cells = [_fmt_ci(r["mean"][d], r["ci"].get(d)) if math.isfinite(r["mean"][d]) else "–" for d in dev_names]
         gap = _fmt_ci(r["gap"], r["gap_ci"]) + f" ({r['runner_up']})" if "gap" in r else "–"
-        lines.append(f"| {r['grouping']} | {r['group']} | {r['patients']} | **{r['best']}** | " + " | ".join(cells)
-                     + f" | {gap} | {r['p_best']:.2f} |")
+        lines.append(
+            f"| {r['grouping']} | {r['group']} | {r['patients']} | **{r['best']}** | "
+            + " | ".join(cells)
+            + f" | {gap} | {r['p_best']:.2f} |"
+        )
     errs = cols["status"][~ok]
     if len(errs):
-        lines += ["", "## Case errors", ""] + [f"- {cols['case_id'][i]}: {cols['status'][i]}"
-                                                for i in np.nonzero(~ok)[0][:20]]
+        lines += ["", "## Case errors", ""] + [
+            f"- {cols['case_id'][i]}: {cols['status'][i]}" for i in np.nonzero(~ok)[0][:20]
+        ]
     lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in files if f.endswith(".png")] + [""]
     return "\n".join(lines)
 

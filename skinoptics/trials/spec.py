@@ -41,8 +41,19 @@ from pathlib import Path, PurePosixPath
 
 from ..errors import SkinOpticsError, ValidationError
 
-__all__ = ["TrialSpec", "load_spec", "spec_from_dict", "builtin_spec_path", "list_specs", "DEVICE_DEFAULTS",
-           "REFERENCE_DEVICE", "LESION_SHAPES", "SAMPLINGS", "METRIC_NAMES", "SpecError"]
+__all__ = [
+    "TrialSpec",
+    "load_spec",
+    "spec_from_dict",
+    "builtin_spec_path",
+    "list_specs",
+    "DEVICE_DEFAULTS",
+    "REFERENCE_DEVICE",
+    "LESION_SHAPES",
+    "SAMPLINGS",
+    "METRIC_NAMES",
+    "SpecError",
+]
 
 SAMPLINGS = ("random", "sobol", "grid", "table")
 DESIGNS = ("paired", "zip")
@@ -56,27 +67,75 @@ RESPONSES = ("srgb", "gamma", "linear")
 METRIC_NAMES = ("de00_lesion", "de00_skin", "abcd_agree", "contrast")
 
 #: A device's defaults: the `skinoptics sweep` dermatoscope (white LED, Nikon D5100 + colour correction).
-DEVICE_DEFAULTS = dict(illuminant="LED-B3", camera="Nikon 5100 (NPL)", colour_correction=True, polarised=True,
-                       contact_plate=False, blur_sigma_mm=0.0, exposure=1.0, response="srgb", gamma=2.2,
-                       noise=False, extinction_ratio=1e-3)
+DEVICE_DEFAULTS = dict(
+    illuminant="LED-B3",
+    camera="Nikon 5100 (NPL)",
+    colour_correction=True,
+    polarised=True,
+    contact_plate=False,
+    blur_sigma_mm=0.0,
+    exposure=1.0,
+    response="srgb",
+    gamma=2.2,
+    noise=False,
+    extinction_ratio=1e-3,
+)
 #: The default ground truth: colorimetric (CIE 1931 observer → sRGB) under D65, specular removed, ideal optics.
-REFERENCE_DEVICE = dict(DEVICE_DEFAULTS, name="reference", illuminant="D65", camera="cie1931", colour_correction=False,
-                        polarised=True, extinction_ratio=0.0)
-IMAGING_DEFAULTS = dict(pixels=64, field_of_view_mm=10.0, working_distance_mm=6.0, wavelengths_nm=[400.0, 700.0, 31],
-                        method="km-calibrated", lateral=True)
-METRIC_DEFAULTS = dict(colour=True, abcd=True, contrast=True, mean_grey=True, inversion=False, crop_factor=1.25,
-                       core_factor=0.8, skin_factor=1.3, metric="de00_lesion")
-OUTPUT_DEFAULTS = dict(images="png", shard_size=16, contact_sheet=24, bootstrap=1000, parts="parts",
-                       images_dir="images", report="report")
-LESION_DEFAULTS = dict(weight=1.0, library=None, shape="disk", depth_mm=0.05, radius_mm=1.5, melanin_scale=1.0,
-                       aspect=1.0,
-                       angle_deg=0.0, irregularity=0.25, thickness_mm=None, structures=[])
+REFERENCE_DEVICE = dict(
+    DEVICE_DEFAULTS,
+    name="reference",
+    illuminant="D65",
+    camera="cie1931",
+    colour_correction=False,
+    polarised=True,
+    extinction_ratio=0.0,
+)
+IMAGING_DEFAULTS = dict(
+    pixels=64,
+    field_of_view_mm=10.0,
+    working_distance_mm=6.0,
+    wavelengths_nm=[400.0, 700.0, 31],
+    method="km-calibrated",
+    lateral=True,
+)
+METRIC_DEFAULTS = dict(
+    colour=True,
+    abcd=True,
+    contrast=True,
+    mean_grey=True,
+    inversion=False,
+    crop_factor=1.25,
+    core_factor=0.8,
+    skin_factor=1.3,
+    metric="de00_lesion",
+)
+OUTPUT_DEFAULTS = dict(
+    images="png", shard_size=16, contact_sheet=24, bootstrap=1000, parts="parts", images_dir="images", report="report"
+)
+LESION_DEFAULTS = dict(
+    weight=1.0,
+    library=None,
+    shape="disk",
+    depth_mm=0.05,
+    radius_mm=1.5,
+    melanin_scale=1.0,
+    aspect=1.0,
+    angle_deg=0.0,
+    irregularity=0.25,
+    thickness_mm=None,
+    structures=[],
+)
 #: Lesion keys that may be a [lo, hi] range (sampled per patient).
 LESION_RANGES = ("depth_mm", "radius_mm", "melanin_scale", "aspect", "angle_deg", "irregularity", "thickness_mm")
-_LESION_LIMITS = dict(depth_mm=(0.0, 2.0, "[0, 2) mm (inside the phantom)"),
-                      radius_mm=(0.0, None, "(0, field_of_view/2) mm"), melanin_scale=(0.0, 20.0, "(0, 20]"),
-                      aspect=(0.0, 1.0, "(0, 1] (minor/major axis)"), angle_deg=(-360.0, 360.0, "[-360, 360] deg"),
-                      irregularity=(0.0, 1.0, "[0, 1)"), thickness_mm=(0.0, 2.0, "(0, 2) mm"))
+_LESION_LIMITS = dict(
+    depth_mm=(0.0, 2.0, "[0, 2) mm (inside the phantom)"),
+    radius_mm=(0.0, None, "(0, field_of_view/2) mm"),
+    melanin_scale=(0.0, 20.0, "(0, 20]"),
+    aspect=(0.0, 1.0, "(0, 1] (minor/major axis)"),
+    angle_deg=(-360.0, 360.0, "[-360, 360] deg"),
+    irregularity=(0.0, 1.0, "[0, 1)"),
+    thickness_mm=(0.0, 2.0, "(0, 2) mm"),
+)
 
 
 class SpecError(ValidationError):
@@ -129,8 +188,13 @@ def _check_keys(raw, allowed, source, prefix):
     unknown = sorted(set(raw) - set(allowed))
     if unknown:
         k = unknown[0]
-        raise _err(source, f"{prefix}.{k}" if prefix else k, raw[k], "a known key: " + ", ".join(sorted(allowed)),
-                   hint="unknown key")
+        raise _err(
+            source,
+            f"{prefix}.{k}" if prefix else k,
+            raw[k],
+            "a known key: " + ", ".join(sorted(allowed)),
+            hint="unknown key",
+        )
 
 
 def _num(source, key, v, lo=None, hi=None, allowed="", *, lo_open=False, integer=False):
@@ -159,8 +223,17 @@ def _range(source, key, v, lo, hi, allowed):
     if len(vals) != 2:
         raise _err(source, key, v, f"a number or a [lo, hi] range in {allowed}")
     for x in vals:
-        _num(source, key, x, lo, hi, allowed, lo_open=lo is not None and lo == 0.0 and key.endswith(
-            ("radius_mm", "melanin_scale", "aspect", "thickness_mm")))
+        _num(
+            source,
+            key,
+            x,
+            lo,
+            hi,
+            allowed,
+            lo_open=lo is not None
+            and lo == 0.0
+            and key.endswith(("radius_mm", "melanin_scale", "aspect", "thickness_mm")),
+        )
     if vals[0] > vals[1]:
         raise _err(source, key, v, "lo ≤ hi", hint="impossible range")
     return [float(vals[0]), float(vals[1])]
@@ -190,7 +263,6 @@ def _resolve_phantom(source, key, name, base_dir):
     return resolved
 
 
-
 def _switch_table(source, key: str, value, fields: dict):
     """A device option that is ``false`` (off), ``true`` (on with defaults) or a table of some of ``fields``
     (name → (default, lo, hi, lo_open, allowed text)); returns False or the checked table of floats."""
@@ -207,6 +279,7 @@ def _switch_table(source, key: str, value, fields: dict):
         _num(source, f"{key}.{name}", v, lo, hi, allowed, lo_open=lo_open)
         out[name] = float(v)
     return out
+
 
 def _device(source, prefix, raw, defaults, fov_mm):
     allowed = set(DEVICE_DEFAULTS) | {"name"}
@@ -225,12 +298,21 @@ def _device(source, prefix, raw, defaults, fov_mm):
     _num(source, f"{prefix}.gamma", d["gamma"], 0.0, 10.0, "(0, 10]", lo_open=True)
     _num(source, f"{prefix}.extinction_ratio", d["extinction_ratio"], 0.0, 1.0, "[0, 1]")
     _choice(source, f"{prefix}.response", d["response"], RESPONSES)
-    d["contact_plate"] = _switch_table(source, f"{prefix}.contact_plate", d["contact_plate"],
-                                       dict(plate_index=(1.52, 1.0, 3.0, False, "[1, 3]"),
-                                            fluid_index=(1.33, 1.0, 3.0, False, "[1, 3]")))
-    d["noise"] = _switch_table(source, f"{prefix}.noise", d["noise"],
-                               dict(full_well_electrons=(10000.0, 0.0, None, True, "(0, inf) e-"),
-                                    read_noise_electrons=(5.0, 0.0, None, False, "[0, inf) e-")))
+    d["contact_plate"] = _switch_table(
+        source,
+        f"{prefix}.contact_plate",
+        d["contact_plate"],
+        dict(plate_index=(1.52, 1.0, 3.0, False, "[1, 3]"), fluid_index=(1.33, 1.0, 3.0, False, "[1, 3]")),
+    )
+    d["noise"] = _switch_table(
+        source,
+        f"{prefix}.noise",
+        d["noise"],
+        dict(
+            full_well_electrons=(10000.0, 0.0, None, True, "(0, inf) e-"),
+            read_noise_electrons=(5.0, 0.0, None, False, "[0, inf) e-"),
+        ),
+    )
     if d["colour_correction"] and d["camera"].lower().startswith("cie"):
         raise _err(source, f"{prefix}.colour_correction", True, "false for a CIE observer (already sRGB)")
     for k in ("blur_sigma_mm", "exposure", "gamma", "extinction_ratio"):
@@ -248,9 +330,13 @@ def _check_camera_names(source, prefix, d, wl):
     try:
         Camera(grid, illuminant=d["illuminant"], sensitivities=d["camera"], colour_correction=d["colour_correction"])
     except (SkinOpticsError, KeyError, ValueError) as exc:
-        raise _err(source, prefix, f"illuminant={d['illuminant']!r}, camera={d['camera']!r}",
-                   "colour-science illuminant and camera names covering the wavelength grid",
-                   hint=str(exc)[:200]) from exc
+        raise _err(
+            source,
+            prefix,
+            f"illuminant={d['illuminant']!r}, camera={d['camera']!r}",
+            "colour-science illuminant and camera names covering the wavelength grid",
+            hint=str(exc)[:200],
+        ) from exc
 
 
 def _sub_path(source, key, v):
@@ -258,13 +344,19 @@ def _sub_path(source, key, v):
         raise _err(source, key, v, "a relative folder name inside the run folder")
     p = PurePosixPath(v.replace("\\", "/"))
     if p.is_absolute() or ".." in p.parts or v.startswith("~") or ":" in v:
-        raise _err(source, key, v, "a relative folder inside the run folder (no '..', no absolute path)",
-                   hint="path escapes the run folder")
+        raise _err(
+            source,
+            key,
+            v,
+            "a relative folder inside the run folder (no '..', no absolute path)",
+            hint="path escapes the run folder",
+        )
     return str(p)
 
 
-def spec_from_dict(raw: dict, source: str = "<dict>", *, text: str | None = None,
-                   base_dir: Path | None = None) -> TrialSpec:
+def spec_from_dict(
+    raw: dict, source: str = "<dict>", *, text: str | None = None, base_dir: Path | None = None
+) -> TrialSpec:
     """Validate a parsed spec and fill in the defaults (see the module docstring for the schema)."""
     base_dir = Path(base_dir) if base_dir is not None else Path.cwd()
     _check_keys(raw, {"trial", "population", "imaging", "reference", "devices", "metrics", "outputs"}, source, "")
@@ -278,7 +370,7 @@ def spec_from_dict(raw: dict, source: str = "<dict>", *, text: str | None = None
         raise _err(source, "trial.name", trial.get("name"), "a non-empty string")
     if "seed" not in trial:
         raise _err(source, "trial.seed", None, "an integer in [0, 2**63)", hint="missing key")
-    _num(source, "trial.seed", trial["seed"], 0, 2 ** 63 - 1, "an integer in [0, 2**63)", integer=True)
+    _num(source, "trial.seed", trial["seed"], 0, 2**63 - 1, "an integer in [0, 2**63)", integer=True)
     _choice(source, "trial.design", trial["design"], DESIGNS)
 
     imaging = raw.get("imaging", {})
@@ -286,11 +378,18 @@ def spec_from_dict(raw: dict, source: str = "<dict>", *, text: str | None = None
     imaging = dict(IMAGING_DEFAULTS, **imaging)
     _num(source, "imaging.pixels", imaging["pixels"], 16, 1024, "an integer in [16, 1024]", integer=True)
     _num(source, "imaging.field_of_view_mm", imaging["field_of_view_mm"], 0.0, 100.0, "(0, 100] mm", lo_open=True)
-    _num(source, "imaging.working_distance_mm", imaging["working_distance_mm"], 0.0, 1000.0, "(0, 1000] mm",
-         lo_open=True)
+    _num(
+        source, "imaging.working_distance_mm", imaging["working_distance_mm"], 0.0, 1000.0, "(0, 1000] mm", lo_open=True
+    )
     wl = imaging["wavelengths_nm"]
-    if (not isinstance(wl, list) or len(wl) != 3 or not all(isinstance(x, (int, float)) for x in wl)
-            or not isinstance(wl[2], int) or not (360 <= wl[0] < wl[1] <= 830) or not (2 <= wl[2] <= 401)):
+    if (
+        not isinstance(wl, list)
+        or len(wl) != 3
+        or not all(isinstance(x, (int, float)) for x in wl)
+        or not isinstance(wl[2], int)
+        or not (360 <= wl[0] < wl[1] <= 830)
+        or not (2 <= wl[2] <= 401)
+    ):
         raise _err(source, "imaging.wavelengths_nm", wl, "[lo, hi, n] with 360 ≤ lo < hi ≤ 830 nm, 2 ≤ n ≤ 401")
     imaging["wavelengths_nm"] = [float(wl[0]), float(wl[1]), int(wl[2])]
     _choice(source, "imaging.method", imaging["method"], METHODS)
@@ -317,8 +416,9 @@ def spec_from_dict(raw: dict, source: str = "<dict>", *, text: str | None = None
 
     pop = _population(source, raw["population"], base_dir, fov)
     if trial["design"] == "zip" and pop["patients"] < len(devices):
-        raise _err(source, "population.patients", pop["patients"],
-                   f"≥ {len(devices)} (one per device) for design 'zip'")
+        raise _err(
+            source, "population.patients", pop["patients"], f"≥ {len(devices)} (one per device) for design 'zip'"
+        )
 
     metrics = raw.get("metrics", {})
     _check_keys(metrics, set(METRIC_DEFAULTS), source, "metrics")
@@ -333,9 +433,13 @@ def spec_from_dict(raw: dict, source: str = "<dict>", *, text: str | None = None
     _choice(source, "metrics.metric", metrics["metric"], METRIC_NAMES)
     max_r = max(pop["max_radius_mm"] * metrics["skin_factor"], 0)
     if max_r >= fov / 2 * math.sqrt(2) * 0.98:
-        raise _err(source, "population.lesions.*.radius_mm", pop["max_radius_mm"],
-                   f"small enough that skin_factor × radius < {fov / 2 * math.sqrt(2) * 0.98:.3g} mm (skin visible)",
-                   hint="impossible range")
+        raise _err(
+            source,
+            "population.lesions.*.radius_mm",
+            pop["max_radius_mm"],
+            f"small enough that skin_factor × radius < {fov / 2 * math.sqrt(2) * 0.98:.3g} mm (skin visible)",
+            hint="impossible range",
+        )
 
     outputs = raw.get("outputs", {})
     _check_keys(outputs, set(OUTPUT_DEFAULTS), source, "outputs")
@@ -349,8 +453,9 @@ def spec_from_dict(raw: dict, source: str = "<dict>", *, text: str | None = None
     if len({outputs["parts"], outputs["images_dir"], outputs["report"]}) < 3:
         raise _err(source, "outputs", outputs, "distinct parts, images_dir and report folders")
 
-    data = dict(trial=trial, population=pop, imaging=imaging, reference=ref, devices=devices, metrics=metrics,
-                outputs=outputs)
+    data = dict(
+        trial=trial, population=pop, imaging=imaging, reference=ref, devices=devices, metrics=metrics, outputs=outputs
+    )
     canonical = json.dumps(data, sort_keys=True, separators=(",", ":"))
     h = hashlib.sha256(canonical.encode()).hexdigest()
     return TrialSpec(data=data, source=source, text=text if text is not None else canonical, hash=h)
@@ -367,16 +472,25 @@ def _population(source, raw, base_dir, fov):
 
         groups = pop.get("groups")
         if not isinstance(groups, dict) or not groups:
-            raise _err(source, "population.groups", groups, "a table population = weight (" +
-                       ", ".join(list_populations()) + ")")
+            raise _err(
+                source,
+                "population.groups",
+                groups,
+                "a table population = weight (" + ", ".join(list_populations()) + ")",
+            )
         bases = set()
         for g, w in groups.items():
             _num(source, f"population.groups.{g}", w, 0.0, None, "a weight > 0", lo_open=True)
             try:
                 bases.add(load_population(g).base_phantom)
             except (SkinOpticsError, OSError) as exc:
-                raise _err(source, f"population.groups.{g}", g, "a calibrated population: " +
-                           ", ".join(list_populations()), hint=str(exc)[:200]) from exc
+                raise _err(
+                    source,
+                    f"population.groups.{g}",
+                    g,
+                    "a calibrated population: " + ", ".join(list_populations()),
+                    hint=str(exc)[:200],
+                ) from exc
         if "mix" in raw:
             raise _err(source, "population.mix", raw["mix"], "absent for sampler 'issa' (the groups' base phantom)")
         if pop["sampling"] not in ("random", "sobol"):
@@ -401,8 +515,13 @@ def _population(source, raw, base_dir, fov):
         raise _err(source, "population.jitter", jit, "a table alias = [lo, hi]")
     for k, v in jit.items():
         if k not in aliases:
-            raise _err(source, f"population.jitter.{k}", v, "a map alias every phantom of the mix has: " +
-                       ", ".join(sorted(aliases)), hint="unknown key")
+            raise _err(
+                source,
+                f"population.jitter.{k}",
+                v,
+                "a map alias every phantom of the mix has: " + ", ".join(sorted(aliases)),
+                hint="unknown key",
+            )
         jit[k] = _range(source, f"population.jitter.{k}", v, 0.0, 10.0, "(0, 10] (relative factor)")
     lesions = pop.get("lesions")
     if not isinstance(lesions, dict) or not lesions:
@@ -420,17 +539,32 @@ def _population(source, raw, base_dir, fov):
             try:
                 load_lesion_type(les["library"])
             except (SkinOpticsError, OSError) as exc:
-                raise _err(source, f"{pre}.library", les["library"], "a lesion type of the library: " +
-                           ", ".join(list_lesion_types()), hint=str(exc)[:200]) from exc
+                raise _err(
+                    source,
+                    f"{pre}.library",
+                    les["library"],
+                    "a lesion type of the library: " + ", ".join(list_lesion_types()),
+                    hint=str(exc)[:200],
+                ) from exc
         else:
             bare = [p for p in resolved_mix if load_phantom(p).lesion is None]
             if bare:
-                raise _err(source, f"{pre}.library", None, "a lesion type of the library (models/lesions/*.toml)",
-                           hint=f"phantom {bare[0]!r} has no [lesion] table of its own")
+                raise _err(
+                    source,
+                    f"{pre}.library",
+                    None,
+                    "a lesion type of the library (models/lesions/*.toml)",
+                    hint=f"phantom {bare[0]!r} has no [lesion] table of its own",
+                )
         st = les["structures"]
         if not isinstance(st, list) or any(s not in STRUCTURES for s in st):
-            raise _err(source, f"{pre}.structures", st, "a list of " + (", ".join(STRUCTURES) or
-                       "nothing yet (the lesion library's structure generators are not merged)"))
+            raise _err(
+                source,
+                f"{pre}.structures",
+                st,
+                "a list of "
+                + (", ".join(STRUCTURES) or "nothing yet (the lesion library's structure generators are not merged)"),
+            )
         for k in LESION_RANGES:
             if k == "thickness_mm" and les[k] is None:
                 continue
@@ -439,8 +573,9 @@ def _population(source, raw, base_dir, fov):
                 hi, allowed = fov / 2, f"(0, {fov / 2:g}) mm (inside the field of view)"
             les[k] = _range(source, f"{pre}.{k}", les[k], lo, hi, allowed)
         if les["depth_mm"][1] >= 2.0:
-            raise _err(source, f"{pre}.depth_mm", les["depth_mm"], "[0, 2) mm (inside the phantom)",
-                       hint="impossible range")
+            raise _err(
+                source, f"{pre}.depth_mm", les["depth_mm"], "[0, 2) mm (inside the phantom)", hint="impossible range"
+            )
         if les["shape"] == "irregular" and les["irregularity"][1] >= 1.0:
             raise _err(source, f"{pre}.irregularity", les["irregularity"], "[0, 1)", hint="impossible range")
         les["weight"] = float(les["weight"])
@@ -453,8 +588,13 @@ def _population(source, raw, base_dir, fov):
         raise _err(source, "population.grid_levels", levels, "a table key = levels")
     for k, v in levels.items():
         if k not in LESION_RANGES and k not in jit:
-            raise _err(source, f"population.grid_levels.{k}", v, "a lesion range or jitter key: " +
-                       ", ".join(LESION_RANGES + tuple(jit)), hint="unknown key")
+            raise _err(
+                source,
+                f"population.grid_levels.{k}",
+                v,
+                "a lesion range or jitter key: " + ", ".join(LESION_RANGES + tuple(jit)),
+                hint="unknown key",
+            )
         _num(source, f"population.grid_levels.{k}", v, 1, 1000, "an integer in [1, 1000]", integer=True)
     if pop["sampling"] == "table":
         cases = pop.get("cases")
@@ -469,8 +609,9 @@ def _population(source, raw, base_dir, fov):
                     raise _err(source, f"{pre}.{req}", None, "present", hint="missing key")
             ph = _resolve_phantom(source, f"{pre}.phantom", c["phantom"], base_dir)
             if ph not in resolved_mix:
-                raise _err(source, f"{pre}.phantom", c["phantom"], "a phantom of population.mix: " +
-                           ", ".join(resolved_mix))
+                raise _err(
+                    source, f"{pre}.phantom", c["phantom"], "a phantom of population.mix: " + ", ".join(resolved_mix)
+                )
             _choice(source, f"{pre}.lesion", c["lesion"], tuple(out_les))
             row = dict(phantom=ph, lesion=c["lesion"])
             for k in (*LESION_RANGES, *jit):
@@ -496,7 +637,7 @@ def _population(source, raw, base_dir, fov):
             pop["patients"] = n
         if "patients" not in pop:
             raise _err(source, "population.patients", None, "an integer in [1, 10**8]", hint="missing key")
-        _num(source, "population.patients", pop["patients"], 1, 10 ** 8, "an integer in [1, 10**8]", integer=True)
+        _num(source, "population.patients", pop["patients"], 1, 10**8, "an integer in [1, 10**8]", integer=True)
     return pop
 
 

@@ -87,7 +87,30 @@ from .runner import run_bench
 from .summary import pareto_front
 from .timing import machine_info
 
-__all__ = ["run_bench", "add_parser", "run", "machine_info", "BenchConfig", "grid_nodes", "skip_setting",
-           "pareto_front", "BAND_TOLERANCE", "CONVERGED_GRID", "DEFAULT_DEV_ACCURACY", "DEFAULT_OUT", "DEV_KEYS", "GRIDS",
-           "HET_SIZE", "MC_REF", "REF_DEPTHS_MM", "REF_PHOTONS", "REFERENCE_GRIDS", "REFERENCE_SOLVERS", "ROW_BUDGET_S",
-           "SELF_TOLERANCE", "SKIP_RULES", "SOLVERS", "SPECTRAL_RANGE_NM"]
+__all__ = [
+    "run_bench",
+    "add_parser",
+    "run",
+    "machine_info",
+    "BenchConfig",
+    "grid_nodes",
+    "skip_setting",
+    "pareto_front",
+    "BAND_TOLERANCE",
+    "CONVERGED_GRID",
+    "DEFAULT_DEV_ACCURACY",
+    "DEFAULT_OUT",
+    "DEV_KEYS",
+    "GRIDS",
+    "HET_SIZE",
+    "MC_REF",
+    "REF_DEPTHS_MM",
+    "REF_PHOTONS",
+    "REFERENCE_GRIDS",
+    "REFERENCE_SOLVERS",
+    "ROW_BUDGET_S",
+    "SELF_TOLERANCE",
+    "SKIP_RULES",
+    "SOLVERS",
+    "SPECTRAL_RANGE_NM",
+]

@@ -9,8 +9,15 @@ from pathlib import Path
 from ... import solvers
 from ...errors import ValidationError
 
-__all__ = ["BenchConfig", "grid_nodes", "skip_setting", "bench_camera", "error_configs", "progress_bar",
-           "progress_write"]
+__all__ = [
+    "BenchConfig",
+    "grid_nodes",
+    "skip_setting",
+    "bench_camera",
+    "error_configs",
+    "progress_bar",
+    "progress_write",
+]
 
 #: Cached Monte Carlo reference images, shipped as package data (``skinoptics/data``) so an installed wheel has it:
 #: the converged reference of issue 14 (2.4e6 photons per depth in 8 seeded parts, made by
@@ -80,8 +87,11 @@ def grid_nodes(grid: str, dtype=None):
         raise ValidationError("grid", grid, "u<n> (n >= 1), p<n> or c<n> (n >= 2)", source="skinoptics bench")
     n = int(n)
     if kind == "c":
-        return camera_matched_wavelengths(n, spectral_range_nm=SPECTRAL_RANGE_NM, dtype=dtype), "projected", \
-            SPECTRAL_RANGE_NM
+        return (
+            camera_matched_wavelengths(n, spectral_range_nm=SPECTRAL_RANGE_NM, dtype=dtype),
+            "projected",
+            SPECTRAL_RANGE_NM,
+        )
     wl = torch.linspace(*SPECTRAL_RANGE_NM, n, dtype=dtype) if n > 1 else torch.tensor([550.0], dtype=dtype)
     return (wl, "trapezoid", None) if kind == "u" else (wl, "projected", SPECTRAL_RANGE_NM)
 
@@ -99,16 +109,23 @@ def skip_setting(skip: str):
         return SkipRules(), 0.0
     if rule in SKIP_RULES:
         return replace(SkipRules(), **{rule: False}), BAND_TOLERANCE
-    raise ValidationError("skip", skip, "'all', 'none' or 'no-<rule>' with <rule> in " + ", ".join(SKIP_RULES),
-                          source="skinoptics bench")
+    raise ValidationError(
+        "skip", skip, "'all', 'none' or 'no-<rule>' with <rule> in " + ", ".join(SKIP_RULES), source="skinoptics bench"
+    )
 
 
 def bench_camera(grid, dtype, fov, n, device):
     from ...imaging import Camera, CameraGeometry
 
     wl, quad, rng = grid_nodes(grid, dtype)
-    return Camera(wl.to(device), response="linear", colour_correction=True, quadrature=quad, spectral_range_nm=rng,
-                  geometry=CameraGeometry(fov, (n, n)))
+    return Camera(
+        wl.to(device),
+        response="linear",
+        colour_correction=True,
+        quadrature=quad,
+        spectral_range_nm=rng,
+        geometry=CameraGeometry(fov, (n, n)),
+    )
 
 
 def error_configs(quick: bool, solver: str | None = None):
@@ -120,8 +137,9 @@ def error_configs(quick: bool, solver: str | None = None):
             return [BenchConfig(s, "u8") for s in SOLVERS] + [BenchConfig(solvers.DEFAULT_IMAGE_SOLVER, "p12")]
         return [BenchConfig(solver, "p12", "float32"), BenchConfig(solver, "u8", skip="none")]
     if solver is None:
-        return [BenchConfig(s, g) for s in SOLVERS for g in GRIDS] + \
-            [BenchConfig(s, g) for s in REFERENCE_SOLVERS for g in REFERENCE_GRIDS]
+        return [BenchConfig(s, g) for s in SOLVERS for g in GRIDS] + [
+            BenchConfig(s, g) for s in REFERENCE_SOLVERS for g in REFERENCE_GRIDS
+        ]
     errs = [BenchConfig(solver, g, "float32") for g in GRIDS]
     errs += [BenchConfig(s, "u8", "float32") for s in SOLVERS if s != solver]
     errs += [BenchConfig(s, "u8", skip=k) for s in SOLVERS for k in ("none",) + tuple(f"no-{r}" for r in SKIP_RULES)]

@@ -33,9 +33,17 @@ def _shown_path(path: Path) -> str:
     return f"skinoptics/data/{MC_REF.name}" if Path(path) == MC_REF else str(path)
 
 
-def run_bench(quick: bool = False, out_dir=DEFAULT_OUT, *, mc_ref=None, regenerate_mc: bool = False,
-              device: str = "cpu", full: bool = False, progress: bool = True,
-              dev_accuracy=DEFAULT_DEV_ACCURACY) -> dict:
+def run_bench(
+    quick: bool = False,
+    out_dir=DEFAULT_OUT,
+    *,
+    mc_ref=None,
+    regenerate_mc: bool = False,
+    device: str = "cpu",
+    full: bool = False,
+    progress: bool = True,
+    dev_accuracy=DEFAULT_DEV_ACCURACY,
+) -> dict:
     """Run the benchmark and write CSV/JSON rows, ``pareto.png``, ``scaling.png`` and ``summary.md`` to ``out_dir``.
 
     Parameters
@@ -70,8 +78,9 @@ def run_bench(quick: bool = False, out_dir=DEFAULT_OUT, *, mc_ref=None, regenera
 
     torch.set_num_threads(1)
     if device != "cpu" and not (device.startswith("cuda") and torch.cuda.is_available()):
-        raise ValidationError("device", device, "'cpu', or 'cuda[:i]' on a machine with a CUDA GPU",
-                              source="skinoptics bench")
+        raise ValidationError(
+            "device", device, "'cpu', or 'cuda[:i]' on a machine with a CUDA GPU", source="skinoptics bench"
+        )
     out = Path(out_dir)
     mc_ref = _mc_reference(mc_ref, out, regenerate_mc, progress)
     machine = machine_info(1, device)
@@ -93,14 +102,39 @@ def run_bench(quick: bool = False, out_dir=DEFAULT_OUT, *, mc_ref=None, regenera
     compiled, compile_error = ([], None) if quick else _compiled_rows(solver, machine, device, progress)
     phases["skip_scaling_compiled"] = time.perf_counter() - t_start - phases["error_side"]
     mc = mc_timing(scene, 2000 if quick else 10_000)
-    text, speedup, mc_ref_s = summary_markdown(rows, front, front_self, skip_rows, timing, compiled, mc, machine,
-                                               quick, rec, solver, scene.key, device, compile_error,
-                                               mc_ref_name=_shown_path(mc_ref))
+    text, speedup, mc_ref_s = summary_markdown(
+        rows,
+        front,
+        front_self,
+        skip_rows,
+        timing,
+        compiled,
+        mc,
+        machine,
+        quick,
+        rec,
+        solver,
+        scene.key,
+        device,
+        compile_error,
+        mc_ref_name=_shown_path(mc_ref),
+    )
     mc.update(mc_reference_seconds_extrapolated=mc_ref_s)
-    result = dict(machine=machine, quick=quick, rows=rows, per_depth=per_depth, skip_rows=skip_rows, timing=timing,
-                  compiled=compiled, compile_error=compile_error, mc=mc, recommended=rec["config"],
-                  speedup_vs_mc=speedup,
-                  bench_seconds=time.perf_counter() - t_start, phase_seconds=phases)
+    result = dict(
+        machine=machine,
+        quick=quick,
+        rows=rows,
+        per_depth=per_depth,
+        skip_rows=skip_rows,
+        timing=timing,
+        compiled=compiled,
+        compile_error=compile_error,
+        mc=mc,
+        recommended=rec["config"],
+        speedup_vs_mc=speedup,
+        bench_seconds=time.perf_counter() - t_start,
+        phase_seconds=phases,
+    )
     result["files"] = _write_records(out, result, text, front, front_self, rec)
     if progress:
         print(text)
@@ -117,8 +151,12 @@ def _mc_reference(mc_ref, out: Path, regenerate: bool, progress: bool) -> Path:
         mc_ref.parent.mkdir(parents=True, exist_ok=True)
         if mc_ref.exists():
             mc_ref.unlink()
-        run_image_validation(ImageValidationConfig(depths_mm=REF_DEPTHS_MM, photons=REF_PHOTONS, pixels=24),
-                             mc_cache=mc_ref, progress=progress, verbose=False)
+        run_image_validation(
+            ImageValidationConfig(depths_mm=REF_DEPTHS_MM, photons=REF_PHOTONS, pixels=24),
+            mc_cache=mc_ref,
+            progress=progress,
+            verbose=False,
+        )
     if not mc_ref.is_file():
         raise SkinOpticsError(f"MC reference {mc_ref} is missing; run `skinoptics bench --regenerate-mc`")
     return mc_ref
@@ -156,15 +194,20 @@ def _compiled_rows(solver: str, machine: dict, device: str, progress: bool):
     """Eager against compiled at 256² in a fresh process: ``(rows, error text or None)``."""
     if progress:
         print("eager vs compiled:", flush=True)
-    res, err = run_child("compile_child", dict(solver=solver, grid=SCALING_GRID, dtype=SCALING_DTYPE, sizes=[256],
-                                               repeats=2, device=device), 1800)
+    res, err = run_child(
+        "compile_child",
+        dict(solver=solver, grid=SCALING_GRID, dtype=SCALING_DTYPE, sizes=[256], repeats=2, device=device),
+        1800,
+    )
     compiled = [dict(solver=solver, grid=SCALING_GRID, dtype=SCALING_DTYPE, **r, **machine) for r in (res or [])]
     if progress:
         if err:
             print(f"  compiled run failed: {err}", flush=True)
         for r in compiled:
-            progress_write(f"  {r['size']:<9} eager {r['eager_seconds']:.3f} s  compiled {r['compiled_seconds']:.3f} s"
-                           f" (first call {r['first_compiled_seconds']:.1f} s)  max |Δ| {r['max_abs_diff_linear']:.1e}")
+            progress_write(
+                f"  {r['size']:<9} eager {r['eager_seconds']:.3f} s  compiled {r['compiled_seconds']:.3f} s"
+                f" (first call {r['first_compiled_seconds']:.1f} s)  max |Δ| {r['max_abs_diff_linear']:.1e}"
+            )
     return compiled, err or None
 
 
@@ -182,6 +225,14 @@ def _write_records(out: Path, result: dict, text: str, front, front_self, rec) -
     write_text(out / "bench.json", json.dumps(result, indent=1, default=str))
     write_plots(out, rows, front, front_self, result["timing"], rec)
     write_text(out / "summary.md", text)
-    names = ["bench_errors.csv", "bench_errors_per_depth.csv", "bench_skip_rules.csv", "bench_scaling.csv",
-             "bench.json", "pareto.png", "scaling.png", "summary.md"] + (["bench_compiled.csv"] if compiled else [])
+    names = [
+        "bench_errors.csv",
+        "bench_errors_per_depth.csv",
+        "bench_skip_rules.csv",
+        "bench_scaling.csv",
+        "bench.json",
+        "pareto.png",
+        "scaling.png",
+        "summary.md",
+    ] + (["bench_compiled.csv"] if compiled else [])
     return [str(out / f) for f in names]

@@ -67,8 +67,14 @@ class ErrorScene:
         ref_wl = torch.tensor(key["wl"], dtype=torch.float64)
         n = key["px"]
         self.n, self.fov, self.radius = n, key["fov"], key["r"]
-        self.mc_cam = Camera(ref_wl, response="linear", colour_correction=True, quadrature="projected",
-                             spectral_range_nm=SPECTRAL_RANGE_NM, geometry=CameraGeometry(self.fov, (n, n)))
+        self.mc_cam = Camera(
+            ref_wl,
+            response="linear",
+            colour_correction=True,
+            quadrature="projected",
+            spectral_range_nm=SPECTRAL_RANGE_NM,
+            geometry=CameraGeometry(self.fov, (n, n)),
+        )
         pitch = self.pitch = self.mc_cam.pixel_pitch_mm
         yy, xx = np.mgrid[0:n, 0:n]
         r = np.hypot((xx + 0.5 - n / 2) * pitch, (yy + 0.5 - n / 2) * pitch)
@@ -86,8 +92,13 @@ class ErrorScene:
             hl = [self.mc_cam.linear(h.clamp_min(0))[0].permute(1, 2, 0).numpy() for h in halves]
             noise = delta_e2000_linear_srgb(hl[0], hl[1])[self.inside] / math.sqrt(2.0)  # per-pixel MC noise, ΔE00
             noise_core = delta_e2000_linear_srgb(hl[0][self.core].mean(0), hl[1][self.core].mean(0)) / math.sqrt(2.0)
-            self.mc[d] = dict(lin=lin, lin_t=lin_t, lab=linear_srgb_to_lab_array(lin),
-                              noise=float(np.percentile(noise, 95)), noise_core=float(noise_core))
+            self.mc[d] = dict(
+                lin=lin,
+                lin_t=lin_t,
+                lab=linear_srgb_to_lab_array(lin),
+                noise=float(np.percentile(noise, 95)),
+                noise_core=float(noise_core),
+            )
         self.converged: dict = {}
         self.labs: dict = {}  # config name -> {depth: CIELAB image}
 
@@ -105,10 +116,19 @@ class ErrorScene:
 
         dtype = getattr(torch, cfg.dtype)
         skip, band = skip_setting(cfg.skip)
-        scope = Dermatoscope(self.camera(cfg.grid, dtype), method=cfg.solver, lateral=True, polarised=True,
-                             extinction_ratio=0.0, band_tolerance=band, skip=skip, compile=cfg.compiled)
-        out = scope.render(self.model, {"lesion_mask": self.mask.to(dtype=dtype, device=self.device)},
-                           lesion_depth_mm=depth)
+        scope = Dermatoscope(
+            self.camera(cfg.grid, dtype),
+            method=cfg.solver,
+            lateral=True,
+            polarised=True,
+            extinction_ratio=0.0,
+            band_tolerance=band,
+            skip=skip,
+            compile=cfg.compiled,
+        )
+        out = scope.render(
+            self.model, {"lesion_mask": self.mask.to(dtype=dtype, device=self.device)}, lesion_depth_mm=depth
+        )
         sync_device(self.device)
         return out.linear.to("cpu", torch.float64)
 
@@ -129,15 +149,26 @@ class ErrorScene:
         lin = lin_t[0].permute(1, 2, 0).numpy()
         lab = linear_srgb_to_lab_array(lin)
         per_pixel = delta_e2000_array(lab, mc["lab"])[self.inside]
-        self_px = np.full(lab.shape[:-1], np.nan) if solver in REFERENCE_SOLVERS else \
-            delta_e2000_array(lab, self.converged_lab(solver, depth))
+        self_px = (
+            np.full(lab.shape[:-1], np.nan)
+            if solver in REFERENCE_SOLVERS
+            else delta_e2000_array(lab, self.converged_lab(solver, depth))
+        )
         g_a = measure_lesion(lin_t, self.pitch, self.radius)["mean_grey"]
         g_m = measure_lesion(mc["lin_t"], self.pitch, self.radius)["mean_grey"]
-        return dict(de_lesion=float(delta_e2000_linear_srgb(lin[self.core].mean(0), mc["lin"][self.core].mean(0))),
-                    de_pixel_mean=float(per_pixel.mean()), de_pixel_p95=float(np.percentile(per_pixel, 95)),
-                    mc_noise=mc["noise"], mc_noise_core=mc["noise_core"], grey_analytic=g_a, grey_mc=g_m,
-                    grey_err=g_a - g_m, de_self_p95=float(np.percentile(self_px, 95)),
-                    de_self_max=float(self_px.max()), self_pixels=self_px.ravel())
+        return dict(
+            de_lesion=float(delta_e2000_linear_srgb(lin[self.core].mean(0), mc["lin"][self.core].mean(0))),
+            de_pixel_mean=float(per_pixel.mean()),
+            de_pixel_p95=float(np.percentile(per_pixel, 95)),
+            mc_noise=mc["noise"],
+            mc_noise_core=mc["noise_core"],
+            grey_analytic=g_a,
+            grey_mc=g_m,
+            grey_err=g_a - g_m,
+            de_self_p95=float(np.percentile(self_px, 95)),
+            de_self_max=float(self_px.max()),
+            self_pixels=self_px.ravel(),
+        )
 
 
 def error_rows(scene, configs, repeats, dev, machine, progress):
@@ -155,33 +186,51 @@ def error_rows(scene, configs, repeats, dev, machine, progress):
         for d in scene.depths:
             e = scene.errors(lins[d], d, cfg.solver)
             errs.append(e)
-            per_depth.append(dict(config=cfg.name, depth_um=round(d * 1000, 3),
-                                  **{k: v for k, v in e.items() if k != "self_pixels"}))
+            per_depth.append(
+                dict(config=cfg.name, depth_um=round(d * 1000, 3), **{k: v for k, v in e.items() if k != "self_pixels"})
+            )
         n_wl = int(grid_nodes(cfg.grid)[0].numel())
         self_px = np.concatenate([e["self_pixels"] for e in errs])
         het = float("nan") if cfg.solver in REFERENCE_SOLVERS else het_seconds(cfg, scene.device, min(repeats, 2))
-        row = dict(config=cfg.name, solver=cfg.solver, grid=cfg.grid, grid_kind=cfg.grid[0], n_wl=n_wl,
-                   dtype=cfg.dtype, skip=cfg.skip, compiled=cfg.compiled,
-                   seconds_het=het, seconds=float(np.median(times)), images=len(scene.depths),
-                   pixels=scene.n ** 2,
-                   de_lesion_mean=float(np.mean([e["de_lesion"] for e in errs])),
-                   de_lesion_max=float(np.max([e["de_lesion"] for e in errs])),
-                   de_pixel_p95_max=float(np.max([e["de_pixel_p95"] for e in errs])),
-                   mc_noise_mean=float(np.mean([e["mc_noise"] for e in errs])),
-                   mc_noise_core_mean=float(np.mean([e["mc_noise_core"] for e in errs])),
-                   grey_abs_err_mean=float(np.mean([abs(e["grey_err"]) for e in errs])),
-                   de_self=float(np.percentile(self_px, 95)), de_self_max=float(self_px.max()),
-                   **dev.get(cfg.solver, dict(dev_median=float("nan"), dev_p95=float("nan"))), **machine)
+        row = dict(
+            config=cfg.name,
+            solver=cfg.solver,
+            grid=cfg.grid,
+            grid_kind=cfg.grid[0],
+            n_wl=n_wl,
+            dtype=cfg.dtype,
+            skip=cfg.skip,
+            compiled=cfg.compiled,
+            seconds_het=het,
+            seconds=float(np.median(times)),
+            images=len(scene.depths),
+            pixels=scene.n**2,
+            de_lesion_mean=float(np.mean([e["de_lesion"] for e in errs])),
+            de_lesion_max=float(np.max([e["de_lesion"] for e in errs])),
+            de_pixel_p95_max=float(np.max([e["de_pixel_p95"] for e in errs])),
+            mc_noise_mean=float(np.mean([e["mc_noise"] for e in errs])),
+            mc_noise_core_mean=float(np.mean([e["mc_noise_core"] for e in errs])),
+            grey_abs_err_mean=float(np.mean([abs(e["grey_err"]) for e in errs])),
+            de_self=float(np.percentile(self_px, 95)),
+            de_self_max=float(self_px.max()),
+            **dev.get(cfg.solver, dict(dev_median=float("nan"), dev_p95=float("nan"))),
+            **machine,
+        )
         if cfg.skip != "all":  # what the rule(s) change: largest ΔE00 against the same configuration, rules all on
             ref = scene.labs.get(replace(cfg, skip="all").name)
-            row["de_vs_skip_all_max"] = float("nan") if ref is None else \
-                float(max(delta_e2000_array(scene.labs[cfg.name][d], ref[d]).max() for d in scene.depths))
+            row["de_vs_skip_all_max"] = (
+                float("nan")
+                if ref is None
+                else float(max(delta_e2000_array(scene.labs[cfg.name][d], ref[d]).max() for d in scene.depths))
+            )
         rows.append(row)
         if progress:
-            progress_write(f"  {cfg.name:<44} {row['seconds_het'] * 1000:8.1f} ms {HET_SIZE}² "
-                       f"{row['seconds'] * 1000:6.1f} ms 4×24²  ΔE00 vs MC {row['de_lesion_mean']:.2f} "
-                       f"(max {row['de_lesion_max']:.2f})  grey {row['grey_abs_err_mean']:.2f}  "
-                       f"self p95 {row['de_self']:.3f}")
+            progress_write(
+                f"  {cfg.name:<44} {row['seconds_het'] * 1000:8.1f} ms {HET_SIZE}² "
+                f"{row['seconds'] * 1000:6.1f} ms 4×24²  ΔE00 vs MC {row['de_lesion_mean']:.2f} "
+                f"(max {row['de_lesion_max']:.2f})  grey {row['grey_abs_err_mean']:.2f}  "
+                f"self p95 {row['de_self']:.3f}"
+            )
     return rows, per_depth
 
 
@@ -232,15 +281,27 @@ def skip_rule_rows(scene, solver, grid, dtype, n, machine, progress):
         if ref is None:
             ref = lab
         st = res.stats["with_lesion"]
-        row = dict(solver=solver, grid=grid, dtype=dtype, size=f"{n}x{n}", skip=skip, seconds=sec,
-                   de_vs_all_off_max=float(delta_e2000_array(lab, ref).max()), columns_solved=st.get("columns_solved"),
-                   slabs_solved=st.get("slabs_solved"), slabs=st.get("slabs"),
-                   wavelengths_solved=res.stats.get("wavelengths_solved"), **machine)
+        row = dict(
+            solver=solver,
+            grid=grid,
+            dtype=dtype,
+            size=f"{n}x{n}",
+            skip=skip,
+            seconds=sec,
+            de_vs_all_off_max=float(delta_e2000_array(lab, ref).max()),
+            columns_solved=st.get("columns_solved"),
+            slabs_solved=st.get("slabs_solved"),
+            slabs=st.get("slabs"),
+            wavelengths_solved=res.stats.get("wavelengths_solved"),
+            **machine,
+        )
         out.append(row)
         if progress:
-            progress_write(f"  skip-{skip:<16} {n}²  {sec:7.3f} s  max ΔE00 vs all off {row['de_vs_all_off_max']:.2e}"
-                       f"  columns {row['columns_solved']}  slabs {row['slabs_solved']}/{row['slabs']}  "
-                       f"λ {row['wavelengths_solved']}")
+            progress_write(
+                f"  skip-{skip:<16} {n}²  {sec:7.3f} s  max ΔE00 vs all off {row['de_vs_all_off_max']:.2e}"
+                f"  columns {row['columns_solved']}  slabs {row['slabs_solved']}/{row['slabs']}  "
+                f"λ {row['wavelengths_solved']}"
+            )
     return out
 
 
@@ -254,7 +315,12 @@ def het_scene(n, grid, dtype, device):
     cam = bench_camera(grid, dt, 6.0, n, device)
     g = torch.Generator().manual_seed(0)
     u = lambda lo, hi: (lo + (hi - lo) * torch.rand(1, n, n, generator=g, dtype=torch.float64)).to(  # noqa: E731
-        dtype=dt, device=device)
-    maps = {"epidermal_melanin": u(0.005, 0.05), "blood": u(0.005, 0.05), "so2": u(0.5, 0.95),
-            "lesion_mask": disk_mask((n, n), cam.pixel_pitch_mm, 1.5)[:, 0].to(dtype=dt, device=device)}
+        dtype=dt, device=device
+    )
+    maps = {
+        "epidermal_melanin": u(0.005, 0.05),
+        "blood": u(0.005, 0.05),
+        "so2": u(0.5, 0.95),
+        "lesion_mask": disk_mask((n, n), cam.pixel_pitch_mm, 1.5)[:, 0].to(dtype=dt, device=device),
+    }
     return load_phantom("vct-derma-model2"), cam, maps

@@ -40,7 +40,7 @@ __all__ = ["run_speed", "CHILD"]
 
 #: The subprocess body: self-contained (it only uses public API that existed before issue 13, so it also runs
 #: against a ``--baseline`` checkout). argv[1] is a JSON task; it prints one ``@@``-prefixed JSON line.
-CHILD = r'''
+CHILD = r"""
 import json, statistics, sys, time
 import torch
 torch.set_num_threads(1)
@@ -162,7 +162,7 @@ elif kind == "patient":
 out["peak_mb"] = peak_mb()  # before T_ref, whose own 2 × 352 MB tensors would otherwise set the peak
 out["t_ref_s"] = t_ref()
 print("@@" + json.dumps(out))
-'''
+"""
 
 
 def _child(task: dict, baseline: str | None, timeout: float) -> dict:
@@ -170,8 +170,14 @@ def _child(task: dict, baseline: str | None, timeout: float) -> dict:
     if baseline:
         env["PYTHONPATH"] = str(Path(baseline).resolve()) + os.pathsep + env.get("PYTHONPATH", "")
     try:
-        p = subprocess.run([sys.executable, "-c", CHILD, json.dumps(task)], capture_output=True, text=True, env=env,
-                           timeout=timeout, cwd=str(Path(baseline).resolve()) if baseline else None)
+        p = subprocess.run(
+            [sys.executable, "-c", CHILD, json.dumps(task)],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=timeout,
+            cwd=str(Path(baseline).resolve()) if baseline else None,
+        )
     except subprocess.TimeoutExpired:
         return dict(task=task, error=f"timed out after {timeout:.0f} s")
     line = [ln for ln in p.stdout.splitlines() if ln.startswith("@@")]
@@ -188,27 +194,32 @@ def _image_errors(path: Path, ref_path: Path) -> dict:
     a, b = torch.load(path), torch.load(ref_path)
     lab = lambda lin: srgb_to_lab(srgb_encode(lin.double().clamp(0, 1)))  # noqa: E731
     de = delta_e2000(lab(a["linear"]), lab(b["linear"])).flatten()
-    return dict(de00_p95=float(de.quantile(0.95)), de00_max=float(de.max()),
-                max_abs_dR=float((a["reflectance"].double() - b["reflectance"].double()).abs().max()))
+    return dict(
+        de00_p95=float(de.quantile(0.95)),
+        de00_max=float(de.max()),
+        max_abs_dR=float((a["reflectance"].double() - b["reflectance"].double()).abs().max()),
+    )
 
 
 def _plan(quick: bool, baseline: str | None):
-    big, small = (2 ** 14, 2 ** 12) if quick else (2 ** 20, 2 ** 18)
+    big, small = (2**14, 2**12) if quick else (2**20, 2**18)
     px, px_small = (128, 64) if quick else (1024, 512)
     rows = []
     col = lambda name, S, mode, opts=None, base=False: rows.append(  # noqa: E731
-        (name, dict(kind="column", stacks=S, mode=mode, options=opts or {}), base, 2 ** 20 / S))
+        (name, dict(kind="column", stacks=S, mode=mode, options=opts or {}), base, 2**20 / S)
+    )
     pat = lambda name, n, mode, opts=None, base=False, save=None: rows.append(  # noqa: E731
-        (name, dict(kind="patient", size=n, mode=mode, options=opts or {}, save=save), base, (1024 / n) ** 2))
+        (name, dict(kind="patient", size=n, mode=mode, options=opts or {}, save=save), base, (1024 / n) ** 2)
+    )
     if baseline:
         col("column/baseline", small, "fwd", base=True)
     col("column/default", big, "fwd")
     col("column/default", small, "fwd+bwd")
     col("lever/full-solve (Rd-only off)", small, "fwd", dict(full=True))
-    for c in (0, 2 ** 17, 2 ** 19, 2 ** 21):
+    for c in (0, 2**17, 2**19, 2**21):
         col(f"lever/chunk_elements={c}", small, "fwd", dict(chunk_elements=c))
     if not quick:  # compiling takes ~10-40 s
-        rows.append(("lever/compiled core (chunk)", dict(kind="compile", stacks=2 ** 13), False, 2 ** 20 / 2 ** 13))
+        rows.append(("lever/compiled core (chunk)", dict(kind="compile", stacks=2**13), False, 2**20 / 2**13))
     if baseline:
         pat("patient/baseline", px, "fwd", base=True, save="baseline")
     pat("patient/default", px, "fwd", save="default")
@@ -220,13 +231,27 @@ def _plan(quick: bool, baseline: str | None):
 
 
 def _fmt(rows):
-    cols = ["row", "mode", "size", "seconds", "t_ref_s", "T_ref", "T_ref@full", "peak_mb", "lateral_share",
-            "de00_p95", "max_abs_dR", "note"]
+    cols = [
+        "row",
+        "mode",
+        "size",
+        "seconds",
+        "t_ref_s",
+        "T_ref",
+        "T_ref@full",
+        "peak_mb",
+        "lateral_share",
+        "de00_p95",
+        "max_abs_dR",
+        "note",
+    ]
     out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
+
         def f(k, r=r):
             v = r.get(k, "")
             return f"{v:.3g}" if isinstance(v, float) else str(v)
+
         out.append("| " + " | ".join(f(k) for k in cols) + " |")
     return "\n".join(out)
 
@@ -245,15 +270,18 @@ def run_speed(out_dir, *, baseline: str | None = None, quick: bool = False, prog
             task["save"] = str((out / f"_img_{task['save']}.pt").resolve())
         progress(f"speed: {name} {task.get('mode', '')} ...")
         r = _child(task, baseline if base else None, timeout=600)
-        row = dict(row=name, mode=task.get("mode", "fwd"), size=task.get("stacks") or f"{task['size']}²",
-                   code="baseline" if base else "this")
+        row = dict(
+            row=name,
+            mode=task.get("mode", "fwd"),
+            size=task.get("stacks") or f"{task['size']}²",
+            code="baseline" if base else "this",
+        )
         if "error" in r:
             row["note"] = "failed: " + r["error"]
             rows.append(row)
             progress(f"  {row['note']}")
             continue
-        row.update(seconds=r["seconds"], t_ref_s=r["t_ref_s"], T_ref=r["seconds"] / r["t_ref_s"],
-                   peak_mb=r["peak_mb"])
+        row.update(seconds=r["seconds"], t_ref_s=r["t_ref_s"], T_ref=r["seconds"] / r["t_ref_s"], peak_mb=r["peak_mb"])
         row["T_ref@full"] = row["T_ref"] * scale
         if scale != 1:
             row["note"] = f"measured at {row['size']}, ×{scale:g} to the full size"
@@ -264,13 +292,17 @@ def run_speed(out_dir, *, baseline: str | None = None, quick: bool = False, prog
             if k in r:
                 row[k] = r[k]
         if task["kind"] == "compile":
-            row["note"] = (f"per 8192-stack chunk: eager {r['eager_chunk_s']:.3f} s, compiled "
-                           f"{r['compiled_chunk_s']:.3f} s after {r['compile_s']:.0f} s compile; max |ΔRd| vs float64: "
-                           f"compiled {r['compiled_err_vs_f64']:.1e}, eager {r['eager_err_vs_f64']:.1e}")
+            row["note"] = (
+                f"per 8192-stack chunk: eager {r['eager_chunk_s']:.3f} s, compiled "
+                f"{r['compiled_chunk_s']:.3f} s after {r['compile_s']:.0f} s compile; max |ΔRd| vs float64: "
+                f"compiled {r['compiled_err_vs_f64']:.1e}, eager {r['eager_err_vs_f64']:.1e}"
+            )
         row["save"] = task.get("save")
         rows.append(row)
-        progress(f"  {row['seconds']:.2f} s = {row['T_ref']:.1f} T_ref (T_ref {row['t_ref_s'] * 1e3:.0f} ms), "
-                 f"peak {row['peak_mb']:.0f} MB")
+        progress(
+            f"  {row['seconds']:.2f} s = {row['T_ref']:.1f} T_ref (T_ref {row['t_ref_s'] * 1e3:.0f} ms), "
+            f"peak {row['peak_mb']:.0f} MB"
+        )
     ref = next((r.get("save") for r in rows if r["row"] == "patient/baseline" and r.get("save")), None)
     ref = ref or next((r.get("save") for r in rows if r["row"] == "patient/default" and r.get("save")), None)
     for r in rows:
@@ -282,18 +314,30 @@ def run_speed(out_dir, *, baseline: str | None = None, quick: bool = False, prog
             Path(r.pop("save")).unlink(missing_ok=True)
         else:
             r.pop("save", None)
-    record = dict(machine=machine_info(threads=1), loadavg_before=load_before, loadavg_after=os.getloadavg(),
-                  wall_s=time.time() - t_start, baseline=baseline, quick=quick, rows=rows)
+    record = dict(
+        machine=machine_info(threads=1),
+        loadavg_before=load_before,
+        loadavg_after=os.getloadavg(),
+        wall_s=time.time() - t_start,
+        baseline=baseline,
+        quick=quick,
+        rows=rows,
+    )
     tmp = out / "speed.json.tmp"
     tmp.write_text(json.dumps(record, indent=1))
     tmp.replace(out / "speed.json")
-    md = [f"# skinoptics bench --suite speed{' --quick' if quick else ''}", "",
-          f"Machine: {record['machine']['cpu']}, {record['machine']['logical_cores']} cores, 1 torch thread, "
-          f"torch {record['machine']['torch']}, {record['machine']['date_utc']} UTC. Load average (1/5/15 min) "
-          f"before {tuple(round(x, 2) for x in load_before)}, after {tuple(round(x, 2) for x in record['loadavg_after'])}. "
-          f"Suite wall time {record['wall_s']:.0f} s. T_ref = one torch.exp over float32 (2^20, 12, 7), measured in "
-          "each row's own process; `T_ref@full` scales rows measured at a smaller size to 2^20 stacks / 1024².",
-          "", _fmt(rows), ""]
+    md = [
+        f"# skinoptics bench --suite speed{' --quick' if quick else ''}",
+        "",
+        f"Machine: {record['machine']['cpu']}, {record['machine']['logical_cores']} cores, 1 torch thread, "
+        f"torch {record['machine']['torch']}, {record['machine']['date_utc']} UTC. Load average (1/5/15 min) "
+        f"before {tuple(round(x, 2) for x in load_before)}, after {tuple(round(x, 2) for x in record['loadavg_after'])}. "
+        f"Suite wall time {record['wall_s']:.0f} s. T_ref = one torch.exp over float32 (2^20, 12, 7), measured in "
+        "each row's own process; `T_ref@full` scales rows measured at a smaller size to 2^20 stacks / 1024².",
+        "",
+        _fmt(rows),
+        "",
+    ]
     tmp = out / "speed_summary.md.tmp"
     tmp.write_text("\n".join(md))
     tmp.replace(out / "speed_summary.md")

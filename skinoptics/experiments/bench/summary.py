@@ -21,8 +21,9 @@ def pareto_front(rows, x="seconds", y="de_lesion_mean") -> list[int]:
     for i, a in enumerate(rows):
         if not math.isfinite(a[x]):
             continue
-        dominated = any((b[x] <= a[x] and b[y] <= a[y]) and (b[x] < a[x] or b[y] < a[y])
-                        for j, b in enumerate(rows) if j != i)
+        dominated = any(
+            (b[x] <= a[x] and b[y] <= a[y]) and (b[x] < a[x] or b[y] < a[y]) for j, b in enumerate(rows) if j != i
+        )
         if not dominated:
             front.append(i)
     return front
@@ -41,13 +42,17 @@ def recommend(rows):
     base = [r for r in rows if r["skip"] == "all" and not r["compiled"] and r["solver"] not in REFERENCE_SOLVERS]
     cand = [r for r in base if r["grid"] == "u81" and r["dtype"] == "float64"] or base or rows
     solver = min(cand, key=lambda r: r["de_lesion_mean"])["solver"]
-    mine = [r for r in base if r["solver"] == solver and r["dtype"] == "float64"] or \
-        [r for r in rows if r["solver"] == solver]
+    mine = [r for r in base if r["solver"] == solver and r["dtype"] == "float64"] or [
+        r for r in rows if r["solver"] == solver
+    ]
     ok = [r for r in mine if r["de_self"] <= SELF_TOLERANCE] or [min(mine, key=lambda r: r["de_self"])]
     rec = min(ok, key=lambda r: (r["n_wl"], r["de_self"]))
     twin = next((r for r in base if r["config"] == rec["config"].replace("/float64/", "/float32/")), None)
-    if twin is not None and abs(twin["de_self"] - rec["de_self"]) <= 0.01 and \
-            twin["seconds_het"] < 0.9 * rec["seconds_het"]:  # faster by more than the run-to-run noise
+    if (
+        twin is not None
+        and abs(twin["de_self"] - rec["de_self"]) <= 0.01
+        and twin["seconds_het"] < 0.9 * rec["seconds_het"]
+    ):  # faster by more than the run-to-run noise
         rec = twin
     return rec, solver
 
@@ -94,8 +99,23 @@ def _mh(r) -> str:
     return f"{r['seconds_het'] * 1000:.0f}"
 
 
-def summary_markdown(rows, front, front_self, skip_rows, timing, compiled, mc, machine, quick, rec, solver, ref_key,
-                     device, compile_error=None, mc_ref_name: str = "skinoptics/data/mc_images_ref_v2.pt"):
+def summary_markdown(
+    rows,
+    front,
+    front_self,
+    skip_rows,
+    timing,
+    compiled,
+    mc,
+    machine,
+    quick,
+    rec,
+    solver,
+    ref_key,
+    device,
+    compile_error=None,
+    mc_ref_name: str = "skinoptics/data/mc_images_ref_v2.pt",
+):
     """The bench's ``summary.md``: headline, then one section per table. Returns ``(text, speed-up over MC, MC
     reference time [s] extrapolated from the fresh MC run)``."""
     by = {r["config"]: r for r in rows}
@@ -117,45 +137,58 @@ def _headline(rows, rec, solver, mc, machine, quick, ref_key, device, mc_ref_nam
     n_img = rec["images"]
     ms, mh = _ms, _mh
     p8 = next((r for r in rows if r["config"] == f"{solver}/p8/float64/skip-all"), None)
-    mc_floor = "" if p8 is None else (
-        f" The MC colour is taken with the projected quadrature on the MC's 8 uniform wavelengths (grid p8), whose "
-        f"numerical error on this scene is {p8['de_self']:.2f} ΔE00 for {solver} (p95): every ΔE00 against MC "
-        "carries up to about that much from the MC's own spectral sampling.")
+    mc_floor = (
+        ""
+        if p8 is None
+        else (
+            f" The MC colour is taken with the projected quadrature on the MC's 8 uniform wavelengths (grid p8), whose "
+            f"numerical error on this scene is {p8['de_self']:.2f} ΔE00 for {solver} (p95): every ΔE00 against MC "
+            "carries up to about that much from the MC's own spectral sampling."
+        )
+    )
     mc_ref_s = mc["mc_seconds_per_photon"] * ref_key["photons"] * n_img  # the reference's own photon count
     speedup = mc_ref_s / rec["seconds"]
     gpu = machine["gpu"] if device != "cpu" else f"{machine['gpu']} (CPU run; no GPU rows were made)"
-    L += [f"# skinoptics bench{' (--quick)' if quick else ''}", "",
-         f"Machine: {machine['cpu']}, {machine['logical_cores']} logical cores, torch {machine['torch']} on "
-         f"{machine['torch_threads']} thread(s), device {device}, GPU: {gpu}, Python {machine['python']}, "
-         f"{machine['date_utc']} UTC.", "",
-         "Scene: the image-validation lesion (Model 2, 6 mm field, "
-         f"{ref_key['px']}² px, lesion radius {ref_key['r']} mm, depths "
-         f"{', '.join(f'{d * 1000:.1f}' for d in REF_DEPTHS_MM)} µm, cross-polarised), MC reference "
-         f"`{mc_ref_name}` ({ref_key['photons']} photons per depth, 8 wavelengths). Grid names: "
-         "`u<n>` uniform + trapezoid, `p<n>` uniform + projected quadrature, `c<n>` camera-matched nodes + projected "
-         "(see `skinoptics bench --help` / the module docstring).", "",
-         "## Headline", "",
-         f"Recommended default: **{rec['config']}** ({rec['n_wl']} wavelengths). Against the MC images: ΔE00 of the "
-         f"lesion-core mean colour {rec['de_lesion_mean']:.2f} (mean of the depths; max {rec['de_lesion_max']:.2f}), "
-         f"per-pixel p95 {rec['de_pixel_p95_max']:.2f} (MC per-pixel noise floor, p95: {rec['mc_noise_mean']:.2f}), "
-         f"mean-grey error {rec['grey_abs_err_mean']:.2f}/255. Its numerical error against the converged "
-         f"{solver} render (1 nm, float64, no skip rules): p95 ΔE00 {rec['de_self']:.3f} (max "
-         f"{rec['de_self_max']:.3f}). The {n_img} validation images (24²) take {ms(rec)} ms; one {HET_SIZE}² heterogeneous "
-         f"image {mh(rec)} ms.", "",
-         f"Speed-up over MC: **{speedup:,.0f}×**, measured in this run: a fresh MC run of {mc['mc_fresh_photons']} "
-         f"photons ({mc['mc_fresh_seconds']:.1f} s, 1 thread), extrapolated linearly to the reference's "
-         f"{n_img} × {ref_key['photons']} photons = {mc_ref_s:.0f} s, against {ms(rec)} ms (at the "
-         f"{REF_PHOTONS} photons per depth of `--regenerate-mc`: {speedup * REF_PHOTONS / ref_key['photons']:,.0f}×).", "",
-         f"Why: the solver {solver} has the lowest ΔE00 against MC at the finest grid (u81, float64); among its "
-         f"grids this one needs the fewest wavelengths for a numerical error (p95 per-pixel ΔE00 against the "
-         f"converged render) of at most {SELF_TOLERANCE}, well below a just-noticeable difference and below the "
-         f"solver's own error against MC (run time grows about linearly with the wavelengths); float32 is taken where "
-         f"it gives the same error more than 10 % faster. Caveats: the MC noise of the lesion-core mean colour is {rec['mc_noise_core_mean']:.2f} ΔE00 "
-         "(two independent MC halves / √2, mean over depths), so the MC comparison ranks the solvers but cannot rank "
-         f"spectral grids or dtypes; those are ranked by the numerical error. Speed is ranked by the time of one "
-         f"{HET_SIZE}² heterogeneous image (per-pixel costs dominate from this size up; the 24² validation scene is "
-         "collapsed by the skip rules to a few columns); times vary by ~10 % run to run." + mc_floor,
-         ""]
+    L += [
+        f"# skinoptics bench{' (--quick)' if quick else ''}",
+        "",
+        f"Machine: {machine['cpu']}, {machine['logical_cores']} logical cores, torch {machine['torch']} on "
+        f"{machine['torch_threads']} thread(s), device {device}, GPU: {gpu}, Python {machine['python']}, "
+        f"{machine['date_utc']} UTC.",
+        "",
+        "Scene: the image-validation lesion (Model 2, 6 mm field, "
+        f"{ref_key['px']}² px, lesion radius {ref_key['r']} mm, depths "
+        f"{', '.join(f'{d * 1000:.1f}' for d in REF_DEPTHS_MM)} µm, cross-polarised), MC reference "
+        f"`{mc_ref_name}` ({ref_key['photons']} photons per depth, 8 wavelengths). Grid names: "
+        "`u<n>` uniform + trapezoid, `p<n>` uniform + projected quadrature, `c<n>` camera-matched nodes + projected "
+        "(see `skinoptics bench --help` / the module docstring).",
+        "",
+        "## Headline",
+        "",
+        f"Recommended default: **{rec['config']}** ({rec['n_wl']} wavelengths). Against the MC images: ΔE00 of the "
+        f"lesion-core mean colour {rec['de_lesion_mean']:.2f} (mean of the depths; max {rec['de_lesion_max']:.2f}), "
+        f"per-pixel p95 {rec['de_pixel_p95_max']:.2f} (MC per-pixel noise floor, p95: {rec['mc_noise_mean']:.2f}), "
+        f"mean-grey error {rec['grey_abs_err_mean']:.2f}/255. Its numerical error against the converged "
+        f"{solver} render (1 nm, float64, no skip rules): p95 ΔE00 {rec['de_self']:.3f} (max "
+        f"{rec['de_self_max']:.3f}). The {n_img} validation images (24²) take {ms(rec)} ms; one {HET_SIZE}² heterogeneous "
+        f"image {mh(rec)} ms.",
+        "",
+        f"Speed-up over MC: **{speedup:,.0f}×**, measured in this run: a fresh MC run of {mc['mc_fresh_photons']} "
+        f"photons ({mc['mc_fresh_seconds']:.1f} s, 1 thread), extrapolated linearly to the reference's "
+        f"{n_img} × {ref_key['photons']} photons = {mc_ref_s:.0f} s, against {ms(rec)} ms (at the "
+        f"{REF_PHOTONS} photons per depth of `--regenerate-mc`: {speedup * REF_PHOTONS / ref_key['photons']:,.0f}×).",
+        "",
+        f"Why: the solver {solver} has the lowest ΔE00 against MC at the finest grid (u81, float64); among its "
+        f"grids this one needs the fewest wavelengths for a numerical error (p95 per-pixel ΔE00 against the "
+        f"converged render) of at most {SELF_TOLERANCE}, well below a just-noticeable difference and below the "
+        f"solver's own error against MC (run time grows about linearly with the wavelengths); float32 is taken where "
+        f"it gives the same error more than 10 % faster. Caveats: the MC noise of the lesion-core mean colour is {rec['mc_noise_core_mean']:.2f} ΔE00 "
+        "(two independent MC halves / √2, mean over depths), so the MC comparison ranks the solvers but cannot rank "
+        f"spectral grids or dtypes; those are ranked by the numerical error. Speed is ranked by the time of one "
+        f"{HET_SIZE}² heterogeneous image (per-pixel costs dominate from this size up; the 24² validation scene is "
+        "collapsed by the skip rules to a few columns); times vary by ~10 % run to run." + mc_floor,
+        "",
+    ]
     return L, speedup, mc_ref_s
 
 
@@ -164,11 +197,19 @@ def _grid_section(rows, by) -> list[str]:
     mh = _mh
     L: list[str] = []
     solvers = [s for s in dict.fromkeys(r["solver"] for r in rows) if s not in REFERENCE_SOLVERS]
-    grids = list(dict.fromkeys(r["grid"] for r in rows if r["skip"] == "all" and r["dtype"] == "float64"
-                               and r["solver"] not in REFERENCE_SOLVERS))
-    L += [f"## Spectral sampling (float64, skip rules on): ΔE00 vs MC / numerical error p95 / {HET_SIZE}² time [ms]",
-          "",
-          "| grid | λ | " + " | ".join(solvers) + " |", "|---|---|" + "---|" * len(solvers)]
+    grids = list(
+        dict.fromkeys(
+            r["grid"]
+            for r in rows
+            if r["skip"] == "all" and r["dtype"] == "float64" and r["solver"] not in REFERENCE_SOLVERS
+        )
+    )
+    L += [
+        f"## Spectral sampling (float64, skip rules on): ΔE00 vs MC / numerical error p95 / {HET_SIZE}² time [ms]",
+        "",
+        "| grid | λ | " + " | ".join(solvers) + " |",
+        "|---|---|" + "---|" * len(solvers),
+    ]
     for g in grids:
         cells = []
         for s in solvers:
@@ -186,17 +227,30 @@ def _reference_section(rows, by, solver) -> list[str]:
     L: list[str] = []
     refs = [r for r in rows if r["solver"] in REFERENCE_SOLVERS]
     if refs:
-        L += ["## Reference 1-D solver on the 24² validation scene (not timed on images: a 64² heterogeneous image "
-              "takes minutes)", "",
-              "Radiative transport by adding-doubling in each pixel column, with the same lateral-spread and camera "
-              "model: its distance to MC bounds what a better 1-D solver alone could gain.", ""]
-        L += markdown_table(refs, [("config", lambda r: r["config"]), ("4×24² time [ms]", ms),
-                               ("ΔE00 vs MC", lambda r: f"{r['de_lesion_mean']:.2f}"),
-                               ("max", lambda r: f"{r['de_lesion_max']:.2f}"),
-                               ("|grey err|", lambda r: f"{r['grey_abs_err_mean']:.2f}"),
-                               (f"{solver} on the same grid", lambda r: (
-                                   lambda t: f"{t['de_lesion_mean']:.2f}" if t else "–")(
-                                   by.get(r["config"].replace(r["solver"], solver, 1))))])
+        L += [
+            "## Reference 1-D solver on the 24² validation scene (not timed on images: a 64² heterogeneous image "
+            "takes minutes)",
+            "",
+            "Radiative transport by adding-doubling in each pixel column, with the same lateral-spread and camera "
+            "model: its distance to MC bounds what a better 1-D solver alone could gain.",
+            "",
+        ]
+        L += markdown_table(
+            refs,
+            [
+                ("config", lambda r: r["config"]),
+                ("4×24² time [ms]", ms),
+                ("ΔE00 vs MC", lambda r: f"{r['de_lesion_mean']:.2f}"),
+                ("max", lambda r: f"{r['de_lesion_max']:.2f}"),
+                ("|grey err|", lambda r: f"{r['grey_abs_err_mean']:.2f}"),
+                (
+                    f"{solver} on the same grid",
+                    lambda r: (lambda t: f"{t['de_lesion_mean']:.2f}" if t else "–")(
+                        by.get(r["config"].replace(r["solver"], solver, 1))
+                    ),
+                ),
+            ],
+        )
         L.append("")
     return L
 
@@ -208,11 +262,23 @@ def _float32_section(rows, by) -> list[str]:
     f32 = [r for r in rows if r["dtype"] == "float32"]
     if f32:
         L += ["## float32 against float64 (skip rules on)", ""]
-        L += markdown_table(f32, [("config", lambda r: r["config"]), (f"{HET_SIZE}² time [ms]", mh),
-                              ("float64 time [ms]", lambda r: mh(by[r["config"].replace("float32", "float64")])
-                               if r["config"].replace("float32", "float64") in by else "–"),
-                              ("ΔE00 vs MC", lambda r: f"{r['de_lesion_mean']:.2f}"),
-                              ("numerical p95", lambda r: f"{r['de_self']:.3f}")])
+        L += markdown_table(
+            f32,
+            [
+                ("config", lambda r: r["config"]),
+                (f"{HET_SIZE}² time [ms]", mh),
+                (
+                    "float64 time [ms]",
+                    lambda r: (
+                        mh(by[r["config"].replace("float32", "float64")])
+                        if r["config"].replace("float32", "float64") in by
+                        else "–"
+                    ),
+                ),
+                ("ΔE00 vs MC", lambda r: f"{r['de_lesion_mean']:.2f}"),
+                ("numerical p95", lambda r: f"{r['de_self']:.3f}"),
+            ],
+        )
         L.append("")
     return L
 
@@ -224,20 +290,35 @@ def _skip_sections(rows, skip_rows) -> list[str]:
     sk = [r for r in rows if r["skip"] != "all"]
     if sk:
         L += ["## Skip rules at 24² (the validation scene, float64)", ""]
-        L += markdown_table(sk, [("config", lambda r: r["config"]), ("4×24² time [ms]", ms),
-                             (f"{HET_SIZE}² time [ms]", mh),
-                             ("ΔE00 vs MC", lambda r: f"{r['de_lesion_mean']:.2f}"),
-                             ("max ΔE00 vs skip-all", lambda r: f"{r.get('de_vs_skip_all_max', float('nan')):.1e}")])
+        L += markdown_table(
+            sk,
+            [
+                ("config", lambda r: r["config"]),
+                ("4×24² time [ms]", ms),
+                (f"{HET_SIZE}² time [ms]", mh),
+                ("ΔE00 vs MC", lambda r: f"{r['de_lesion_mean']:.2f}"),
+                ("max ΔE00 vs skip-all", lambda r: f"{r.get('de_vs_skip_all_max', float('nan')):.1e}"),
+            ],
+        )
         L.append("")
     if skip_rows:
         t = skip_rows[0]
-        L += [f"## Skip rules one at a time at {t['size']} ({t['solver']}, {t['grid']}, {t['dtype']}, the "
-              "validation scene at the deepest depth)", ""]
-        L += markdown_table(skip_rows, [("skip", lambda r: r["skip"]), ("time [s]", lambda r: f"{r['seconds']:.3f}"),
-                                    ("max ΔE00 vs all off", lambda r: f"{r['de_vs_all_off_max']:.2e}"),
-                                    ("columns", lambda r: str(r["columns_solved"])),
-                                    ("slabs", lambda r: f"{r['slabs_solved']}/{r['slabs']}"),
-                                    ("wavelengths", lambda r: str(r["wavelengths_solved"]))])
+        L += [
+            f"## Skip rules one at a time at {t['size']} ({t['solver']}, {t['grid']}, {t['dtype']}, the "
+            "validation scene at the deepest depth)",
+            "",
+        ]
+        L += markdown_table(
+            skip_rows,
+            [
+                ("skip", lambda r: r["skip"]),
+                ("time [s]", lambda r: f"{r['seconds']:.3f}"),
+                ("max ΔE00 vs all off", lambda r: f"{r['de_vs_all_off_max']:.2e}"),
+                ("columns", lambda r: str(r["columns_solved"])),
+                ("slabs", lambda r: f"{r['slabs_solved']}/{r['slabs']}"),
+                ("wavelengths", lambda r: str(r["wavelengths_solved"])),
+            ],
+        )
         L.append("")
     return L
 
@@ -247,11 +328,18 @@ def _pareto_sections(rows, front, front_self) -> list[str]:
     ms, mh = _ms, _mh
     L: list[str] = []
     L += ["## Pareto front (time vs ΔE00 vs MC)", ""]
-    cols = [("config", lambda r: r["config"]), (f"{HET_SIZE}² time [ms]", mh), ("4×24² time [ms]", ms),
-            ("ΔE00 lesion mean", lambda r: f"{r['de_lesion_mean']:.2f}"), ("max", lambda r: f"{r['de_lesion_max']:.2f}"),
-            ("per-pixel p95", lambda r: f"{r['de_pixel_p95_max']:.2f}"),
-            ("|grey err|", lambda r: f"{r['grey_abs_err_mean']:.2f}"), ("numerical p95", lambda r: f"{r['de_self']:.3f}"),
-            ("dev Rd median", lambda r: f"{r['dev_median']:.3f}"), ("dev Rd p95", lambda r: f"{r['dev_p95']:.3f}")]
+    cols = [
+        ("config", lambda r: r["config"]),
+        (f"{HET_SIZE}² time [ms]", mh),
+        ("4×24² time [ms]", ms),
+        ("ΔE00 lesion mean", lambda r: f"{r['de_lesion_mean']:.2f}"),
+        ("max", lambda r: f"{r['de_lesion_max']:.2f}"),
+        ("per-pixel p95", lambda r: f"{r['de_pixel_p95_max']:.2f}"),
+        ("|grey err|", lambda r: f"{r['grey_abs_err_mean']:.2f}"),
+        ("numerical p95", lambda r: f"{r['de_self']:.3f}"),
+        ("dev Rd median", lambda r: f"{r['dev_median']:.3f}"),
+        ("dev Rd p95", lambda r: f"{r['dev_p95']:.3f}"),
+    ]
     L += markdown_table(sorted((rows[i] for i in front), key=lambda r: r["seconds_het"]), cols)
     L += ["", "## Pareto front (time vs numerical error)", ""]
     L += markdown_table(sorted((rows[i] for i in front_self), key=lambda r: r["seconds_het"]), cols)
@@ -264,14 +352,28 @@ def _scaling_section(timing, device) -> list[str]:
     L: list[str] = []
     if timing:
         t = timing[0]
-        L += [f"## Scaling (heterogeneous scene, grid {t['grid']}, {t['dtype']}, skip rules on, {device}; one fresh "
-              "process per solver and mode, sizes in increasing order, peak = the process's high-water mark)", ""]
-        L += markdown_table(timing, [("solver", lambda r: r["solver"]), ("size", lambda r: r["size"]),
-                                 ("mode", lambda r: r["mode"]),
-                                 ("time [s]", lambda r: f"{r['seconds']:.3f}" if math.isfinite(r["seconds"])
-                                  else r.get("skipped", r.get("error", "failed"))),
-                                 ("peak memory [MB]", lambda r: f"{r['peak_mb']:.0f}" if math.isfinite(r["peak_mb"])
-                                  else "–")])
+        L += [
+            f"## Scaling (heterogeneous scene, grid {t['grid']}, {t['dtype']}, skip rules on, {device}; one fresh "
+            "process per solver and mode, sizes in increasing order, peak = the process's high-water mark)",
+            "",
+        ]
+        L += markdown_table(
+            timing,
+            [
+                ("solver", lambda r: r["solver"]),
+                ("size", lambda r: r["size"]),
+                ("mode", lambda r: r["mode"]),
+                (
+                    "time [s]",
+                    lambda r: (
+                        f"{r['seconds']:.3f}"
+                        if math.isfinite(r["seconds"])
+                        else r.get("skipped", r.get("error", "failed"))
+                    ),
+                ),
+                ("peak memory [MB]", lambda r: f"{r['peak_mb']:.0f}" if math.isfinite(r["peak_mb"]) else "–"),
+            ],
+        )
         L.append("")
     return L
 
@@ -281,36 +383,60 @@ def _compiled_section(compiled) -> list[str]:
     L: list[str] = []
     if compiled:
         c = compiled[0]
-        L += [f"## Eager against compiled (torch.compile of the 1-D solver; {c['solver']}, grid {c['grid']}, "
-              f"{c['dtype']}, forward, one process)", ""]
-        L += markdown_table(compiled, [("size", lambda r: r["size"]), ("eager [s]", lambda r: f"{r['eager_seconds']:.3f}"),
-                                   ("first compiled call [s]", lambda r: f"{r['first_compiled_seconds']:.1f}"),
-                                   ("compiled [s]", lambda r: f"{r['compiled_seconds']:.3f}"),
-                                   ("eager/compiled", lambda r: f"{r['speedup']:.2f}×"),
-                                   ("max |Δ linear|", lambda r: f"{r['max_abs_diff_linear']:.1e}")])
-        L += ["", "The first compiled call includes compilation (once per process and layer count); compiled rows "
-              "are not in the error table (compiling each 24² configuration would cost more than the whole error "
-              "side); the result equals eager to the difference shown.", ""]
+        L += [
+            f"## Eager against compiled (torch.compile of the 1-D solver; {c['solver']}, grid {c['grid']}, "
+            f"{c['dtype']}, forward, one process)",
+            "",
+        ]
+        L += markdown_table(
+            compiled,
+            [
+                ("size", lambda r: r["size"]),
+                ("eager [s]", lambda r: f"{r['eager_seconds']:.3f}"),
+                ("first compiled call [s]", lambda r: f"{r['first_compiled_seconds']:.1f}"),
+                ("compiled [s]", lambda r: f"{r['compiled_seconds']:.3f}"),
+                ("eager/compiled", lambda r: f"{r['speedup']:.2f}×"),
+                ("max |Δ linear|", lambda r: f"{r['max_abs_diff_linear']:.1e}"),
+            ],
+        )
+        L += [
+            "",
+            "The first compiled call includes compilation (once per process and layer count); compiled rows "
+            "are not in the error table (compiling each 24² configuration would cost more than the whole error "
+            "side); the result equals eager to the difference shown.",
+            "",
+        ]
     return L
 
 
 def _not_covered(timing, device, compile_error) -> list[str]:
     """What the run did not cover."""
     L: list[str] = []
-    L += ["## Not covered", "",
-          "- GPU rows: no GPU was available to this run (`skinoptics bench --device cuda` runs the same benchmark "
-          "on one)." if device == "cpu" else f"- Device: {device}.",
-          "- The dev-set Rd errors are read from `benchmarks/solvers_accuracy.json`, not re-measured.",
-          "- The error side compares 24² images (the size of the MC reference); larger images are timed, not "
-          "compared with MC.",
-          "- Compiled configurations are timed (eager against compiled above), not in the error table."
-          if compile_error is None else f"- The eager-against-compiled run failed: {compile_error}."]
+    L += [
+        "## Not covered",
+        "",
+        "- GPU rows: no GPU was available to this run (`skinoptics bench --device cuda` runs the same benchmark "
+        "on one)."
+        if device == "cpu"
+        else f"- Device: {device}.",
+        "- The dev-set Rd errors are read from `benchmarks/solvers_accuracy.json`, not re-measured.",
+        "- The error side compares 24² images (the size of the MC reference); larger images are timed, not "
+        "compared with MC.",
+        "- Compiled configurations are timed (eager against compiled above), not in the error table."
+        if compile_error is None
+        else f"- The eager-against-compiled run failed: {compile_error}.",
+    ]
     skipped = [r for r in timing if r.get("skipped")]
     if skipped:
-        L.append("- Scaling rows skipped by the per-row budget of the default run: " + "; ".join(
-            f"{r['solver']} {r['size']} {r['mode']} ({r['skipped']})" for r in skipped) + ".")
-    L += ["",
-          "Regenerate: `skinoptics bench --out benchmarks/bench_results` (the converged MC reference: "
-          "`python benchmarks/mc_image_reference.py`, ~14 min of one core; `--regenerate-mc` makes a quick "
-          f"{REF_PHOTONS}-photon one in the output folder instead)."]
+        L.append(
+            "- Scaling rows skipped by the per-row budget of the default run: "
+            + "; ".join(f"{r['solver']} {r['size']} {r['mode']} ({r['skipped']})" for r in skipped)
+            + "."
+        )
+    L += [
+        "",
+        "Regenerate: `skinoptics bench --out benchmarks/bench_results` (the converged MC reference: "
+        "`python benchmarks/mc_image_reference.py`, ~14 min of one core; `--regenerate-mc` makes a quick "
+        f"{REF_PHOTONS}-photon one in the output folder instead).",
+    ]
     return L

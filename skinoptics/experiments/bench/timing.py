@@ -30,9 +30,17 @@ def machine_info(threads: int = 1, device: str = "cpu") -> dict:
     except OSError:
         pass
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "none"
-    return dict(cpu=cpu, logical_cores=os.cpu_count(), torch_threads=threads, torch=torch.__version__,
-                cuda=torch.version.cuda or "none", python=platform.python_version(), device=device, gpu=gpu,
-                date_utc=datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M:%S"))
+    return dict(
+        cpu=cpu,
+        logical_cores=os.cpu_count(),
+        torch_threads=threads,
+        torch=torch.__version__,
+        cuda=torch.version.cuda or "none",
+        python=platform.python_version(),
+        device=device,
+        gpu=gpu,
+        date_utc=datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M:%S"),
+    )
 
 
 def peak_mb(device) -> float:
@@ -61,8 +69,15 @@ def timing_child(cfg: dict) -> list[dict]:
     for n in cfg["sizes"]:
         if budget is not None and prev is not None and prev[1] * (n / prev[0]) ** 2 > budget:
             pred = prev[1] * (n / prev[0]) ** 2
-            out.append(dict(n=n, seconds=float("nan"), peak_mb=float("nan"), finite=False,
-                            skipped=f"predicted {pred:.0f} s > {budget:.0f} s budget (run with --full)"))
+            out.append(
+                dict(
+                    n=n,
+                    seconds=float("nan"),
+                    peak_mb=float("nan"),
+                    finite=False,
+                    skipped=f"predicted {pred:.0f} s > {budget:.0f} s budget (run with --full)",
+                )
+            )
             continue
         model, cam, maps = het_scene(n, cfg["grid"], cfg["dtype"], device)
         scope = Dermatoscope(cam, method=cfg["solver"])
@@ -79,8 +94,7 @@ def timing_child(cfg: dict) -> list[dict]:
             sync_device(device)
             times.append(time.perf_counter() - t0)
         prev = (n, min(times))
-        out.append(dict(n=n, seconds=float(min(times)), peak_mb=peak_mb(device),
-                        finite=bool(torch.isfinite(y).all())))
+        out.append(dict(n=n, seconds=float(min(times)), peak_mb=peak_mb(device), finite=bool(torch.isfinite(y).all())))
         del y, m
     return out
 
@@ -110,19 +124,30 @@ def compile_child(cfg: dict) -> list[dict]:
                 ts.append(time.perf_counter() - t0)
             res[label] = (min(ts), y)
         diff = float((res["compiled"][1] - res["eager"][1]).abs().max())
-        out.append(dict(size=f"{n}x{n}", pixels=n * n, eager_seconds=res["eager"][0],
-                        first_compiled_seconds=res["first"][0], compiled_seconds=res["compiled"][0],
-                        speedup=res["eager"][0] / res["compiled"][0], max_abs_diff_linear=diff))
+        out.append(
+            dict(
+                size=f"{n}x{n}",
+                pixels=n * n,
+                eager_seconds=res["eager"][0],
+                first_compiled_seconds=res["first"][0],
+                compiled_seconds=res["compiled"][0],
+                speedup=res["eager"][0] / res["compiled"][0],
+                max_abs_diff_linear=diff,
+            )
+        )
     return out
 
 
 def run_child(func: str, cfg: dict, timeout: float):
-    code = (f"import json,sys; from skinoptics.experiments.bench.timing import {func}; "
-            f"print('@@' + json.dumps({func}(json.loads(sys.argv[1]))))")
+    code = (
+        f"import json,sys; from skinoptics.experiments.bench.timing import {func}; "
+        f"print('@@' + json.dumps({func}(json.loads(sys.argv[1]))))"
+    )
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     try:
-        p = subprocess.run([sys.executable, "-c", code, json.dumps(cfg)], capture_output=True, text=True, env=env,
-                           timeout=timeout)
+        p = subprocess.run(
+            [sys.executable, "-c", code, json.dumps(cfg)], capture_output=True, text=True, env=env, timeout=timeout
+        )
     except subprocess.TimeoutExpired:
         return None, f"timed out after {timeout:.0f} s"
     line = [ln for ln in p.stdout.splitlines() if ln.startswith("@@")]
@@ -136,18 +161,29 @@ def timing_rows(plan, grid, dtype, machine, device, budget_s, progress):
     rows = []
     for solver, sizes, backward in plan:
         mode = "forward+backward" if backward else "forward"
-        cfg = dict(solver=solver, sizes=list(sizes), grid=grid, dtype=dtype, backward=backward, device=device,
-                   budget_s=budget_s)
+        cfg = dict(
+            solver=solver,
+            sizes=list(sizes),
+            grid=grid,
+            dtype=dtype,
+            backward=backward,
+            device=device,
+            budget_s=budget_s,
+        )
         res, err = run_child("timing_child", cfg, 3600)
         if res is None:
             res = [dict(n=n, seconds=float("nan"), peak_mb=float("nan"), finite=False, error=err) for n in sizes]
         for r in res:
             n = r.pop("n")
-            rows.append(dict(solver=solver, pixels=n * n, size=f"{n}x{n}", grid=grid, dtype=dtype, mode=mode, **r,
-                             **machine))
+            rows.append(
+                dict(solver=solver, pixels=n * n, size=f"{n}x{n}", grid=grid, dtype=dtype, mode=mode, **r, **machine)
+            )
             if progress:
-                t = f"{r['seconds']:8.3f} s  peak {r['peak_mb']:7.0f} MB" if math.isfinite(r["seconds"]) else \
-                    r.get("skipped", r.get("error", "failed"))
+                t = (
+                    f"{r['seconds']:8.3f} s  peak {r['peak_mb']:7.0f} MB"
+                    if math.isfinite(r["seconds"])
+                    else r.get("skipped", r.get("error", "failed"))
+                )
                 progress_write(f"  {solver:<14} {n:>4}²  {mode:<17} {t}")
     return rows
 
@@ -162,13 +198,30 @@ def mc_timing(scene, photons):
     wl = torch.tensor(scene.key["wl"], dtype=torch.float64)
     bg = scene.model.optical_properties(wl)
     les = scene.model.lesion_properties(wl)
-    cyl = Cylinder(radius_mm=scene.radius, top_mm=d, thickness_mm=scene.model.lesion.thickness_mm,
-                   mua=les.mua[:, 0], mus=les.mus[:, 0], g=les.g[:, 0], n=les.n[:, 0])
-    kw = dict(source="wide", inclusion=cyl, image=ImageGrid(scene.fov, scene.n), footprint_mm=scene.fov + 4.0,
-              progress=False, num_threads=1)
+    cyl = Cylinder(
+        radius_mm=scene.radius,
+        top_mm=d,
+        thickness_mm=scene.model.lesion.thickness_mm,
+        mua=les.mua[:, 0],
+        mus=les.mus[:, 0],
+        g=les.g[:, 0],
+        n=les.n[:, 0],
+    )
+    kw = dict(
+        source="wide",
+        inclusion=cyl,
+        image=ImageGrid(scene.fov, scene.n),
+        footprint_mm=scene.fov + 4.0,
+        progress=False,
+        num_threads=1,
+    )
     simulate(bg, 100, seed=122, **kw)  # warm-up: the numba kernel's JIT compile / cache load is not photon time
     t0 = time.perf_counter()
     res = simulate(bg, photons, seed=123, **kw)
     wall = time.perf_counter() - t0
-    return dict(mc_fresh_photons=photons, mc_fresh_seconds=wall, mc_fresh_elapsed_s=float(res.elapsed_s),
-                mc_seconds_per_photon=wall / photons)
+    return dict(
+        mc_fresh_photons=photons,
+        mc_fresh_seconds=wall,
+        mc_fresh_elapsed_s=float(res.elapsed_s),
+        mc_seconds_per_photon=wall / photons,
+    )

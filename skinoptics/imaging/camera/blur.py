@@ -26,8 +26,9 @@ FFT_MIN_KERNEL_PSF = 15
 FFT_MIN_KERNEL_GAUSSIAN = 65
 
 
-def psf_blur(image: torch.Tensor, kernel: torch.Tensor, *, method: str = "auto",
-             border_type: str = "reflect") -> torch.Tensor:
+def psf_blur(
+    image: torch.Tensor, kernel: torch.Tensor, *, method: str = "auto", border_type: str = "reflect"
+) -> torch.Tensor:
     """Convolve an image with a point-spread function (true convolution: the kernel is flipped).
 
     Parameters
@@ -53,8 +54,9 @@ def psf_blur(image: torch.Tensor, kernel: torch.Tensor, *, method: str = "auto",
     if kernel.ndim == 2:
         kernel = kernel[None]
     if kernel.ndim != 3 or kernel.shape[0] not in (1, image.shape[0]):
-        raise ShapeError(f"kernel must be (kH, kW), (1, kH, kW) or (B, kH, kW) with B={image.shape[0]}, "
-                         f"got {tuple(kernel.shape)}")
+        raise ShapeError(
+            f"kernel must be (kH, kW), (1, kH, kW) or (B, kH, kW) with B={image.shape[0]}, got {tuple(kernel.shape)}"
+        )
     kh, kw = kernel.shape[-2:]
     if kh % 2 == 0 or kw % 2 == 0:
         raise ShapeError(f"kernel sides must be odd so that the PSF is centred, got {kh}x{kw}")
@@ -76,8 +78,9 @@ def _gaussian_kernel_1d(sigma: torch.Tensor, radius: int) -> torch.Tensor:
     return k / k.sum()
 
 
-def gaussian_psf_blur(image: torch.Tensor, sigma_px, *, truncate: float = 4.0, method: str = "auto",
-                      border_type: str = "reflect") -> torch.Tensor:
+def gaussian_psf_blur(
+    image: torch.Tensor, sigma_px, *, truncate: float = 4.0, method: str = "auto", border_type: str = "reflect"
+) -> torch.Tensor:
     """Gaussian lens blur with standard deviation ``sigma_px`` [pixels] (differentiable in ``sigma_px``).
 
     Parameters
@@ -115,13 +118,20 @@ def gaussian_psf_blur(image: torch.Tensor, sigma_px, *, truncate: float = 4.0, m
         return kornia.filters.gaussian_blur2d(image, (size, size), s, border_type=border_type)
     if method == "fft":
         k1 = _gaussian_kernel_1d(sigma, radius)
-        return kornia.filters.fft_conv(image, (k1[:, None] * k1[None, :])[None], border_type=border_type,
-                                       behaviour="conv")
+        return kornia.filters.fft_conv(
+            image, (k1[:, None] * k1[None, :])[None], border_type=border_type, behaviour="conv"
+        )
     raise ValidationError("method", method, "'auto', 'direct' or 'fft'", source="gaussian_psf_blur")
 
 
-def lens_blur(image: torch.Tensor, *, sigma_mm=None, pixel_pitch_mm: float | None = None,
-              psf: torch.Tensor | None = None, method: str = "auto") -> torch.Tensor:
+def lens_blur(
+    image: torch.Tensor,
+    *,
+    sigma_mm=None,
+    pixel_pitch_mm: float | None = None,
+    psf: torch.Tensor | None = None,
+    method: str = "auto",
+) -> torch.Tensor:
     """Lens blur: a Gaussian of ``sigma_mm`` [mm at the skin plane], or a given PSF kernel [px]; or nothing.
 
     ``sigma_mm`` is converted to pixels with ``pixel_pitch_mm`` [mm/pixel]. Exactly one of ``sigma_mm`` and ``psf``
@@ -160,8 +170,9 @@ class LensBlur(nn.Module):
     ``(B, C, H, W)``. The attributes may be changed after construction (e.g. a new ``sigma_mm`` in an optimisation).
     """
 
-    def __init__(self, sigma_mm=None, pixel_pitch_mm: float | None = None, psf: torch.Tensor | None = None,
-                 method: str = "auto"):
+    def __init__(
+        self, sigma_mm=None, pixel_pitch_mm: float | None = None, psf: torch.Tensor | None = None, method: str = "auto"
+    ):
         super().__init__()
         if sigma_mm is not None and psf is not None:
             raise ValidationError("psf", "both sigma_mm and psf", "one of sigma_mm or psf", source="LensBlur")
@@ -173,8 +184,9 @@ class LensBlur(nn.Module):
         self.method = method
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
-        return lens_blur(image, sigma_mm=self.sigma_mm, pixel_pitch_mm=self.pixel_pitch_mm, psf=self.psf,
-                         method=self.method)
+        return lens_blur(
+            image, sigma_mm=self.sigma_mm, pixel_pitch_mm=self.pixel_pitch_mm, psf=self.psf, method=self.method
+        )
 
     def extra_repr(self) -> str:
         kind = "psf" if self.psf is not None else ("gaussian" if self.sigma_mm is not None else "none")

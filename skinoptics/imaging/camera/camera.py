@@ -159,19 +159,43 @@ class Camera(nn.Module):
     :meth:`capture` also returns the pre-clip linear values.
     """
 
-    def __init__(self, wavelengths, *, illuminant=DEFAULT_ILLUMINANT, sensitivities=DEFAULT_SENSITIVITIES,
-                 exposure=1.0, white_balance: bool = True, response: str = "srgb", gamma: float = 2.2,
-                 blur_sigma_mm=None, psf: torch.Tensor | None = None, geometry: CameraGeometry | None = None,
-                 noise: bool = False, full_well_electrons: float = 10000.0, read_noise_electrons: float = 5.0,
-                 quadrature: str = "trapezoid", colour_correction: bool = False,
-                 spectral_range_nm: tuple[float, float] | None = None):
+    def __init__(
+        self,
+        wavelengths,
+        *,
+        illuminant=DEFAULT_ILLUMINANT,
+        sensitivities=DEFAULT_SENSITIVITIES,
+        exposure=1.0,
+        white_balance: bool = True,
+        response: str = "srgb",
+        gamma: float = 2.2,
+        blur_sigma_mm=None,
+        psf: torch.Tensor | None = None,
+        geometry: CameraGeometry | None = None,
+        noise: bool = False,
+        full_well_electrons: float = 10000.0,
+        read_noise_electrons: float = 5.0,
+        quadrature: str = "trapezoid",
+        colour_correction: bool = False,
+        spectral_range_nm: tuple[float, float] | None = None,
+    ):
         super().__init__()
         wl = check_wavelengths(wavelengths)
-        _check_options(wl, illuminant=illuminant, sensitivities=sensitivities, exposure=exposure,
-                       white_balance=white_balance, response=response, blur_sigma_mm=blur_sigma_mm, psf=psf,
-                       full_well_electrons=full_well_electrons, read_noise_electrons=read_noise_electrons,
-                       quadrature=quadrature, colour_correction=colour_correction,
-                       spectral_range_nm=spectral_range_nm)
+        _check_options(
+            wl,
+            illuminant=illuminant,
+            sensitivities=sensitivities,
+            exposure=exposure,
+            white_balance=white_balance,
+            response=response,
+            blur_sigma_mm=blur_sigma_mm,
+            psf=psf,
+            full_well_electrons=full_well_electrons,
+            read_noise_electrons=read_noise_electrons,
+            quadrature=quadrature,
+            colour_correction=colour_correction,
+            spectral_range_nm=spectral_range_nm,
+        )
         self.geometry = geometry if geometry is not None else CameraGeometry()
         self.illuminant_name = illuminant if isinstance(illuminant, str) else "custom"
         self.sensitivities_name = sensitivities if isinstance(sensitivities, str) else "custom"
@@ -179,7 +203,8 @@ class Camera(nn.Module):
         fine, self.spectral_range_nm = _integration_grid(wl, quadrature, spectral_range_nm)
         grid = wl if fine is None else fine.to(wl.dtype)  # white balance, colour correction: on the fine grid
         E, S, w, self.colour_correction_matrix = _camera_curves(
-            illuminant, sensitivities, grid, "trapezoid" if fine is not None else quadrature, colour_correction)
+            illuminant, sensitivities, grid, "trapezoid" if fine is not None else quadrature, colour_correction
+        )
         if self.colour_correction_matrix is not None:
             self.colour_correction_matrix = self.colour_correction_matrix.to(wl.device)
         kernel, E, S, w = _node_kernel(wl, E, S, w, fine)
@@ -209,8 +234,10 @@ class Camera(nn.Module):
         check_image(reflectance, "reflectance")
         L = self.wavelengths.numel()
         if reflectance.shape[1] != L:
-            raise ShapeError(f"reflectance must be (B, L, H, W) with L={L} (the camera's wavelength grid), "
-                             f"got {tuple(reflectance.shape)}")
+            raise ShapeError(
+                f"reflectance must be (B, L, H, W) with L={L} (the camera's wavelength grid), "
+                f"got {tuple(reflectance.shape)}"
+            )
         lo, hi = finite_range(reflectance)
         if not (math.isfinite(lo) and math.isfinite(hi)):
             raise ValidationError("reflectance", "non-finite values", "finite values >= 0", source="Camera")
@@ -236,8 +263,12 @@ class Camera(nn.Module):
         """
         lin = self.linear(reflectance)
         if self.noise:
-            lin = add_sensor_noise(lin, full_well_electrons=self.full_well_electrons,
-                                   read_noise_electrons=self.read_noise_electrons, generator=generator)
+            lin = add_sensor_noise(
+                lin,
+                full_well_electrons=self.full_well_electrons,
+                read_noise_electrons=self.read_noise_electrons,
+                generator=generator,
+            )
         saturated = (lin < 0) | (lin > 1)
         image = apply_response(lin.clamp(0.0, 1.0), self.response, self.gamma)
         return CameraOutput(image, lin, saturated)
@@ -248,29 +279,47 @@ class Camera(nn.Module):
 
     def white_image(self, height: int = 1, width: int = 1) -> torch.Tensor:
         """Image of a perfect white diffuser (R = 1 at every wavelength), ``(1, 3, height, width)``."""
-        ones = torch.ones(1, self.wavelengths.numel(), height, width, dtype=self.wavelengths.dtype,
-                          device=self.wavelengths.device)
+        ones = torch.ones(
+            1, self.wavelengths.numel(), height, width, dtype=self.wavelengths.dtype, device=self.wavelengths.device
+        )
         return self(ones)
 
     def extra_repr(self) -> str:
-        return (f"L={self.wavelengths.numel()}, quadrature={self.quadrature!r}, illuminant={self.illuminant_name!r}, "
-                f"sensitivities={self.sensitivities_name!r}, response={self.response!r}, "
-                f"pitch={self.pixel_pitch_mm:.4g} mm/px")
+        return (
+            f"L={self.wavelengths.numel()}, quadrature={self.quadrature!r}, illuminant={self.illuminant_name!r}, "
+            f"sensitivities={self.sensitivities_name!r}, response={self.response!r}, "
+            f"pitch={self.pixel_pitch_mm:.4g} mm/px"
+        )
 
 
 # ------------------------------------------------------------------------------------ Camera construction steps
-def _check_options(wl: torch.Tensor, *, illuminant, sensitivities, exposure, white_balance, response, blur_sigma_mm,
-                   psf, full_well_electrons, read_noise_electrons, quadrature, colour_correction,
-                   spectral_range_nm) -> None:
+def _check_options(
+    wl: torch.Tensor,
+    *,
+    illuminant,
+    sensitivities,
+    exposure,
+    white_balance,
+    response,
+    blur_sigma_mm,
+    psf,
+    full_well_electrons,
+    read_noise_electrons,
+    quadrature,
+    colour_correction,
+    spectral_range_nm,
+) -> None:
     """Every check of :class:`Camera`'s arguments that needs no spectral data."""
     if quadrature not in ("trapezoid", "riemann", "projected"):
         raise ValidationError("quadrature", quadrature, "'trapezoid', 'riemann' or 'projected'", source="Camera")
     if spectral_range_nm is not None and quadrature != "projected":
-        raise ValidationError("spectral_range_nm", spectral_range_nm, "None unless quadrature='projected'",
-                              source="Camera")
+        raise ValidationError(
+            "spectral_range_nm", spectral_range_nm, "None unless quadrature='projected'", source="Camera"
+        )
     if quadrature == "projected" and wl.numel() < 2:
-        raise ValidationError("wavelengths", f"{wl.numel()} node", ">= 2 nodes for quadrature='projected'",
-                              source="Camera")
+        raise ValidationError(
+            "wavelengths", f"{wl.numel()} node", ">= 2 nodes for quadrature='projected'", source="Camera"
+        )
     if response not in ("srgb", "gamma", "linear"):
         raise ValidationError("response", response, "'srgb', 'gamma' or 'linear'", source="Camera")
     check_positive("exposure", exposure, "(0, inf)")
@@ -281,14 +330,18 @@ def _check_options(wl: torch.Tensor, *, illuminant, sensitivities, exposure, whi
     check_positive("full_well_electrons", full_well_electrons, "(0, inf) electrons")
     check_positive("read_noise_electrons", read_noise_electrons, "[0, inf) electrons", allow_zero=True)
     if quadrature == "projected" and (isinstance(illuminant, torch.Tensor) or isinstance(sensitivities, torch.Tensor)):
-        raise ValidationError("quadrature", quadrature, "'trapezoid' or 'riemann' with tensor illuminant or "
-                              "sensitivities (the projected rule resamples them on a 1 nm grid)", source="Camera")
+        raise ValidationError(
+            "quadrature",
+            quadrature,
+            "'trapezoid' or 'riemann' with tensor illuminant or "
+            "sensitivities (the projected rule resamples them on a 1 nm grid)",
+            source="Camera",
+        )
     if colour_correction:
         if not white_balance:
             raise ValidationError("colour_correction", True, "False when white_balance=False", source="Camera")
         if isinstance(sensitivities, str) and observer_name(sensitivities) is not None:
-            raise ValidationError("colour_correction", True, "False for a CIE observer (already sRGB)",
-                                  source="Camera")
+            raise ValidationError("colour_correction", True, "False for a CIE observer (already sRGB)", source="Camera")
 
 
 def _integration_grid(wl: torch.Tensor, quadrature: str, spectral_range_nm):
@@ -303,8 +356,12 @@ def _integration_grid(wl: torch.Tensor, quadrature: str, spectral_range_nm):
     else:
         lo, hi = check_spectral_range(spectral_range_nm, "Camera")
         if nodes[0] < lo or nodes[-1] > hi:
-            raise ValidationError("wavelengths", f"[{nodes[0]:g}, {nodes[-1]:g}] nm",
-                                  f"nodes inside spectral_range_nm [{lo:g}, {hi:g}] nm", source="Camera")
+            raise ValidationError(
+                "wavelengths",
+                f"[{nodes[0]:g}, {nodes[-1]:g}] nm",
+                f"nodes inside spectral_range_nm [{lo:g}, {hi:g}] nm",
+                source="Camera",
+            )
     return torch.as_tensor(fine_grid(nodes, lo, hi)), (lo, hi)
 
 
@@ -328,20 +385,30 @@ def _node_kernel(wl: torch.Tensor, E: torch.Tensor, S: torch.Tensor, w: torch.Te
     if fine is None:
         return S * (E * w)[None, :], E, S, w
     nodes, fn = wl.detach().cpu().double().numpy(), fine.numpy()
-    kernel = torch.as_tensor(projected_kernel(nodes, E.double().numpy(), S.double().numpy(), fn), dtype=wl.dtype,
-                             device=wl.device)
+    kernel = torch.as_tensor(
+        projected_kernel(nodes, E.double().numpy(), S.double().numpy(), fn), dtype=wl.dtype, device=wl.device
+    )
 
     def at_nodes(x: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(np.interp(nodes, fn, x), dtype=wl.dtype, device=wl.device)
 
-    return kernel, at_nodes(E.double().numpy()), torch.stack([at_nodes(c) for c in S.double().numpy()]), \
-        quadrature_weights(wl)
+    return (
+        kernel,
+        at_nodes(E.double().numpy()),
+        torch.stack([at_nodes(c) for c in S.double().numpy()]),
+        quadrature_weights(wl),
+    )
 
 
 def _white_gains(kernel: torch.Tensor, white_balance: bool) -> torch.Tensor:
     """``(3,)`` gains from the white response ``Σ_i kernel[c, i]``: per channel, or one (largest channel → 1)."""
     white = kernel.sum(-1)
     if bool((white <= 0).any()):
-        raise ValidationError("white response", white.tolist(), "> 0 in every channel", source="Camera",
-                              hint="illuminant and sensitivities do not overlap on this grid")
+        raise ValidationError(
+            "white response",
+            white.tolist(),
+            "> 0 in every channel",
+            source="Camera",
+            hint="illuminant and sensitivities do not overlap on this grid",
+        )
     return 1.0 / white if white_balance else (1.0 / white.max()).expand(3).clone()

@@ -65,6 +65,7 @@ def check_spectral_range(spectral_range_nm, source: str) -> tuple[float, float]:
     except (TypeError, ValueError):
         raise ValidationError("spectral_range_nm", spectral_range_nm, "(lo, hi) in nm", source=source) from None
     if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-        raise ValidationError("spectral_range_nm", spectral_range_nm, "finite (lo, hi) with lo < hi [nm]",
-                              source=source)
+        raise ValidationError(
+            "spectral_range_nm", spectral_range_nm, "finite (lo, hi) with lo < hi [nm]", source=source
+        )
     return lo, hi

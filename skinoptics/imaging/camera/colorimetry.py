@@ -12,8 +12,9 @@ from .data import load_sensitivities, resample
 __all__ = ["spectral_to_raw", "white_balance_gains", "colour_correction_matrix"]
 
 
-def spectral_to_raw(reflectance: torch.Tensor, illuminant: torch.Tensor, sensitivities: torch.Tensor,
-                    weights: torch.Tensor) -> torch.Tensor:
+def spectral_to_raw(
+    reflectance: torch.Tensor, illuminant: torch.Tensor, sensitivities: torch.Tensor, weights: torch.Tensor
+) -> torch.Tensor:
     """Linear camera model, ``raw_c = Σ_λ w_λ E(λ) R(λ) S_c(λ)``.
 
     Parameters
@@ -35,14 +36,17 @@ def spectral_to_raw(reflectance: torch.Tensor, illuminant: torch.Tensor, sensiti
     check_image(reflectance, "reflectance")
     L = reflectance.shape[1]
     if illuminant.shape != (L,) or weights.shape != (L,) or sensitivities.shape != (3, L):
-        raise ShapeError(f"reflectance has L={L} wavelengths; illuminant {tuple(illuminant.shape)} and weights "
-                         f"{tuple(weights.shape)} must be ({L},), sensitivities {tuple(sensitivities.shape)} (3, {L})")
+        raise ShapeError(
+            f"reflectance has L={L} wavelengths; illuminant {tuple(illuminant.shape)} and weights "
+            f"{tuple(weights.shape)} must be ({L},), sensitivities {tuple(sensitivities.shape)} (3, {L})"
+        )
     kernel = sensitivities * (illuminant * weights)[None, :]  # (3, L)
     return torch.einsum("cl,blhw->bchw", kernel.to(reflectance), reflectance)
 
 
-def white_balance_gains(illuminant: torch.Tensor, sensitivities: torch.Tensor, weights: torch.Tensor,
-                        per_channel: bool = True) -> torch.Tensor:
+def white_balance_gains(
+    illuminant: torch.Tensor, sensitivities: torch.Tensor, weights: torch.Tensor, per_channel: bool = True
+) -> torch.Tensor:
     """Gains ``g_c`` that map a perfect white diffuser (R = 1) to 1: ``g_c = 1 / Σ_λ w E S_c``.
 
     With ``per_channel=False`` a single gain ``1 / max_c Σ w E S_c`` is used, so the white keeps the colour cast
@@ -55,15 +59,24 @@ def white_balance_gains(illuminant: torch.Tensor, sensitivities: torch.Tensor, w
     """
     white = (sensitivities * (illuminant * weights)[None, :]).sum(-1)
     if bool((white <= 0).any()):
-        raise ValidationError("white response", white.tolist(), "> 0 in every channel",
-                              hint="illuminant and sensitivities do not overlap on this grid")
+        raise ValidationError(
+            "white response",
+            white.tolist(),
+            "> 0 in every channel",
+            hint="illuminant and sensitivities do not overlap on this grid",
+        )
     if per_channel:
         return 1.0 / white
     return (1.0 / white.max()).expand(3).clone()
 
 
-def colour_correction_matrix(sensitivities: torch.Tensor, illuminant: torch.Tensor, weights: torch.Tensor,
-                             wavelengths: torch.Tensor, quadrature: str = "trapezoid") -> torch.Tensor:
+def colour_correction_matrix(
+    sensitivities: torch.Tensor,
+    illuminant: torch.Tensor,
+    weights: torch.Tensor,
+    wavelengths: torch.Tensor,
+    quadrature: str = "trapezoid",
+) -> torch.Tensor:
     """3x3 colour-correction matrix from white-balanced camera RGB to linear sRGB, fitted on the ColorChecker.
 
     The 24 patches of colour's ``"ColorChecker N Ohta"`` reflectances (tabulated 380-780 nm) are imaged under the

@@ -16,8 +16,15 @@ from ...errors import ShapeError, ValidationError, WavelengthRangeError
 from .checks import check_spectral_range, check_wavelengths
 from .quadrature import fine_grid, quadrature_weights
 
-__all__ = ["DEFAULT_ILLUMINANT", "DEFAULT_SENSITIVITIES", "load_illuminant", "load_sensitivities", "observer_name",
-           "resample", "camera_matched_wavelengths"]
+__all__ = [
+    "DEFAULT_ILLUMINANT",
+    "DEFAULT_SENSITIVITIES",
+    "load_illuminant",
+    "load_sensitivities",
+    "observer_name",
+    "resample",
+    "camera_matched_wavelengths",
+]
 
 #: Default illuminant: CIE LED-B3, a phosphor-converted white LED (CIE 15:2018 LED series), CCT about 4100 K.
 DEFAULT_ILLUMINANT = "LED-B3"
@@ -35,8 +42,11 @@ def _range_check(wl: np.ndarray, domain: np.ndarray, name: str) -> None:
     tol = 1e-9 * max(1.0, hi)
     if wl.min() < lo - tol or wl.max() > hi + tol:
         raise WavelengthRangeError(
-            "wavelengths", f"[{wl.min():g}, {wl.max():g}] nm", f"[{lo:g}, {hi:g}] nm (tabulated range of '{name}')",
-            hint="choose a grid inside the data range; no extrapolation is done")
+            "wavelengths",
+            f"[{wl.min():g}, {wl.max():g}] nm",
+            f"[{lo:g}, {hi:g}] nm (tabulated range of '{name}')",
+            hint="choose a grid inside the data range; no extrapolation is done",
+        )
 
 
 def resample(data, wl: np.ndarray, name: str) -> np.ndarray:
@@ -74,8 +84,13 @@ def load_illuminant(name, wavelengths: torch.Tensor) -> torch.Tensor:
     else:
         if isinstance(name, str):
             if name not in colour.SDS_ILLUMINANTS:
-                raise ValidationError("illuminant", name, "a key of colour.SDS_ILLUMINANTS, e.g. "
-                                      + ", ".join(k for k in colour.SDS_ILLUMINANTS if "LED" in k) + ", D65, E")
+                raise ValidationError(
+                    "illuminant",
+                    name,
+                    "a key of colour.SDS_ILLUMINANTS, e.g. "
+                    + ", ".join(k for k in colour.SDS_ILLUMINANTS if "LED" in k)
+                    + ", D65, E",
+                )
             sd = colour.SDS_ILLUMINANTS[name]
         elif isinstance(name, colour.SpectralDistribution):
             sd = name
@@ -96,8 +111,9 @@ def observer_name(name: str) -> str | None:
     return key if key in colour.MSDS_CMFS else None
 
 
-def load_sensitivities(name, wavelengths: torch.Tensor, illuminant: torch.Tensor | None = None,
-                       quadrature: str = "trapezoid") -> torch.Tensor:
+def load_sensitivities(
+    name, wavelengths: torch.Tensor, illuminant: torch.Tensor | None = None, quadrature: str = "trapezoid"
+) -> torch.Tensor:
     """Effective channel sensitivities ``S_c(λ)`` ``(3, L)`` on ``wavelengths``.
 
     Parameters
@@ -136,9 +152,14 @@ def load_sensitivities(name, wavelengths: torch.Tensor, illuminant: torch.Tensor
         return torch.as_tensor(vals.T.copy(), dtype=wl.dtype, device=wl.device)
     observer = observer_name(name)
     if observer is None:
-        raise ValidationError("sensitivities", name, "a key of colour.MSDS_CAMERA_SENSITIVITIES ("
-                              + ", ".join(colour.MSDS_CAMERA_SENSITIVITIES) + "), 'cie1931', 'cie1964' or a key of "
-                              "colour.MSDS_CMFS")
+        raise ValidationError(
+            "sensitivities",
+            name,
+            "a key of colour.MSDS_CAMERA_SENSITIVITIES ("
+            + ", ".join(colour.MSDS_CAMERA_SENSITIVITIES)
+            + "), 'cie1931', 'cie1964' or a key of "
+            "colour.MSDS_CMFS",
+        )
     if illuminant is None:
         raise ValidationError("illuminant", None, "an (L,) tensor, needed to white-adapt the observer path")
     cmfs = resample(colour.MSDS_CMFS[observer], wl_np, observer).T  # (3, L)
@@ -153,9 +174,14 @@ def load_sensitivities(name, wavelengths: torch.Tensor, illuminant: torch.Tensor
     return torch.as_tensor(m @ cmfs, dtype=wl.dtype, device=wl.device)
 
 
-def camera_matched_wavelengths(n: int, *, illuminant=None, sensitivities=None,
-                               spectral_range_nm: tuple[float, float] = (400.0, 700.0),
-                               dtype: torch.dtype = torch.float64) -> torch.Tensor:
+def camera_matched_wavelengths(
+    n: int,
+    *,
+    illuminant=None,
+    sensitivities=None,
+    spectral_range_nm: tuple[float, float] = (400.0, 700.0),
+    dtype: torch.dtype = torch.float64,
+) -> torch.Tensor:
     """``n`` wavelength nodes [nm] placed where the camera looks, for ``Camera(..., quadrature="projected")``.
 
     The white signal of each channel, ``E(λ) S_c(λ)``, is normalised to unit area and the three are averaged
@@ -182,8 +208,12 @@ def camera_matched_wavelengths(n: int, *, illuminant=None, sensitivities=None,
         raise ValidationError("n", n, "an integer >= 1", source="camera_matched_wavelengths")
     for name, value in (("illuminant", illuminant), ("sensitivities", sensitivities)):
         if value is not None and not isinstance(value, str):
-            raise ValidationError(name, type(value).__name__, "a name (str): the nodes are placed on a 1 nm grid "
-                                  "resampled from colour-science's data", source="camera_matched_wavelengths")
+            raise ValidationError(
+                name,
+                type(value).__name__,
+                "a name (str): the nodes are placed on a 1 nm grid resampled from colour-science's data",
+                source="camera_matched_wavelengths",
+            )
     lo, hi = check_spectral_range(spectral_range_nm, "camera_matched_wavelengths")
     fine = torch.as_tensor(fine_grid(np.array([]), lo, hi))
     E = load_illuminant(DEFAULT_ILLUMINANT if illuminant is None else illuminant, fine)
@@ -195,6 +225,10 @@ def camera_matched_wavelengths(n: int, *, illuminant=None, sensitivities=None,
     cdf = cdf / cdf[-1]
     nodes = np.round(np.interp((np.arange(n) + 0.5) / n, cdf, fine.numpy()), 1)
     if np.unique(nodes).size != n:
-        raise ValidationError("n", n, f"at most the number of distinct 0.1 nm nodes in {lo:g}-{hi:g} nm",
-                              source="camera_matched_wavelengths")
+        raise ValidationError(
+            "n",
+            n,
+            f"at most the number of distinct 0.1 nm nodes in {lo:g}-{hi:g} nm",
+            source="camera_matched_wavelengths",
+        )
     return torch.as_tensor(nodes, dtype=dtype)

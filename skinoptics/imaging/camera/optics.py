@@ -16,8 +16,13 @@ from ...errors import ShapeError, ValidationError
 from ...fresnel import normal_incidence
 from .checks import check_image, finite_range
 
-__all__ = ["ContactPlate", "dermoscopy_reflectance", "analyser_factors", "specular_fraction",
-           "DEFAULT_EXTINCTION_RATIO"]
+__all__ = [
+    "ContactPlate",
+    "dermoscopy_reflectance",
+    "analyser_factors",
+    "specular_fraction",
+    "DEFAULT_EXTINCTION_RATIO",
+]
 
 #: Extinction ratio ε of a common film polariser (crossed-analyser transmittance of polarised light).
 DEFAULT_EXTINCTION_RATIO = 1e-3
@@ -70,16 +75,28 @@ class ContactPlate:
         """Normal-incidence reflectance and transmittance of the plate (air/glass and glass/fluid interfaces,
         non-absorbing glass, incoherent multiple reflections):
         ``R_p = r1 + (1-r1)² r2 / (1 - r1 r2)``, ``T_p = (1-r1)(1-r2) / (1 - r1 r2)``."""
-        r1 = float(normal_incidence(torch.tensor(1.0, dtype=torch.float64),
-                                    torch.tensor(self.plate_index, dtype=torch.float64)))
-        r2 = float(normal_incidence(torch.tensor(self.plate_index, dtype=torch.float64),
-                                    torch.tensor(self.fluid_index, dtype=torch.float64)))
+        r1 = float(
+            normal_incidence(
+                torch.tensor(1.0, dtype=torch.float64), torch.tensor(self.plate_index, dtype=torch.float64)
+            )
+        )
+        r2 = float(
+            normal_incidence(
+                torch.tensor(self.plate_index, dtype=torch.float64), torch.tensor(self.fluid_index, dtype=torch.float64)
+            )
+        )
         den = 1.0 - r1 * r2
         return r1 + (1.0 - r1) ** 2 * r2 / den, (1.0 - r1) * (1.0 - r2) / den
 
 
-def dermoscopy_reflectance(diffuse: torch.Tensor, specular, *, polarised: bool = True,
-                           extinction_ratio: float = DEFAULT_EXTINCTION_RATIO, contact_plate: ContactPlate | None = None) -> torch.Tensor:
+def dermoscopy_reflectance(
+    diffuse: torch.Tensor,
+    specular,
+    *,
+    polarised: bool = True,
+    extinction_ratio: float = DEFAULT_EXTINCTION_RATIO,
+    contact_plate: ContactPlate | None = None,
+) -> torch.Tensor:
     """Apparent reflectance seen by the camera in polarised or non-polarised dermoscopy.
 
     Combines the diffuse reflectance ``Rd`` (the solver's, specular excluded) and the specular reflectance ``Rs``
@@ -133,8 +150,9 @@ def dermoscopy_reflectance(diffuse: torch.Tensor, specular, *, polarised: bool =
     for name, t in (("diffuse", diffuse), ("specular", specular)):
         lo, hi = finite_range(t)
         if not (0.0 <= lo and hi <= 1.0):  # also false for NaN
-            raise ValidationError(name, f"range [{lo:.4g}, {hi:.4g}]", "finite values in [0, 1]",
-                                  source="dermoscopy_reflectance")
+            raise ValidationError(
+                name, f"range [{lo:.4g}, {hi:.4g}]", "finite values in [0, 1]", source="dermoscopy_reflectance"
+            )
     a_d, a_s = analyser_factors(polarised, extinction_ratio)
     rd, rs = torch.broadcast_tensors(diffuse, specular.to(diffuse))
     if contact_plate is None:
@@ -142,6 +160,6 @@ def dermoscopy_reflectance(diffuse: torch.Tensor, specular, *, polarised: bool =
     r_p, t_p = contact_plate.reflectance_transmittance()
     r = rd + rs
     multiple = r * (r_p * r) / (1.0 - r_p * r)
-    observed = a_s * r_p + t_p ** 2 * (a_d * rd + a_s * rs + a_d * multiple)
-    white = a_s * r_p + t_p ** 2 * a_d / (1.0 - r_p)
+    observed = a_s * r_p + t_p**2 * (a_d * rd + a_s * rs + a_d * multiple)
+    white = a_s * r_p + t_p**2 * a_d / (1.0 - r_p)
     return observed / white

@@ -34,8 +34,14 @@ import torch
 from ...errors import ValidationError
 from .checks import check_wavelengths
 
-__all__ = ["quadrature_weights", "projected_kernel", "fine_grid", "hat_matrix", "PROJECTED_STEP_NM",
-           "DEFAULT_PROJECTED_RANGE_NM"]
+__all__ = [
+    "quadrature_weights",
+    "projected_kernel",
+    "fine_grid",
+    "hat_matrix",
+    "PROJECTED_STEP_NM",
+    "DEFAULT_PROJECTED_RANGE_NM",
+]
 
 
 def quadrature_weights(wavelengths: torch.Tensor, method: str = "trapezoid") -> torch.Tensor:
@@ -97,8 +103,9 @@ def hat_matrix(fine: np.ndarray, nodes: np.ndarray) -> np.ndarray:
     return P
 
 
-def projected_kernel(wavelengths, illuminant_fine: np.ndarray, sensitivities_fine: np.ndarray,
-                     fine: np.ndarray) -> np.ndarray:
+def projected_kernel(
+    wavelengths, illuminant_fine: np.ndarray, sensitivities_fine: np.ndarray, fine: np.ndarray
+) -> np.ndarray:
     """Camera-matched (projected) quadrature kernel ``K (3, L)``: ``K_ci = ∫ E S_c φ_i dλ`` on the fine grid.
 
     Parameters

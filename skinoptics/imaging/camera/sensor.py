@@ -22,8 +22,13 @@ __all__ = ["add_sensor_noise", "srgb_encode", "gamma_encode", "apply_response"]
 _SRGB_THRESHOLD = 0.0031308
 
 
-def add_sensor_noise(linear: torch.Tensor, *, full_well_electrons: float = 10000.0, read_noise_electrons: float = 5.0,
-                     generator: torch.Generator | None = None) -> torch.Tensor:
+def add_sensor_noise(
+    linear: torch.Tensor,
+    *,
+    full_well_electrons: float = 10000.0,
+    read_noise_electrons: float = 5.0,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
     """Shot and read noise in the Gaussian approximation of the Poisson-Gaussian model.
 
     A linear value of 1 is the full well ``N_fw`` [electrons]. The signal ``e = N_fw · lin`` [e⁻] is Poisson

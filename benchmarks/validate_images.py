@@ -40,17 +40,7 @@ if __name__ == "__main__":
             ref = Path(tmp) / "ref.pt"
             shutil.copy(a.reference, ref)
             stored = torch.load(ref, weights_only=True)
-            key = stored["key"]
-            cfg = ImageValidationConfig(
-                model=key["model"],
-                depths_mm=tuple(sorted(stored["images"])),
-                wavelengths_nm=tuple(key["wl"]),
-                field_of_view_mm=key["fov"],
-                pixels=key["px"],
-                lesion_radius_mm=key["r"],
-                photons=key["photons"],
-                seed=key["seed"],
-            )
+            cfg = ImageValidationConfig.from_reference(stored)
             res = run_image_validation(cfg, out_dir=DOCS, progress=True, verbose=False, mc_cache=ref)
         if res["mc_seconds"] != 0.0:
             raise SystemExit(f"{a.reference}: its images did not match the configuration (MC was run)")

@@ -155,18 +155,7 @@ def test_image_validation_as_recorded(tmp_path):
     ref = tmp_path / bench.MC_REF.name
     shutil.copy(bench.MC_REF, ref)
     stored = torch.load(ref)
-    key = stored["key"]
-    cfg = ImageValidationConfig(
-        model=key["model"],
-        depths_mm=tuple(sorted(stored["images"])),
-        wavelengths_nm=tuple(key["wl"]),
-        field_of_view_mm=key["fov"],
-        pixels=key["px"],
-        lesion_radius_mm=key["r"],
-        photons=key["photons"],
-        seed=key["seed"],
-        methods=("km-calibrated",),
-    )
+    cfg = ImageValidationConfig.from_reference(stored, methods=("km-calibrated",))
     res = run_image_validation(cfg, progress=False, verbose=False, mc_cache=ref)
     assert res["mc_seconds"] == 0.0, "the MC reference did not match the configuration: MC was run"
     rec = {

@@ -54,6 +54,23 @@ class ImageValidationConfig:
     )
     seed: int = 0
 
+    @classmethod
+    def from_reference(cls, stored: dict, **changes) -> "ImageValidationConfig":
+        """The grid a cached Monte Carlo reference was made on (its ``key``: model, wavelengths [nm], field [mm],
+        pixels, lesion radius [mm], photons, seed; its depths [mm]), with ``changes`` (e.g. ``methods``)."""
+        key = stored["key"]
+        return cls(
+            model=key["model"],
+            depths_mm=tuple(sorted(stored["images"])),
+            wavelengths_nm=tuple(key["wl"]),
+            field_of_view_mm=key["fov"],
+            pixels=key["px"],
+            lesion_radius_mm=key["r"],
+            photons=key["photons"],
+            seed=key["seed"],
+            **changes,
+        )
+
     def validate(self) -> "ImageValidationConfig":
         src = "ImageValidationConfig"
         if not (0 < self.lesion_radius_mm < self.field_of_view_mm / 2):

@@ -418,11 +418,13 @@ def run_gallery(
                 ax.set_title(Path(str(ph)).stem, fontsize=8)
             if j == 0:
                 ax.set_ylabel(lt.replace("-", "\n", 1), fontsize=7)
-    fig.tight_layout(rect=(0, 0, 1, 1 - 0.5 / (2.45 * nr)))
+    height_in = 2.45 * nr
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.9 / height_in))  # 0.9 inch on top for the two-line title
     fig.suptitle(
-        "lesion library, km-calibrated, camera:12, polarised\nreader: W white, R red, LB light brown, "
-        "DB dark brown, BG blue-grey, K black",
+        f"lesion library on {field_of_view_mm:g} mm fields, km-calibrated, camera:12, polarised\nreader: W white, R red, "
+        "LB light brown, DB dark brown, BG blue-grey, K black; C = colour count",
         fontsize=7,
+        y=1 - 0.2 / height_in,
     )
     _atomic_write(out / "gallery.png", lambda p: fig.savefig(p, dpi=110, format="png"))
     plt.close(fig)

@@ -156,6 +156,12 @@ SOLVERS: dict[str, Solver] = {
             illumination_note="the calibrated K, S mapping was fitted for collimated light only",
         ),
         Solver(
+            "adding-table",
+            "skinoptics.solvers.adding_table:adding_table_reflectance",
+            "six-stream adding with tabulated layer operators (fast; adding-doubling accuracy, any indices)",
+            label="adding-table (6 streams, tabulated)",
+        ),
+        Solver(
             "diffusion",
             "skinoptics.solvers.diffusion:diffusion_reflectance",
             "layered δ-P1 diffusion with the exact collimated beam; gives the radial profile Rd(ρ)",

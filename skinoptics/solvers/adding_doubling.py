@@ -42,7 +42,7 @@ from ..errors import ValidationError
 from ..numerics import gauss_legendre
 from ._common import BIG_THICKNESS_MM, ReflectanceResult, check_props, stack_indices
 
-__all__ = ["adding_doubling_reflectance"]
+__all__ = ["adding_doubling_reflectance", "doubled_layer", "double_once", "add_elements"]
 
 
 def _grid(breaks: list[float], per_segment: int):
@@ -67,6 +67,144 @@ def _legendre(mu: Tensor, L: int) -> Tensor:
     for l in range(1, L - 1):
         P.append(((2 * l + 1) * mu * P[l] - l * P[l - 1]) / (l + 1))
     return torch.stack(P[:L], dim=-1)
+
+
+def doubled_layer(mu: Tensor, W: Tensor, ex: Tensor, a: Tensor, tau: Tensor, g: Tensor, Lmax: int, thin: float):
+    """Reflection and transmission operators of one homogeneous HG layer, by δ-M scaling and doubling.
+
+    Parameters
+    ----------
+    mu : Tensor ``(K,)``
+        Direction cosines of the K bins in the layer (1 where a bin does not exist).
+    W : Tensor ``(K,)``
+        Lambertian flux weights of the bins (Σ W = 1 over the existing bins, 0 elsewhere).
+    ex : Tensor ``(K,)`` bool
+        Which bins exist in the layer.
+    a, tau, g : Tensor ``(*shape)``
+        Single-scattering albedo, optical thickness (μa + μs)·d before δ-M scaling (finite, ≥ 0) and HG asymmetry.
+    Lmax : int
+        Legendre terms of the phase function; δ-M truncation f = g^Lmax.
+    thin : float
+        Optical thickness (over the smallest direction cosine) of the starting layer of the doubling.
+
+    Returns
+    -------
+    R, T : Tensor ``(*shape, K, K)``
+        Flux reflection and (ballistic + scattered) transmission matrices [dimensionless], ``[..., out, in]``.
+    Rc, Tc : Tensor ``(*shape, K)``
+        Diffuse flux reflected and transmitted per bin for a unit collimated normal beam entering the layer.
+    E : Tensor ``(*shape)``
+        The unscattered beam's transmission e^{−τ'} (δ-M scaled optical thickness τ').
+    """
+    dt, dev = tau.dtype, tau.device
+    K = mu.shape[-1]
+    wmu = W / (2 * mu)  # dμ weights
+    f = g**Lmax
+    ls = torch.arange(Lmax, dtype=dt, device=dev)
+    chi = (g.unsqueeze(-1) ** ls - f.unsqueeze(-1)) / (1 - f).unsqueeze(-1)  # δ-M
+    a_s = a * (1 - f) / (1 - a * f)
+    tau = (1 - a * f) * tau  # scaled optical depth
+    Pm = _legendre(mu, Lmax)  # (K, Lmax)
+    P1 = _legendre(torch.ones(1, dtype=dt, device=dev), Lmax)[0]
+    sign = (-1.0) ** ls
+    c = (2 * ls + 1) * chi  # (..., Lmax)
+    # h(μ_k → ±μ_i) = Σ c_l P_l(μ_k) P_l(±μ_i)
+    h_same = torch.einsum("...l,kl,il->...ik", c, Pm, Pm)
+    h_opp = torch.einsum("...l,kl,il->...ik", c * sign, Pm, Pm)
+    hc_same = torch.einsum("...l,l,il->...i", c, P1, Pm)
+    hc_opp = torch.einsum("...l,l,il->...i", c * sign, P1, Pm)
+    # renormalise so each incident direction scatters exactly (1/2)∫h dμ' = 1 over the grid
+    norm = ((h_same + h_opp) * wmu.unsqueeze(-1)).sum(-2) / 2  # (..., k)
+    norm = torch.where(norm > 0, norm, torch.ones_like(norm))
+    h_same, h_opp = h_same / norm.unsqueeze(-2), h_opp / norm.unsqueeze(-2)
+    normc = ((hc_same + hc_opp) * wmu).sum(-1, keepdim=True) / 2
+    normc = torch.where(normc > 0, normc, torch.ones_like(normc))
+    hc_same, hc_opp = hc_same / normc, hc_opp / normc
+    mask = (ex.unsqueeze(-1) & ex.unsqueeze(-2)).to(dt)
+    # doubling count: start at optical depth ≤ thin · μ_min
+    mu_min = float(mu[ex].min()) if bool(ex.any()) else 1.0
+    tau_max = float(tau.max()) if tau.numel() else 0.0
+    n_d = max(0, int(math.ceil(math.log2(max(tau_max, 1e-300) / (thin * mu_min))))) if tau_max > 0 else 0
+    delta = tau / 2.0**n_d
+    dl = delta.unsqueeze(-1).unsqueeze(-1)
+    as_ = a_s.unsqueeze(-1).unsqueeze(-1)
+    muk = mu.view(1, K)
+    mui = mu.view(K, 1)
+    R = as_ * dl * h_opp * W.view(K, 1) / (4 * mui * muk) * mask
+    T = (
+        torch.diag_embed(torch.exp(-delta.unsqueeze(-1) / mu) * ex.to(dt))
+        + as_ * dl * h_same * W.view(K, 1) / (4 * mui * muk) * mask
+    )
+    Rc = a_s.unsqueeze(-1) * delta.unsqueeze(-1) * hc_opp * W / (4 * mu) * ex.to(dt)
+    Tc = a_s.unsqueeze(-1) * delta.unsqueeze(-1) * hc_same * W / (4 * mu) * ex.to(dt)
+    E = torch.exp(-delta)
+    for _ in range(n_d):
+        R, T, Rc, Tc, E = double_once(R, T, Rc, Tc, E)
+    return R, T, Rc, Tc, E
+
+
+def double_once(R: Tensor, T: Tensor, Rc: Tensor, Tc: Tensor, E: Tensor):
+    """One doubling step: the operators of a layer → those of two identical layers on top of each other.
+
+    Shapes and meaning as returned by :func:`doubled_layer` (``R``, ``T`` ``(*shape, K, K)``; ``Rc``, ``Tc``
+    ``(*shape, K)``; ``E`` ``(*shape)``); the layer must be up-down symmetric (homogeneous), as every doubled layer is.
+    """
+    eye = torch.eye(R.shape[-1], dtype=R.dtype, device=R.device)
+    X = torch.linalg.solve(eye - R @ R, eye.expand_as(R))
+    u = X @ (R @ Tc.unsqueeze(-1) + E.unsqueeze(-1).unsqueeze(-1) * Rc.unsqueeze(-1))
+    dn = Tc.unsqueeze(-1) + R @ u
+    Rc, Tc = Rc + (T @ u)[..., 0], (T @ dn)[..., 0] + E.unsqueeze(-1) * Tc
+    R, T = R + T @ X @ R @ T, T @ X @ T
+    return R, T, Rc, Tc, E * E
+
+
+def add_elements(elements, zero: Tensor) -> tuple[list[Tensor], list[Tensor]]:
+    """Adding over a stack of elements (layers, interfaces), top first: total up and down flux at every cut.
+
+    Parameters
+    ----------
+    elements : list of tuples ``(Rt, Rb, Td, Tu, Eu, Ed)``
+        Per element: reflection of light arriving from above (``Rt``) and from below (``Rb``), downward (``Td``)
+        and upward (``Tu``) transmission, ``(..., K, K)`` flux matrices ``[out, in]``, and the element's own
+        sources ``(..., K)``: diffuse flux it emits upward out of its top (``Eu``) and downward out of its bottom
+        (``Ed``). Nothing enters from above the first or below the last element.
+    zero : Tensor ``(*shape, K)``
+        Zeros of the batch shape, dtype and device of the result.
+
+    Returns
+    -------
+    up, down : lists of ``len(elements) + 1`` tensors ``(*shape)``
+        Total diffuse flux going up and down at each cut (cut 0 above the first element) [fraction of the
+        incident power]; ``up[0]`` is the diffuse reflectance.
+    """
+    K = zero.shape[-1]
+    shape = zero.shape[:-1]
+    dt, dev = zero.dtype, zero.device
+
+    def mv(Mx, v):
+        return (Mx @ v.unsqueeze(-1))[..., 0]
+
+    eyeK = torch.eye(K, dtype=dt, device=dev)
+    Ra, Ea = [torch.zeros(*shape, K, K, dtype=dt, device=dev)], [zero]
+    for Rt, Rb_, Td, Tu, Eu, Ed in elements:
+        A = eyeK - Ra[-1] @ Rt
+        dcut = torch.linalg.solve(A, (Ea[-1] + mv(Ra[-1], Eu)).unsqueeze(-1))[..., 0]
+        Ra.append(Rb_ + Td @ torch.linalg.solve(A, Ra[-1] @ Tu))
+        Ea.append(Ed + mv(Td, dcut))
+    Rb, Eb = [torch.zeros(*shape, K, K, dtype=dt, device=dev)], [zero]
+    for Rt, Rb_, Td, Tu, Eu, Ed in reversed(elements):
+        B = eyeK - Rb[-1] @ Rb_
+        ucut = torch.linalg.solve(B, (Eb[-1] + mv(Rb[-1], Ed)).unsqueeze(-1))[..., 0]
+        Rb.append(Rt + Tu @ torch.linalg.solve(B, Rb[-1] @ Td))
+        Eb.append(Eu + mv(Tu, ucut))
+    Rb, Eb = Rb[::-1], Eb[::-1]
+    u, dn = [], []
+    for j in range(len(elements) + 1):
+        C = eyeK - Rb[j] @ Ra[j]
+        uj = torch.linalg.solve(C, (Eb[j] + mv(Rb[j], Ea[j])).unsqueeze(-1))[..., 0]
+        u.append(uj.sum(-1))
+        dn.append((Ea[j] + mv(Ra[j], uj)).sum(-1))
+    return u, dn
 
 
 def _by_empty_layers(props, per_segment: int, thin: float) -> ReflectanceResult:
@@ -168,59 +306,15 @@ def adding_doubling_reflectance(
         ex = exists(nj)
         mu = torch.where(ex, mu_of(nj), torch.ones_like(s))
         W = torch.where(ex, 2 * t * tw / nj**2, torch.zeros_like(s))  # Lambertian flux weights, Σ = 1
-        wmu = W / (2 * mu)  # dμ weights
         g = props.g[..., j]
         a = torch.where(
             props.mua[..., j] + props.mus[..., j] > 0,
             props.mus[..., j] / (props.mua[..., j] + props.mus[..., j]).clamp_min(1e-300),
             torch.zeros_like(g),
         )
-        f = g**Lmax
-        ls = torch.arange(Lmax, dtype=dt, device=dev)
-        chi = (g.unsqueeze(-1) ** ls - f.unsqueeze(-1)) / (1 - f).unsqueeze(-1)  # δ-M
-        a_s = a * (1 - f) / (1 - a * f)
-        tau = (1 - a * f) * (props.mua[..., j] + props.mus[..., j]) * d[..., j]  # scaled optical depth
-        Pm = _legendre(mu, Lmax)  # (K, Lmax)
-        P1 = _legendre(torch.ones(1, dtype=dt, device=dev), Lmax)[0]
-        sign = (-1.0) ** ls
-        c = (2 * ls + 1) * chi  # (..., Lmax)
-        # h(μ_k → ±μ_i) = Σ c_l P_l(μ_k) P_l(±μ_i)
-        h_same = torch.einsum("...l,kl,il->...ik", c, Pm, Pm)
-        h_opp = torch.einsum("...l,kl,il->...ik", c * sign, Pm, Pm)
-        hc_same = torch.einsum("...l,l,il->...i", c, P1, Pm)
-        hc_opp = torch.einsum("...l,l,il->...i", c * sign, P1, Pm)
-        # renormalise so each incident direction scatters exactly (1/2)∫h dμ' = 1 over the grid
-        norm = ((h_same + h_opp) * wmu.unsqueeze(-1)).sum(-2) / 2  # (..., k)
-        norm = torch.where(norm > 0, norm, torch.ones_like(norm))
-        h_same, h_opp = h_same / norm.unsqueeze(-2), h_opp / norm.unsqueeze(-2)
-        normc = ((hc_same + hc_opp) * wmu).sum(-1, keepdim=True) / 2
-        normc = torch.where(normc > 0, normc, torch.ones_like(normc))
-        hc_same, hc_opp = hc_same / normc, hc_opp / normc
-        mask = (ex.unsqueeze(-1) & ex.unsqueeze(-2)).to(dt)
-        # doubling count: start at optical depth ≤ thin · μ_min
-        mu_min = float(mu[ex].min()) if bool(ex.any()) else 1.0
-        tau_max = float(tau.max()) if tau.numel() else 0.0
-        n_d = max(0, int(math.ceil(math.log2(max(tau_max, 1e-300) / (thin * mu_min))))) if tau_max > 0 else 0
-        delta = tau / 2.0**n_d
-        dl = delta.unsqueeze(-1).unsqueeze(-1)
-        as_ = a_s.unsqueeze(-1).unsqueeze(-1)
-        muk = mu.view(1, K)
-        mui = mu.view(K, 1)
-        R = as_ * dl * h_opp * W.view(K, 1) / (4 * mui * muk) * mask
-        T = (
-            torch.diag_embed(torch.exp(-delta.unsqueeze(-1) / mu) * ex.to(dt))
-            + as_ * dl * h_same * W.view(K, 1) / (4 * mui * muk) * mask
+        R, T, Rc, Tc, E = doubled_layer(
+            mu, W, ex, a, (props.mua[..., j] + props.mus[..., j]) * d[..., j], g, Lmax, thin
         )
-        Rc = a_s.unsqueeze(-1) * delta.unsqueeze(-1) * hc_opp * W / (4 * mu) * ex.to(dt)
-        Tc = a_s.unsqueeze(-1) * delta.unsqueeze(-1) * hc_same * W / (4 * mu) * ex.to(dt)
-        E = torch.exp(-delta)
-        for _ in range(n_d):
-            X = torch.linalg.solve(eye - R @ R, torch.eye(K, dtype=dt, device=dev).expand_as(R))
-            u = X @ (R @ Tc.unsqueeze(-1) + E.unsqueeze(-1).unsqueeze(-1) * Rc.unsqueeze(-1))
-            dn = Tc.unsqueeze(-1) + R @ u
-            Rc, Tc = Rc + (T @ u)[..., 0], (T @ dn)[..., 0] + E.unsqueeze(-1) * Tc
-            R, T = R + T @ X @ R @ T, T @ X @ T
-            E = E * E
         zero_layer = ~thick_nonzero[..., j]
         zl = zero_layer.unsqueeze(-1).unsqueeze(-1)
         R = torch.where(zl, torch.zeros_like(R), R)
@@ -267,29 +361,7 @@ def adding_doubling_reflectance(
         elements.append((r12, r21, t12, t21, (P * rn).unsqueeze(-1) * up, zeroK))
         P = P * (1 - rn)
 
-    def mv(Mx, v):
-        return (Mx @ v.unsqueeze(-1))[..., 0]
-
-    eyeK = torch.eye(K, dtype=dt, device=dev)
-    Ra, Ea = [torch.zeros(*shape, K, K, dtype=dt, device=dev)], [zeroK]
-    for Rt, Rb_, Td, Tu, Eu, Ed in elements:
-        A = eyeK - Ra[-1] @ Rt
-        dcut = torch.linalg.solve(A, (Ea[-1] + mv(Ra[-1], Eu)).unsqueeze(-1))[..., 0]
-        Ra.append(Rb_ + Td @ torch.linalg.solve(A, Ra[-1] @ Tu))
-        Ea.append(Ed + mv(Td, dcut))
-    Rb, Eb = [torch.zeros(*shape, K, K, dtype=dt, device=dev)], [zeroK]
-    for Rt, Rb_, Td, Tu, Eu, Ed in reversed(elements):
-        B = eyeK - Rb[-1] @ Rb_
-        ucut = torch.linalg.solve(B, (Eb[-1] + mv(Rb[-1], Ed)).unsqueeze(-1))[..., 0]
-        Rb.append(Rt + Tu @ torch.linalg.solve(B, Rb[-1] @ Td))
-        Eb.append(Eu + mv(Tu, ucut))
-    Rb, Eb = Rb[::-1], Eb[::-1]
-    u, dn = [], []
-    for j in range(len(elements) + 1):
-        C = eyeK - Rb[j] @ Ra[j]
-        uj = torch.linalg.solve(C, (Eb[j] + mv(Rb[j], Ea[j])).unsqueeze(-1))[..., 0]
-        u.append(uj.sum(-1))
-        dn.append((Ea[j] + mv(Ra[j], uj)).sum(-1))
+    u, dn = add_elements(elements, zeroK)
     absorbed = []
     for i in range(N):
         top, bot = 2 * i + 1, 2 * i + 2

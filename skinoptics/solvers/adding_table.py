@@ -1,0 +1,472 @@
+"""Few-stream adding with tabulated layer operators: adding-doubling accuracy at a fraction of its cost.
+
+Method
+------
+Each layer carries its own K directions per hemisphere: Gauss-Legendre nodes μ_k in [0, 1] of the layer's own
+direction cosine, with Lambertian flux weights W_k = 2 μ_k w_k (Σ W = 1). After δ-M scaling (f = g^{2K}) the
+operators of a homogeneous Henyey-Greenstein layer — flux reflection and transmission matrices R, T ``(K, K)``,
+the diffuse flux Rc, Tc ``(K,)`` that a unit collimated normal beam entering the layer sends back and forward, and
+the unscattered beam's e^{−τ'} — depend only on the albedo a = μs/(μa + μs), the optical thickness
+τ = (μa + μs)·d and g. They are read from a table (:data:`TABLE_FILE`, made by ``python fitting/adding_table.py``
+with the doubling of :mod:`skinoptics.solvers.adding_doubling`) by multilinear interpolation on
+a ∈ [0, 1], τ ∈ [0, τ0], g ∈ [g_min, g_max]; the ballistic diagonal e^{−τ'/μ_k} of T and e^{−τ'} are exact, only
+the scattered parts are interpolated. A thicker layer is read at τ/2^m ∈ (τ0/2, τ0] and doubled m times exactly
+(:func:`skinoptics.solvers.adding_doubling.double_once`); since τ0/2 and τ0 are nodes, the result is continuous
+across the octaves. A semi-infinite (``inf``) layer is a slab of :data:`~skinoptics.solvers._common.BIG_THICKNESS_MM`.
+
+Interfaces between layers of different index (any per stack, per layer and per wavelength). Refraction conserves
+s = n sin θ and Lambertian flux is uniform in sin²θ, so the K directions of a layer are taken as K cells of
+s² = n² sin²θ, each as wide as its weight W_k (the most normal direction nearest s = 0). A cell's flux is spread
+uniformly over its s²-interval; the part that lands in a cell of the other layer is transmitted with the Fresnel
+transmittance averaged over that overlap (8-point Gauss-Legendre in the cosine on the lower-index side, where the
+integrand is smooth), the part beyond the other index is totally reflected, and the reflected flux stays in its
+cell. Flux is conserved exactly at every interface; the hemispherical Fresnel reflectivity of Lambertian light is
+reproduced to quadrature accuracy. The media above and below are non-scattering and semi-infinite.
+
+The collimated (normally incident) beam is exact: Fresnel at normal incidence at each index step, attenuated by
+e^{−τ'} in each layer; its reflection at an internal index step is re-emitted into the most normal upward cell of
+the layer above (as in adding-doubling; a tiny term). Diffuse (Lambertian) illumination enters the top as flux
+W_k per ambient cell.
+
+Adding: Rd by one bottom-up sweep of K×K batched solves; transmittance and per-layer absorption, when read, by the
+two-sweep adding of :func:`skinoptics.solvers.adding_doubling.add_elements`. Energy is conserved to rounding.
+
+Accuracy and limits: the few-stream discretisation (K = 6 in the shipped table) and the table interpolation;
+measured against the full adding-doubling (8 nodes per index segment) on random skin-like stacks that were not
+used to build the table, and against the external MCML dev stacks, in ``docs/accuracy.md``. g must lie in the
+table's range (ValidationError otherwise; nothing is clamped). Differentiable in all optical properties.
+
+References
+----------
+- H. C. van de Hulst (1980), *Multiple Light Scattering*, vol. 1, ch. 5 (adding and doubling).
+- S. A. Prahl (1995), "The adding-doubling method", in *Optical-Thermal Response of Laser-Irradiated Tissue*, ch. 5.
+- W. J. Wiscombe (1977), J. Atmos. Sci. 34:1408 (δ-M method).
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from .. import fresnel
+from ..errors import ValidationError
+from ..numerics import gauss_legendre
+from ._common import BIG_THICKNESS_MM, ReflectanceResult, check_props, effective_indices
+from .adding_doubling import add_elements, double_once, doubled_layer
+
+__all__ = [
+    "adding_table_reflectance",
+    "stream_grid",
+    "layer_operators_by_doubling",
+    "build_table",
+    "load_table",
+    "LayerTable",
+    "interface_operators",
+    "TABLE_FILE",
+]
+
+#: The shipped table (``python fitting/adding_table.py`` writes it; provenance inside).
+TABLE_FILE = Path(__file__).resolve().parents[1] / "data" / "adding_table_k6.pt"
+#: Gauss-Legendre nodes per overlap interval of the interface integrals.
+INTERFACE_ORDER = 8
+SOURCE = "adding_table"
+
+
+def stream_grid(K: int, dtype=torch.float64, device=None) -> tuple[Tensor, Tensor, Tensor]:
+    """The K directions of a layer and their cells.
+
+    Returns
+    -------
+    mu : Tensor ``(K,)``
+        Gauss-Legendre direction cosines on [0, 1], ascending.
+    W : Tensor ``(K,)``
+        Lambertian flux weights 2 μ_k w_k (Σ W = 1).
+    cells : Tensor ``(K, 2)``
+        The sin²θ interval ``[lo, hi]`` of each direction's cell, each W_k wide, tiling [0, 1] from the most normal
+        direction (largest μ, at sin²θ = 0) outwards.
+    """
+    x, w = gauss_legendre(K)
+    mu = torch.as_tensor((x + 1) / 2, dtype=dtype, device=device)
+    W = mu * torch.as_tensor(w, dtype=dtype, device=device)
+    W = W / W.sum()
+    hi = torch.cumsum(W.flip(0), 0)
+    hi = hi / hi[-1]
+    lo = torch.cat([hi.new_zeros(1), hi[:-1]])
+    return mu, W, torch.stack([lo, hi], -1).flip(0)
+
+
+def layer_operators_by_doubling(a: Tensor, tau: Tensor, g: Tensor, K: int, thin: float = 1e-9):
+    """Operators of homogeneous HG layers by doubling from a thin layer (the table's generator, and the
+    reference of its tests).
+
+    Parameters
+    ----------
+    a, tau, g : Tensor ``(*shape)``
+        Albedo [0, 1], optical thickness (μa + μs)·d ≥ 0 (finite) and HG asymmetry, float64 recommended.
+    K : int
+        Directions per hemisphere.
+
+    Returns
+    -------
+    R, T, Rc, Tc, E
+        As :func:`skinoptics.solvers.adding_doubling.doubled_layer`: ``(*shape, K, K)`` ×2, ``(*shape, K)`` ×2,
+        ``(*shape)``.
+    """
+    mu, W, _ = stream_grid(K, tau.dtype, tau.device)
+    ex = torch.ones(K, dtype=torch.bool, device=tau.device)
+    return doubled_layer(mu, W, ex, a, tau, g, 2 * K, thin)
+
+
+def scaled_variables(a: Tensor, tau: Tensor, g: Tensor, K: int) -> tuple[Tensor, Tensor]:
+    """δ-M scaled albedo a' = a(1 − f)/(1 − a f) and optical thickness τ' = (1 − a f) τ, f = g^{2K}."""
+    f = g ** (2 * K)
+    return a * (1 - f) / (1 - a * f), (1 - a * f) * tau
+
+
+def unscaled_variables(a_s: Tensor, tau_s: Tensor, g: Tensor, K: int) -> tuple[Tensor, Tensor]:
+    """Inverse of :func:`scaled_variables`: (a', τ', g) → (a, τ)."""
+    f = g ** (2 * K)
+    a = a_s / (1 - f + a_s * f)
+    return a, tau_s / (1 - a * f)
+
+
+def build_table(K: int, a_nodes: Tensor, tau_nodes: Tensor, g_nodes: Tensor) -> Tensor:
+    """The scattered parts of the layer operators on a grid of scaled albedo a', scaled optical thickness τ' and g,
+    ``(Na, Nτ, Ng, 2K² + 3K + 1)`` float64.
+
+    Per node: R ``(K·K)``, T − diag(e^{−τ'/μ}) ``(K·K)``, Rc ``(K)``, Tc ``(K)`` (flattened row-major
+    ``[out, in]``), then the absorbed fraction per incident direction ``1 − Σ_out (R + T)`` ``(K)`` and of the
+    collimated beam ``1 − Σ (Rc + Tc) − e^{−τ'}`` ``(1)``; computed by :func:`layer_operators_by_doubling` in float64.
+    """
+    A, Tn, G = torch.meshgrid(a_nodes.double(), tau_nodes.double(), g_nodes.double(), indexing="ij")
+    a, tau = unscaled_variables(A, Tn, G, K)
+    R, T, Rc, Tc, E = layer_operators_by_doubling(a, tau, G, K)
+    mu, _, _ = stream_grid(K)
+    absorbed = 1 - (R + T).sum(-2)
+    absorbed_c = 1 - (Rc + Tc).sum(-1) - E
+    T = T - torch.diag_embed(torch.exp(-Tn.unsqueeze(-1) / mu))
+    return torch.cat([R.flatten(-2), T.flatten(-2), Rc, Tc, absorbed, absorbed_c[..., None]], -1)
+
+
+class LayerTable:
+    """A loaded table of layer operators (:func:`load_table`).
+
+    Attributes
+    ----------
+    K : int
+        Directions per hemisphere.
+    a_nodes, tau_nodes, g_nodes : Tensor
+        Increasing nodes of the albedo [0, 1], optical thickness [0, τ0] and HG asymmetry axes (float64).
+    values : Tensor ``(Na, Nτ, Ng, 2K² + 2K)``
+        See :func:`build_table`.
+    provenance : dict
+        Generator command, grid description, K, code version.
+    points : tuple of 3 int
+        Interpolation nodes per axis (a', τ', g): 2 multilinear, 4 piecewise cubic (Lagrange).
+    """
+
+    def __init__(self, K, a_nodes, tau_nodes, g_nodes, values, provenance, points=(4, 4, 4)):
+        self.K = int(K)
+        self.points = tuple(int(p) for p in points)
+        self.a_nodes, self.tau_nodes, self.g_nodes = a_nodes, tau_nodes, g_nodes
+        self.values = values
+        self.provenance = provenance
+        self._cache: dict = {}
+
+    @property
+    def tau0(self) -> float:
+        return float(self.tau_nodes[-1])
+
+    @property
+    def g_range(self) -> tuple[float, float]:
+        return float(self.g_nodes[0]), float(self.g_nodes[-1])
+
+    def on(self, dtype, device):
+        """Nodes and values converted to ``dtype`` on ``device`` (cached)."""
+        key = (dtype, str(device))
+        if key not in self._cache:
+            self._cache[key] = tuple(
+                x.to(dtype=dtype, device=device) for x in (self.a_nodes, self.tau_nodes, self.g_nodes, self.values)
+            )
+        return self._cache[key]
+
+
+@lru_cache(maxsize=4)
+def load_table(path: str | None = None) -> LayerTable:
+    """Read a table file written by ``fitting/adding_table.py`` (default :data:`TABLE_FILE`)."""
+    p = Path(path) if path is not None else TABLE_FILE
+    if not p.exists():
+        raise FileNotFoundError(f"{SOURCE}: table {p} is missing; make it with `python fitting/adding_table.py`")
+    d = torch.load(p, map_location="cpu", weights_only=True)
+    return LayerTable(d["K"], d["a_nodes"], d["tau_nodes"], d["g_nodes"], d["values"].double(), d["provenance"])
+
+
+def _stencil(x: Tensor, nodes: Tensor, points: int) -> tuple[Tensor, Tensor]:
+    """Lagrange interpolation stencil of ``points`` nodes around each sample (shifted inward at the ends).
+
+    Returns the node indices ``(n, points)`` and the weights ``(n, points)`` (Σ = 1; differentiable in ``x``).
+    """
+    k = nodes.numel()
+    i0 = (torch.searchsorted(nodes, x.detach().contiguous(), right=True) - 1).clamp(0, k - 2)
+    first = (i0 - (points // 2 - 1)).clamp(0, k - points)
+    idx = first.unsqueeze(-1) + torch.arange(points, device=x.device)
+    xn = nodes[idx]  # (n, p)
+    w = []
+    for j in range(points):
+        wj = torch.ones_like(x)
+        for m in range(points):
+            if m != j:
+                wj = wj * (x - xn[:, m]) / (xn[:, j] - xn[:, m])
+        w.append(wj)
+    return idx, torch.stack(w, -1)
+
+
+def _interpolate(table: LayerTable, a: Tensor, tau: Tensor, g: Tensor) -> Tensor:
+    """Piecewise-Lagrange interpolation (``table.points`` nodes per axis) of the table values at ``(n,)``
+    samples → ``(n, C)`` (differentiable in the samples)."""
+    an, tn, gn, vals = table.on(a.dtype, a.device)
+    pa, pt, pg = table.points
+    ia, wa = _stencil(a, an, pa)
+    it, wt = _stencil(tau, tn, pt)
+    ig, wg = _stencil(g, gn, pg)
+    Nt, Ng = tn.numel(), gn.numel()
+    flat = vals.reshape(-1, vals.shape[-1])
+    out = None
+    for ja in range(pa):
+        for jt in range(pt):
+            base = (ia[:, ja] * Nt + it[:, jt]) * Ng
+            wat = wa[:, ja] * wt[:, jt]
+            for jg in range(pg):
+                term = (wat * wg[:, jg]).unsqueeze(-1) * flat[base + ig[:, jg]]
+                out = term if out is None else out + term
+    return out
+
+
+def _renormalise(scattered: Tensor, target: Tensor) -> Tensor:
+    """Scale ``scattered`` ``(..., M, K)`` column-wise so that its column sums equal ``target`` ``(..., K)``
+    (left as is where a column is empty: the layer is then transparent in that direction)."""
+    s = scattered.sum(-2)
+    ok = s > 1e-300
+    s_safe = torch.where(ok, s, torch.ones_like(s))
+    return scattered * torch.where(ok, target / s_safe, torch.ones_like(s)).unsqueeze(-2)
+
+
+def layer_operators(table: LayerTable, a: Tensor, tau: Tensor, g: Tensor):
+    """Operators of ``(n,)`` layers from the table, doubling the thick ones (module docstring).
+
+    The interpolated scattered parts are rescaled per incident direction so that reflection + transmission +
+    absorption = 1 exactly with the exact ballistic terms (interpolating the absorbed fraction keeps a
+    non-absorbing layer exactly non-absorbing, which the doubling of thick layers needs).
+
+    Parameters
+    ----------
+    a, tau, g : Tensor ``(n,)``
+        Albedo, optical thickness (μa + μs)·d (finite, ≥ 0), HG asymmetry (inside the table's g range).
+
+    Returns
+    -------
+    R, T ``(n, K, K)``, Rc, Tc ``(n, K)``, E ``(n,)``
+    """
+    K = table.K
+    tau0 = table.tau0
+    dt, dev = tau.dtype, tau.device
+    a_s, tau_s = scaled_variables(a, tau, g, K)
+    with torch.no_grad():
+        ratio = (tau_s / tau0).clamp_min(1.0)
+        m = torch.ceil(torch.log2(ratio) - 1e-12).clamp_min(0).to(torch.long)
+        m = torch.where(tau_s > tau0, m.clamp_min(1), torch.zeros_like(m))
+    tau_r = tau_s * torch.ldexp(torch.ones_like(tau_s), -m)
+    v = _interpolate(table, a_s, tau_r, g)
+    mu, _, _ = stream_grid(K, dt, dev)
+    KK = K * K
+    ball = torch.exp(-tau_r.unsqueeze(-1) / mu)  # (n, K)
+    E = torch.exp(-tau_r)
+    absorbed = v[:, 2 * KK + 2 * K : 2 * KK + 3 * K]
+    absorbed_c = v[:, -1]
+    RT = _renormalise(v[:, : 2 * KK].reshape(-1, 2 * K, K), 1 - absorbed - ball)
+    RTc = _renormalise(v[:, 2 * KK : 2 * KK + 2 * K, None], (1 - absorbed_c - E)[:, None])[..., 0]
+    R, T = RT[:, :K], RT[:, K:] + torch.diag_embed(ball)
+    Rc, Tc = RTc[:, :K], RTc[:, K:]
+    m_max = int(m.max()) if m.numel() else 0
+    for step in range(m_max):
+        idx = (m > step).nonzero().squeeze(1)
+        if idx.numel() == m.numel():
+            R, T, Rc, Tc, E = double_once(R, T, Rc, Tc, E)
+            continue
+        new = double_once(R[idx], T[idx], Rc[idx], Tc[idx], E[idx])
+        R, T, Rc, Tc, E = (x.index_copy(0, idx, y) for x, y in zip((R, T, Rc, Tc, E), new))
+    return R, T, Rc, Tc, E
+
+
+def _sqrt0(x: Tensor) -> Tensor:
+    """√x for x ≥ 0 with a finite gradient at 0 (the argument is floored at a tiny positive number)."""
+    return torch.sqrt(x.clamp_min(1e-30))
+
+
+def interface_operators(n1: Tensor, n2: Tensor, K: int):
+    """Flux operators of a smooth interface between the K-direction cells of two media (module docstring).
+
+    Parameters
+    ----------
+    n1, n2 : Tensor ``(*shape)``
+        Refractive index above and below.
+    K : int
+        Directions per hemisphere on each side.
+
+    Returns
+    -------
+    r12, r21 : Tensor ``(*shape, K, K)``
+        Reflection (diagonal) of light arriving from above (in the cells of medium 1) and from below (medium 2).
+    t12, t21 : Tensor ``(*shape, K, K)``
+        Transmission down ``[cell in 2, cell in 1]`` and up ``[cell in 1, cell in 2]``. Columns of ``r + t`` sum to 1.
+    """
+    dt, dev = n1.dtype, n1.device
+    _, _, cells = stream_grid(K, dt, dev)  # (K, 2) in sin²θ
+    n1e, n2e = n1[..., None, None], n2[..., None, None]
+    # s² interval of cell j (medium 2, rows) and cell i (medium 1, columns)
+    lo = torch.maximum(n2e**2 * cells[:, 0, None], n1e**2 * cells[None, :, 0])
+    hi = torch.minimum(n2e**2 * cells[:, 1, None], n1e**2 * cells[None, :, 1])
+    nlo = torch.minimum(n1e, n2e)
+    nhi = torch.maximum(n1e, n2e)
+    # cosine on the lower-index side at the ends of the overlap; empty overlap → equal ends
+    c_lo = _sqrt0(1 - hi / nlo**2)
+    c_hi = _sqrt0(1 - torch.minimum(lo, hi) / nlo**2)
+    c_hi = torch.maximum(c_hi, c_lo)
+    x, w = gauss_legendre(INTERFACE_ORDER)
+    x = torch.as_tensor(x, dtype=dt, device=dev)
+    w = torch.as_tensor(w, dtype=dt, device=dev)
+    half = (c_hi - c_lo)[..., None] / 2
+    c = c_lo[..., None] + half * (x + 1)
+    rf = fresnel.unpolarised(c, nlo[..., None], nhi[..., None])
+    # ∫ (1 − R) ds² with s² = n_lo²(1 − c²): ds² = 2 n_lo² c dc
+    integral = (w * half * (1 - rf) * 2 * nlo[..., None] ** 2 * c).sum(-1)  # (*shape, K2, K1)
+    width1 = n1e**2 * (cells[None, :, 1] - cells[None, :, 0])
+    width2 = n2e**2 * (cells[:, 1, None] - cells[:, 0, None])
+    t12 = integral / width1
+    t21 = (integral / width2).transpose(-1, -2)
+    r12 = torch.diag_embed(1 - t12.sum(-2))
+    r21 = torch.diag_embed(1 - t21.sum(-2))
+    return r12, r21, t12, t21
+
+
+def _check(props, table: LayerTable):
+    lo, hi = table.g_range
+    g = props.g
+    bad = (g < lo) | (g > hi)
+    if bool(bad.any()):
+        v = float(g[bad].reshape(-1)[0])
+        raise ValidationError(
+            "g", v, f"[{lo:g}, {hi:g}] (the range of the adding-table layer operators)", source=SOURCE
+        )
+
+
+def adding_table_reflectance(
+    props, illumination: str = "collimated", *, table: str | None = None, full: bool = False
+) -> ReflectanceResult:
+    """Rd, specular, Tt and absorption per layer by few-stream adding with tabulated layer operators.
+
+    Parameters
+    ----------
+    props : OpticalProperties
+        ``(*batch, L, N)``: mua, mus [1/mm], g (inside the table's range, [0, 0.98] for the shipped table), n,
+        thickness [mm] (``inf`` allowed, 0 is a no-op), n_above, n_below ``(*batch, L)``. Indices may differ per
+        stack, wavelength and layer.
+    illumination : {"collimated", "diffuse"}
+        Normally incident beam or Lambertian light from the medium above.
+    table : str, optional
+        Path of a table file (default :data:`TABLE_FILE`).
+    full : bool
+        Solve transmittance and absorption eagerly (default: on first access).
+
+    Returns
+    -------
+    ReflectanceResult
+        ``diffuse``, ``specular``, ``transmittance`` ``(*batch, L)``, ``absorbed`` ``(*batch, L, N)``
+        [dimensionless]; energy conserved to rounding.
+    """
+    props = check_props(props, SOURCE)
+    if illumination not in ("collimated", "diffuse"):
+        raise ValidationError("illumination", illumination, "'collimated' or 'diffuse'", source=SOURCE)
+    tab = load_table(table)
+    _check(props, tab)
+    K = tab.K
+    dt, dev = props.dtype, props.device
+    shape = props.mua.shape[:-1]  # (*batch, L)
+    N = props.n_layers
+    ext = torch.broadcast_shapes(props.mua.shape, props.mus.shape, props.g.shape, props.thickness.shape)
+    mua, mus = props.mua.expand(ext), props.mus.expand(ext)
+    g = props.g.expand(ext)
+    d = torch.where(torch.isinf(props.thickness), torch.full_like(props.thickness, BIG_THICKNESS_MM), props.thickness)
+    d = d.expand(ext)
+    ext_ = mua + mus
+    a = torch.where(ext_ > 0, mus / torch.where(ext_ > 0, ext_, torch.ones_like(ext_)), torch.zeros_like(ext_))
+    tau = ext_ * d
+    R, T, Rc, Tc, E = layer_operators(tab, a.reshape(-1), tau.reshape(-1), g.reshape(-1))
+    R, T = R.reshape(*ext, K, K), T.reshape(*ext, K, K)
+    Rc, Tc, E = Rc.reshape(*ext, K), Tc.reshape(*ext, K), E.reshape(*ext)
+
+    n_eff = effective_indices(props)  # (*lead, N + 2); zero-thickness layers take the index below
+    r12, r21, t12, t21 = interface_operators(n_eff[..., :-1], n_eff[..., 1:], K)  # (*lead, N + 1, K, K)
+    rn = fresnel.normal_incidence(n_eff[..., :-1], n_eff[..., 1:])  # (*lead, N + 1)
+    up0 = torch.zeros(K, dtype=dt, device=dev)
+    up0[-1] = 1.0  # the most normal cell
+
+    def iface(j):
+        return r12[..., j, :, :], r21[..., j, :, :], t12[..., j, :, :], t21[..., j, :, :]
+
+    zero = torch.zeros(*shape, K, dtype=dt, device=dev)
+    _, W, _ = stream_grid(K, dt, dev)
+    if illumination == "collimated":
+        specular = rn[..., 0].expand(shape)
+        P = 1.0 - specular
+        top_src = zero
+    else:
+        specular = (r12[..., 0, :, :].diagonal(dim1=-2, dim2=-1) * W).sum(-1).expand(shape)
+        top_src = (t12[..., 0, :, :] @ W).expand(*shape, K)
+        P = torch.zeros(shape, dtype=dt, device=dev)
+    elements = [(*iface(0), zero, top_src)]
+    P_in = []
+    for j in range(N):
+        P_in.append(P)
+        elements.append(
+            (
+                R[..., j, :, :],
+                R[..., j, :, :],
+                T[..., j, :, :],
+                T[..., j, :, :],
+                P[..., None] * Rc[..., j, :],
+                P[..., None] * Tc[..., j, :],
+            )
+        )
+        P = P * E[..., j]
+        r = rn[..., j + 1]
+        elements.append((*iface(j + 1), (P * r)[..., None] * up0, zero))
+        P = P * (1 - r)
+
+    def rest():
+        u, dn = add_elements(elements, zero)
+        absorbed = []
+        Pj = P_in + [None]
+        for i in range(N):
+            top, bot = 2 * i + 1, 2 * i + 2
+            absorbed.append((dn[top] - u[top] + Pj[i]) - (dn[bot] - u[bot] + Pj[i] * E[..., i]))
+        return dn[-1] + P, torch.stack(absorbed, -1)
+
+    # Rd: one bottom-up sweep (nothing diffuse comes from above the stack)
+    Rb = torch.zeros(*shape, K, K, dtype=dt, device=dev)
+    Eb = zero
+    eye = torch.eye(K, dtype=dt, device=dev)
+    for Rt, Rb_, Td, Tu, Eu, Ed in reversed(elements):
+        B = eye - Rb @ Rb_
+        rhs = torch.cat([Rb @ Td, (Eb + (Rb @ Ed[..., None])[..., 0])[..., None]], -1)
+        sol = torch.linalg.solve(B, rhs)
+        Rb = Rt + Tu @ sol[..., :K]
+        Eb = Eu + (Tu @ sol[..., K:])[..., 0]
+    diffuse = Eb.sum(-1)
+    if full:
+        tt, ab = rest()
+        return ReflectanceResult(diffuse, specular, tt, ab)
+    return ReflectanceResult(diffuse, specular, rest=rest)

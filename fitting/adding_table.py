@@ -12,7 +12,8 @@ hemisphere. No MCML data is read. The grid (δ-M scaled albedo a', scaled optica
 - a' = 1 − (1 − x)², x uniform on [0, 1] (16 nodes; dense towards a' = 1, where thick layers are sensitive);
 - τ' = 0, then 8 log-spaced nodes from 1e-4 to τ0/2, then 8 uniform nodes on (τ0/2, τ0], τ0 = 1 (thicker layers
   are read in (τ0/2, τ0] and doubled exactly);
-- g uniform on [0, 0.98] (15 nodes).
+- g = 0.98 (1 − (1 − x)^1.5), x uniform on [0, 1] (15 nodes; dense towards high g, where the δ-M scaled phase
+  function changes fastest).
 
 Stored in float32 (the interpolation error, ~1e-4 relative, dominates the storage rounding) with its provenance:
 this command, the grid, K, the code version (``git describe``) and the time.
@@ -49,7 +50,7 @@ def grid(na: int = 16, nt: int = 16, ng: int = 15, tau0: float = TAU0, g_max: fl
             torch.linspace(tau0 / 2, tau0, nt - n_log + 1, dtype=torch.float64)[1:],
         ]
     )
-    g_nodes = torch.linspace(0, g_max, ng, dtype=torch.float64)
+    g_nodes = g_max * (1 - (1 - torch.linspace(0, 1, ng, dtype=torch.float64)) ** 1.5)
     return a_nodes, tau_nodes, g_nodes
 
 
@@ -73,7 +74,7 @@ def main(argv=None):
         "grid": {
             "a_scaled": "1 - (1 - x)^2, x = linspace(0, 1, 16)",
             "tau_scaled": f"0, logspace(-4, log10({TAU0 / 2}), 8), linspace({TAU0 / 2}, {TAU0}, 9)[1:]",
-            "g": "linspace(0, 0.98, 15)",
+            "g": "0.98 * (1 - (1 - x)^1.5), x = linspace(0, 1, 15)",
         },
         "columns": "R (K*K), T - diag(exp(-tau'/mu)) (K*K), Rc (K), Tc (K), absorbed per direction (K), absorbed (beam)",
         "dtype": "float32 (computed in float64)",

@@ -15,6 +15,7 @@ from skinoptics.solvers.labels import BELOW, COMPARISON, MEETS, SOLVER_LABELS, c
 
 from helpers import load_mcml_dev, mcml_case_props
 
+# the Kubelka-Munk fast modes: the "below bar" exception is the most accurate of them (the default image solver)
 FAST = ("km", "km-calibrated")
 
 
@@ -32,7 +33,7 @@ def test_every_method_has_a_label():
     assert set(METHODS) == set(SOLVER_LABELS)
 
 
-@pytest.mark.parametrize("method", ["km", "km-calibrated", "diffusion"])
+@pytest.mark.parametrize("method", ["km", "km-calibrated", "diffusion", "adding-table"])
 def test_label_follows_from_the_measured_dev_set_error(shared_dir, method):
     lab = SOLVER_LABELS[method]
     med, p95 = dev_errors(shared_dir, method)
@@ -63,6 +64,7 @@ def test_diffusion_and_star_km_are_comparison_only_and_say_so():
     # recorded dev-set errors: diffusion 10.6 %/53 %, km 12.8 %/85 %, against 5 %/15 % and 2 %/5 %
     assert comparison_only("diffusion") and comparison_only("km")
     assert not comparison_only("km-calibrated") and not comparison_only("adding-doubling")
+    assert not comparison_only("adding-table")
     assert "comparison only" in label_text("diffusion")
     assert "%" not in label_text("diffusion")  # safe in argparse help
 
@@ -80,3 +82,10 @@ def test_cli_help_labels_the_solvers(command, capsys):
         status = SOLVER_LABELS[m].status
         assert f"[{status} (MCML dev-set Rd error" in out, (command, m)
     assert out.count("[comparison only (MCML dev-set") == sum(comparison_only(m) for m in image_solvers())
+
+
+def test_adding_table_meets_the_fast_bar_on_the_dev_set(shared_dir):
+    # issue 14: the best fast mode within 2 % median / 5 % p95 on the MCML dev stacks (recorded 0.42 %/2.63 %)
+    med, p95 = dev_errors(shared_dir, "adding-table")
+    assert med <= 0.02 and p95 <= 0.05, (med, p95)
+    assert SOLVER_LABELS["adding-table"].status == MEETS

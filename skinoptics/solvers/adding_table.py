@@ -143,7 +143,10 @@ def build_table(K: int, a_nodes: Tensor, tau_nodes: Tensor, g_nodes: Tensor) -> 
     """
     A, Tn, G = torch.meshgrid(a_nodes.double(), tau_nodes.double(), g_nodes.double(), indexing="ij")
     a, tau = unscaled_variables(A, Tn, G, K)
-    R, T, Rc, Tc, E = layer_operators_by_doubling(a, tau, G, K)
+    # one τ' node at a time: the doubling count is set by the thickest layer of a call, and doubling a thinner one
+    # from a needlessly thin start amplifies its rounding (2^n_d · 1e-16)
+    ops = [layer_operators_by_doubling(a[:, j], tau[:, j], G[:, j], K) for j in range(tau_nodes.numel())]
+    R, T, Rc, Tc, E = (torch.stack([o[i] for o in ops], 1) for i in range(5))
     mu, _, _ = stream_grid(K)
     absorbed = 1 - (R + T).sum(-2)
     absorbed_c = 1 - (Rc + Tc).sum(-1) - E
@@ -224,25 +227,37 @@ def _stencil(x: Tensor, nodes: Tensor, points: int) -> tuple[Tensor, Tensor]:
     return idx, torch.stack(w, -1)
 
 
+#: Samples interpolated at once (bounds the gathered temporaries to a few MB).
+INTERP_CHUNK = 2048
+
+
 def _interpolate(table: LayerTable, a: Tensor, tau: Tensor, g: Tensor) -> Tensor:
     """Piecewise-Lagrange interpolation (``table.points`` nodes per axis) of the table values at ``(n,)``
-    samples → ``(n, C)`` (differentiable in the samples)."""
+    samples → ``(n, C)`` (differentiable in the samples).
+
+    The g stencil's nodes are consecutive rows of the table, so each (a', τ') pair of the stencil is one gather of a
+    contiguous ``(points_g · C)`` window and one batched product with the g weights.
+    """
     an, tn, gn, vals = table.on(a.dtype, a.device)
     pa, pt, pg = table.points
-    ia, wa = _stencil(a, an, pa)
-    it, wt = _stencil(tau, tn, pt)
-    ig, wg = _stencil(g, gn, pg)
-    Nt, Ng = tn.numel(), gn.numel()
-    flat = vals.reshape(-1, vals.shape[-1])
-    out = None
-    for ja in range(pa):
-        for jt in range(pt):
-            base = (ia[:, ja] * Nt + it[:, jt]) * Ng
-            wat = wa[:, ja] * wt[:, jt]
-            for jg in range(pg):
-                term = (wat * wg[:, jg]).unsqueeze(-1) * flat[base + ig[:, jg]]
+    Nt, Ng, C = tn.numel(), gn.numel(), vals.shape[-1]
+    rows = vals.numel() // C
+    windows = vals.reshape(-1).as_strided((rows - pg + 1, pg * C), (C, 1))
+    outs = []
+    for c0 in range(0, a.numel(), INTERP_CHUNK):
+        sl = slice(c0, c0 + INTERP_CHUNK)
+        ia, wa = _stencil(a[sl], an, pa)
+        it, wt = _stencil(tau[sl], tn, pt)
+        ig, wg = _stencil(g[sl], gn, pg)
+        out = None
+        for ja in range(pa):
+            for jt in range(pt):
+                r = (ia[:, ja] * Nt + it[:, jt]) * Ng + ig[:, 0]
+                w = (wa[:, ja] * wt[:, jt]).unsqueeze(-1) * wg  # (m, pg)
+                term = torch.bmm(w.unsqueeze(1), windows[r].view(-1, pg, C)).squeeze(1)
                 out = term if out is None else out + term
-    return out
+        outs.append(out)
+    return torch.cat(outs) if len(outs) > 1 else outs[0]
 
 
 def _renormalise(scattered: Tensor, target: Tensor) -> Tensor:
@@ -352,6 +367,18 @@ def interface_operators(n1: Tensor, n2: Tensor, K: int):
     return r12, r21, t12, t21
 
 
+def _interfaces(n1: Tensor, n2: Tensor, K: int):
+    """:func:`interface_operators`, evaluated once per distinct index pair when no gradient is needed (stacks repeat
+    a handful of pairs over pixels and wavelengths)."""
+    if n1.numel() <= 64 or n1.requires_grad or n2.requires_grad:
+        return interface_operators(n1, n2, K)
+    pairs, inverse = torch.unique(torch.stack([n1.reshape(-1), n2.reshape(-1)], -1), dim=0, return_inverse=True)
+    if pairs.shape[0] == n1.numel():
+        return interface_operators(n1, n2, K)
+    ops = interface_operators(pairs[:, 0], pairs[:, 1], K)
+    return tuple(x[inverse].reshape(*n1.shape, K, K) for x in ops)
+
+
 def _check(props, table: LayerTable):
     lo, hi = table.g_range
     g = props.g
@@ -409,7 +436,7 @@ def adding_table_reflectance(
     Rc, Tc, E = Rc.reshape(*ext, K), Tc.reshape(*ext, K), E.reshape(*ext)
 
     n_eff = effective_indices(props)  # (*lead, N + 2); zero-thickness layers take the index below
-    r12, r21, t12, t21 = interface_operators(n_eff[..., :-1], n_eff[..., 1:], K)  # (*lead, N + 1, K, K)
+    r12, r21, t12, t21 = _interfaces(n_eff[..., :-1], n_eff[..., 1:], K)  # (*lead, N + 1, K, K)
     rn = fresnel.normal_incidence(n_eff[..., :-1], n_eff[..., 1:])  # (*lead, N + 1)
     up0 = torch.zeros(K, dtype=dt, device=dev)
     up0[-1] = 1.0  # the most normal cell

@@ -4,12 +4,15 @@ Every method of :data:`skinoptics.solvers.METHODS` has a bar on the relative err
 against the 20 external MCML stacks of the dev set (``../shared/data/reference/mcml_layered_dev.json``: Table 2
 with and without the lesion, and random skin stacks; median and 95th percentile over the stacks):
 
-- fast modes (``km``, ``km-calibrated``) and the reference (``adding-doubling``): ≤ 2 % median, ≤ 5 % p95;
+- fast modes (``km``, ``km-calibrated``, ``adding-table``) and the reference (``adding-doubling``): ≤ 2 % median,
+  ≤ 5 % p95;
 - ``diffusion``: ≤ 5 % median, ≤ 15 % p95.
 
 A method that misses its bar is labelled *comparison only* (kept for comparisons and for the literature, never
 the recommended choice), with one stated exception: ``km-calibrated`` misses the fast-mode bar but is the most
-accurate fast mode there is, so it stays the default and is labelled *below bar* with its numbers. The measured
+accurate Kubelka-Munk mode and the default image solver (the skin calibration was fitted through it), so it is
+labelled *below bar* with its numbers. ``adding-table`` (issue 14: tabulated layer operators) meets the fast-mode
+bar. The measured
 numbers below are those recorded by ``python benchmarks/solvers_accuracy.py`` (``docs/accuracy.md``,
 ``benchmarks/solvers_accuracy.json``); ``tests/test_solvers_labels.py`` recomputes them from the dev set and
 checks that each label follows from its bar.
@@ -56,6 +59,14 @@ DIFFUSION_BAR = (0.05, 0.15)
 SOLVER_LABELS: dict[str, SolverLabel] = {
     "km-calibrated": SolverLabel(
         "km-calibrated", *FAST_BAR, 0.0264, 0.0776, BELOW, "default: the most accurate fast mode, above the 2 %/5 % bar"
+    ),
+    "adding-table": SolverLabel(
+        "adding-table",
+        *FAST_BAR,
+        0.0042,
+        0.0263,
+        MEETS,
+        "six-stream adding, layer operators tabulated from the project's doubling (fast; indices per stack)",
     ),
     "km": SolverLabel("km", *FAST_BAR, 0.1282, 0.8516, COMPARISON, "Kubelka-Munk with Star's mapping"),
     "diffusion": SolverLabel(

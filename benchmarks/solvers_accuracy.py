@@ -39,6 +39,7 @@ MODELS = [
     ("δ-P1 diffusion, Fresnel steps (default)", "diffusion", {}),
     ("δ-P1 diffusion, Aronson steps", "diffusion", {"interface": "aronson"}),
     ("adding-doubling (8 nodes/segment)", "adding-doubling", {}),
+    ("adding-table (6 streams, tabulated)", "adding-table", {}),
 ]
 
 # MCML manual (Wang & Jacques 1992/1995), verification section; lengths in mm, coefficients in 1/mm.
@@ -214,7 +215,10 @@ def main():
             f"{np.median(se / mc):.2%} relative. Bars (issue 14): diffusion ≤ {DIFFUSION_BAR[0]:.0%} median, "
             f"≤ {DIFFUSION_BAR[1]:.0%} p95; fast modes and the reference ≤ {FAST_BAR[0]:.0%} / {FAST_BAR[1]:.0%}. "
             "A solver that misses its bar is labelled *comparison only* in the CLI help "
-            "(`skinoptics.solvers.labels`), except km-calibrated, the best fast mode and default (*below bar*).",
+            "(`skinoptics.solvers.labels`), except km-calibrated, the best Kubelka-Munk mode and default (*below bar*). "
+            "adding-table's layer operators are tabulated from the project's own doubling of single layers "
+            "(`fitting/adding_table.py`), never from stacks or MCML data; its held-out error against adding-doubling "
+            "is in `benchmarks/adding_table.md`.",
             "",
             "| model | median abs. rel. err Rd | p95 | max | mean signed | meets bar | label |",
             "|---|---|---|---|---|---|---|",

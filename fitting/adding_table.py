@@ -6,7 +6,7 @@ Run from the repository root::
 
 Nothing is fitted: every node is computed by the project's own doubling
 (:func:`skinoptics.solvers.adding_doubling.doubled_layer`, δ-M with 2K Legendre terms, starting layer of optical
-thickness 1e-9 μ_min) for one homogeneous Henyey-Greenstein layer with K = 6 Gauss-Legendre directions per
+thickness 1e-7 μ_min; the absorbed fraction is exactly 0 at a' = 1) for one homogeneous Henyey-Greenstein layer with K = 6 Gauss-Legendre directions per
 hemisphere. No MCML data is read. The grid (δ-M scaled albedo a', scaled optical thickness τ', g):
 
 - a' = 1 − (1 − x)², x uniform on [0, 1] (16 nodes; dense towards a' = 1, where thick layers are sensitive);
@@ -57,9 +57,11 @@ def grid(na: int = 16, nt: int = 16, ng: int = 15, tau0: float = TAU0, g_max: fl
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(TABLE_FILE))
+    ap.add_argument("--K", type=int, default=K, help="directions per hemisphere (the shipped table: 6)")
     args = ap.parse_args(argv)
+    k = args.K
     a_nodes, tau_nodes, g_nodes = grid()
-    values = build_table(K, a_nodes, tau_nodes, g_nodes)
+    values = build_table(k, a_nodes, tau_nodes, g_nodes)
     try:
         version = subprocess.run(
             ["git", "describe", "--always", "--dirty"], cwd=ROOT, capture_output=True, text=True, check=False
@@ -67,10 +69,10 @@ def main(argv=None):
     except OSError:
         version = "unknown"
     provenance = {
-        "command": "python fitting/adding_table.py",
+        "command": "python fitting/adding_table.py" + (f" --K {k}" if k != K else ""),
         "generator": "skinoptics.solvers.adding_table.build_table (doubling of skinoptics.solvers.adding_doubling)",
-        "K": K,
-        "delta_m_terms": 2 * K,
+        "K": k,
+        "delta_m_terms": 2 * k,
         "grid": {
             "a_scaled": "1 - (1 - x)^2, x = linspace(0, 1, 16)",
             "tau_scaled": f"0, logspace(-4, log10({TAU0 / 2}), 8), linspace({TAU0 / 2}, {TAU0}, 9)[1:]",
@@ -86,7 +88,7 @@ def main(argv=None):
     tmp = out.with_suffix(".tmp")
     torch.save(
         {
-            "K": K,
+            "K": k,
             "a_nodes": a_nodes,
             "tau_nodes": tau_nodes,
             "g_nodes": g_nodes,

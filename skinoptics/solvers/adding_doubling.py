@@ -42,7 +42,7 @@ from ..errors import ValidationError
 from ..numerics import gauss_legendre
 from ._common import BIG_THICKNESS_MM, ReflectanceResult, check_props, stack_indices
 
-__all__ = ["adding_doubling_reflectance", "doubled_layer", "double_once", "add_elements"]
+__all__ = ["adding_doubling_reflectance", "doubled_layer", "double_once", "add_elements", "legendre_polynomials"]
 
 
 def _grid(breaks: list[float], per_segment: int):
@@ -61,7 +61,7 @@ def _grid(breaks: list[float], per_segment: int):
     return (np.concatenate(s_all), np.concatenate(t_all), np.concatenate(tw_all), np.concatenate(top))
 
 
-def _legendre(mu: Tensor, L: int) -> Tensor:
+def legendre_polynomials(mu: Tensor, L: int) -> Tensor:
     """P_0 … P_{L−1} at ``mu`` → ``(..., L)``."""
     P = [torch.ones_like(mu), mu]
     for l in range(1, L - 1):
@@ -104,8 +104,8 @@ def doubled_layer(mu: Tensor, W: Tensor, ex: Tensor, a: Tensor, tau: Tensor, g: 
     chi = (g.unsqueeze(-1) ** ls - f.unsqueeze(-1)) / (1 - f).unsqueeze(-1)  # δ-M
     a_s = a * (1 - f) / (1 - a * f)
     tau = (1 - a * f) * tau  # scaled optical depth
-    Pm = _legendre(mu, Lmax)  # (K, Lmax)
-    P1 = _legendre(torch.ones(1, dtype=dt, device=dev), Lmax)[0]
+    Pm = legendre_polynomials(mu, Lmax)  # (K, Lmax)
+    P1 = legendre_polynomials(torch.ones(1, dtype=dt, device=dev), Lmax)[0]
     sign = (-1.0) ** ls
     c = (2 * ls + 1) * chi  # (..., Lmax)
     # h(μ_k → ±μ_i) = Σ c_l P_l(μ_k) P_l(±μ_i)

@@ -54,8 +54,8 @@ from torch import Tensor
 from .. import fresnel
 from ..errors import ValidationError
 from ..numerics import gauss_legendre
-from ._common import BIG_THICKNESS_MM, ReflectanceResult, check_props, effective_indices
-from .adding_doubling import add_elements, double_once, doubled_layer
+from ._common import BIG_THICKNESS_MM, ReflectanceResult, check_props, effective_indices, phi1
+from .adding_doubling import add_elements, double_once, doubled_layer, legendre_polynomials
 
 __all__ = [
     "adding_table_reflectance",
@@ -70,6 +70,8 @@ __all__ = [
 
 #: The shipped table (``python fitting/adding_table.py`` writes it; provenance inside).
 TABLE_FILE = Path(__file__).resolve().parents[1] / "data" / "adding_table_k6.pt"
+#: Starting optical thickness (over μ_min) of the doubling that generates the table.
+GENERATOR_THIN = 1e-7
 #: Gauss-Legendre nodes per overlap interval of the interface integrals.
 INTERFACE_ORDER = 8
 SOURCE = "adding_table"
@@ -145,11 +147,16 @@ def build_table(K: int, a_nodes: Tensor, tau_nodes: Tensor, g_nodes: Tensor) -> 
     a, tau = unscaled_variables(A, Tn, G, K)
     # one τ' node at a time: the doubling count is set by the thickest layer of a call, and doubling a thinner one
     # from a needlessly thin start amplifies its rounding (2^n_d · 1e-16)
-    ops = [layer_operators_by_doubling(a[:, j], tau[:, j], G[:, j], K) for j in range(tau_nodes.numel())]
+    # (a starting thickness of 1e-7 μ_min balances the O(δ) start error and the rounding: both ≲ 1e-7)
+    ops = [
+        layer_operators_by_doubling(a[:, j], tau[:, j], G[:, j], K, thin=GENERATOR_THIN)
+        for j in range(tau_nodes.numel())
+    ]
     R, T, Rc, Tc, E = (torch.stack([o[i] for o in ops], 1) for i in range(5))
     mu, _, _ = stream_grid(K)
-    absorbed = 1 - (R + T).sum(-2)
-    absorbed_c = 1 - (Rc + Tc).sum(-1) - E
+    lossless = (A == 1).unsqueeze(-1)  # exactly non-absorbing: zero, not the doubling's rounding
+    absorbed = torch.where(lossless, 0.0, 1 - (R + T).sum(-2))
+    absorbed_c = torch.where(lossless[..., 0], 0.0, 1 - (Rc + Tc).sum(-1) - E)
     T = T - torch.diag_embed(torch.exp(-Tn.unsqueeze(-1) / mu))
     return torch.cat([R.flatten(-2), T.flatten(-2), Rc, Tc, absorbed, absorbed_c[..., None]], -1)
 
@@ -269,7 +276,7 @@ def _renormalise(scattered: Tensor, target: Tensor) -> Tensor:
     return scattered * torch.where(ok, target / s_safe, torch.ones_like(s)).unsqueeze(-2)
 
 
-def layer_operators(table: LayerTable, a: Tensor, tau: Tensor, g: Tensor):
+def layer_operators(table: LayerTable, a: Tensor, tau: Tensor, g: Tensor, exact_single: bool = True):
     """Operators of ``(n,)`` layers from the table, doubling the thick ones (module docstring).
 
     The interpolated scattered parts are rescaled per incident direction so that reflection + transmission +
@@ -280,6 +287,8 @@ def layer_operators(table: LayerTable, a: Tensor, tau: Tensor, g: Tensor):
     ----------
     a, tau, g : Tensor ``(n,)``
         Albedo, optical thickness (μa + μs)·d (finite, ≥ 0), HG asymmetry (inside the table's g range).
+    exact_single : bool
+        Apply :func:`single_scatter_correction` to the beam's reflected source (default).
 
     Returns
     -------
@@ -306,14 +315,75 @@ def layer_operators(table: LayerTable, a: Tensor, tau: Tensor, g: Tensor):
     R, T = RT[:, :K], RT[:, K:] + torch.diag_embed(ball)
     Rc, Tc = RTc[:, :K], RTc[:, K:]
     m_max = int(m.max()) if m.numel() else 0
+    # a layer already opaque (every transmission below √eps/100) is left as it is: further doublings would change R by
+    # O(T²), below rounding (this stops a semi-infinite layer after a few dozen instead of ~45 doublings)
+    opaque = (torch.finfo(dt).eps ** 0.5) / 100
     for step in range(m_max):
-        idx = (m > step).nonzero().squeeze(1)
+        with torch.no_grad():
+            busy = (m > step) & ((T.amax((-2, -1)) > opaque) | (Tc.amax(-1) > opaque) | (E > opaque))
+        idx = busy.nonzero().squeeze(1)
+        if idx.numel() == 0:
+            break
         if idx.numel() == m.numel():
             R, T, Rc, Tc, E = double_once(R, T, Rc, Tc, E)
             continue
         new = double_once(R[idx], T[idx], Rc[idx], Tc[idx], E[idx])
         R, T, Rc, Tc, E = (x.index_copy(0, idx, y) for x, y in zip((R, T, Rc, Tc, E), new))
+    if exact_single:
+        Rc, Tc = single_scatter_correction(Rc, Tc, a, tau_s, g, K)
     return R, T, Rc, Tc, E
+
+
+def single_scatter_correction(Rc: Tensor, Tc: Tensor, a: Tensor, tau_s: Tensor, g: Tensor, K: int):
+    """Replace the δ-M single scattering of the collimated beam back out of a layer by the exact HG one.
+
+    The beam is normal, so the azimuth-averaged phase function from it is the Henyey-Greenstein function itself,
+    h(−μ) = (1 − g²)/(1 + g² + 2gμ)^{3/2} (normalised so that ½∫h dμ = 1); δ-M with 2K terms distorts its backward
+    lobe, which carries a large share of Rd above absorbing layers. As in the TMS method (Nakajima & Tanaka 1988,
+    J. Quant. Spectrosc. Radiat. Transfer 40:51) the singly scattered flux is computed in the δ-M scaled medium with
+    the exact phase function, a/(1 − a f) h(−μ_i) W_i/(4μ_i) τ' φ₁(τ'(1 + 1/μ_i)), and the truncated one is
+    subtracted. The forward (transmitted) side is left to δ-M (its forward peak is the scaled beam). Both vectors are
+    then rescaled to the δ-M total Σ(Rc + Tc), so the layer's diffuse source, and with it the energy balance of each
+    layer, is unchanged (a non-absorbing layer stays non-absorbing).
+
+    Parameters
+    ----------
+    Rc, Tc : Tensor ``(n, K)``
+        The layer's collimated-source vectors (δ-M).
+    a, tau_s, g : Tensor ``(n,)``
+        Unscaled albedo, δ-M scaled optical thickness τ', HG asymmetry.
+
+    Returns
+    -------
+    Rc, Tc : Tensor ``(n, K)``
+    """
+    dt, dev = Rc.dtype, Rc.device
+    mu, W, _ = stream_grid(K, dt, dev)
+    Lmax = 2 * K
+    f = g**Lmax
+    ls = torch.arange(Lmax, dtype=dt, device=dev)
+    powers = [torch.ones_like(g)]
+    for _ in range(Lmax - 1):  # g^l by products: finite gradient at g = 0 (unlike g ** 0)
+        powers.append(powers[-1] * g)
+    chi = (torch.stack(powers, -1) - f.unsqueeze(-1)) / (1 - f).unsqueeze(-1)
+    c = (2 * ls + 1) * chi  # (n, Lmax)
+    P = legendre_polynomials(mu, Lmax)  # (K, Lmax)
+    sign = (-1.0) ** ls
+    h_same = c @ P.T  # truncated phase function from μ0 = 1 into +μ_i and −μ_i (P_l(1) = 1)
+    h_opp = (c * sign) @ P.T
+    norm = ((h_same + h_opp) * (W / (2 * mu))).sum(-1, keepdim=True) / 2  # as the doubling normalises it
+    norm = torch.where(norm > 0, norm, torch.ones_like(norm))
+    a_s = a * (1 - f) / (1 - a * f)
+    g_ = g.unsqueeze(-1)
+    h_hg = (1 - g_**2) / (1 + g_**2 + 2 * g_ * mu) ** 1.5  # exact, scattering angle cos Θ = −μ_i
+    att = W / (4 * mu) * tau_s.unsqueeze(-1) * phi1(tau_s.unsqueeze(-1) * (1 + 1 / mu))
+    delta = ((a / (1 - a * f)).unsqueeze(-1) * h_hg - a_s.unsqueeze(-1) * h_opp / norm) * att
+    total = (Rc + Tc).sum(-1, keepdim=True)
+    new_total = total + delta.sum(-1, keepdim=True)
+    ok = (total > 1e-12) & (new_total > 1e-12)  # below: a layer that scatters nothing worth correcting
+    scale = torch.where(ok, total / torch.where(ok, new_total, torch.ones_like(new_total)), torch.ones_like(total))
+    Rc = torch.where(ok, (Rc + delta) * scale, Rc)
+    return Rc, torch.where(ok, Tc * scale, Tc)
 
 
 def _sqrt0(x: Tensor) -> Tensor:

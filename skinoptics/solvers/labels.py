@@ -63,8 +63,8 @@ SOLVER_LABELS: dict[str, SolverLabel] = {
     "adding-table": SolverLabel(
         "adding-table",
         *FAST_BAR,
-        0.0042,
-        0.0263,
+        0.0057,
+        0.0283,
         MEETS,
         "six-stream adding, layer operators tabulated from the project's doubling (fast; indices per stack)",
     ),

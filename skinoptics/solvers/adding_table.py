@@ -234,16 +234,16 @@ def _stencil(x: Tensor, nodes: Tensor, points: int) -> tuple[Tensor, Tensor]:
     return idx, torch.stack(w, -1)
 
 
-#: Samples interpolated at once (bounds the gathered temporaries to a few MB).
-INTERP_CHUNK = 2048
+#: Samples interpolated at once (bounds the gathered ``(chunk, 64, C)`` temporary to a few MB).
+INTERP_CHUNK = 512
 
 
 def _interpolate(table: LayerTable, a: Tensor, tau: Tensor, g: Tensor) -> Tensor:
     """Piecewise-Lagrange interpolation (``table.points`` nodes per axis) of the table values at ``(n,)``
     samples → ``(n, C)`` (differentiable in the samples).
 
-    The g stencil's nodes are consecutive rows of the table, so each (a', τ') pair of the stencil is one gather of a
-    contiguous ``(points_g · C)`` window and one batched product with the g weights.
+    The g stencil's nodes are consecutive rows of the table, so each (a', τ') pair of the stencil is a contiguous
+    ``(points_g · C)`` window: one gather of all windows of a sample and one batched product with its weights.
     """
     an, tn, gn, vals = table.on(a.dtype, a.device)
     pa, pt, pg = table.points
@@ -256,14 +256,9 @@ def _interpolate(table: LayerTable, a: Tensor, tau: Tensor, g: Tensor) -> Tensor
         ia, wa = _stencil(a[sl], an, pa)
         it, wt = _stencil(tau[sl], tn, pt)
         ig, wg = _stencil(g[sl], gn, pg)
-        out = None
-        for ja in range(pa):
-            for jt in range(pt):
-                r = (ia[:, ja] * Nt + it[:, jt]) * Ng + ig[:, 0]
-                w = (wa[:, ja] * wt[:, jt]).unsqueeze(-1) * wg  # (m, pg)
-                term = torch.bmm(w.unsqueeze(1), windows[r].view(-1, pg, C)).squeeze(1)
-                out = term if out is None else out + term
-        outs.append(out)
+        r = ((ia[:, :, None] * Nt + it[:, None, :]) * Ng + ig[:, :1, None]).reshape(-1)  # (m·pa·pt,)
+        w = (wa[:, :, None, None] * wt[:, None, :, None] * wg[:, None, None, :]).reshape(-1, 1, pa * pt * pg)
+        outs.append(torch.bmm(w, windows[r].view(w.shape[0], pa * pt * pg, C)).squeeze(1))
     return torch.cat(outs) if len(outs) > 1 else outs[0]
 
 

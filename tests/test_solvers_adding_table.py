@@ -190,3 +190,16 @@ def test_a_non_absorbing_stack_absorbs_nothing():
         r = reflectance(p, "adding-table", ill)
         assert float(r.absorbed.abs().max()) < 1e-12
         assert float(r.diffuse + r.specular + r.transmittance) == pytest.approx(1.0, abs=1e-12)
+
+
+def test_repeated_layers_are_solved_once_with_the_same_result():
+    # an image repeats homogeneous layers over its pixels: the de-duplicated solve equals the per-stack one
+    p1, _ = stack(SKIN[0], SKIN[1], SKIN[2], SKIN_N, SKIN_D)
+    B = 100
+    mua = p1.mua.expand(B, 1, 5).clone()
+    mua[:, 0, 1] = torch.linspace(0.1, 5.0, B, dtype=F64)  # melanin varies per pixel, the rest is shared
+    p = OpticalProperties.from_tensors(mua, p1.mus.expand(B, 1, 5), p1.g.expand(B, 1, 5), p1.n, p1.thickness, 1.0, 1.0)
+    batch = reflectance(p, "adding-table").diffuse
+    for b in (0, 57, 99):
+        q = OpticalProperties.from_tensors(mua[b : b + 1], p1.mus, p1.g, p1.n, p1.thickness, 1.0, 1.0)
+        assert float(reflectance(q, "adding-table").diffuse) == pytest.approx(float(batch[b]), rel=1e-12)

@@ -381,6 +381,18 @@ def single_scatter_correction(Rc: Tensor, Tc: Tensor, a: Tensor, tau_s: Tensor, 
     return Rc, torch.where(ok, Tc * scale, Tc)
 
 
+def _unique_layer_operators(table: LayerTable, a: Tensor, tau: Tensor, g: Tensor):
+    """:func:`layer_operators`, once per distinct (a, τ, g) when no gradient is needed (an image repeats its
+    homogeneous layers over the pixels)."""
+    if a.numel() <= 64 or any(x.requires_grad for x in (a, tau, g)):
+        return layer_operators(table, a, tau, g)
+    keys, inverse = torch.unique(torch.stack([a, tau, g], -1), dim=0, return_inverse=True)
+    if keys.shape[0] > a.numel() // 2:
+        return layer_operators(table, a, tau, g)
+    ops = layer_operators(table, keys[:, 0], keys[:, 1], keys[:, 2])
+    return tuple(x[inverse] for x in ops)
+
+
 def _sqrt0(x: Tensor) -> Tensor:
     """√x for x ≥ 0 with a finite gradient at 0 (the argument is floored at a tiny positive number)."""
     return torch.sqrt(x.clamp_min(1e-30))
@@ -496,7 +508,7 @@ def adding_table_reflectance(
     ext_ = mua + mus
     a = torch.where(ext_ > 0, mus / torch.where(ext_ > 0, ext_, torch.ones_like(ext_)), torch.zeros_like(ext_))
     tau = ext_ * d
-    R, T, Rc, Tc, E = layer_operators(tab, a.reshape(-1), tau.reshape(-1), g.reshape(-1))
+    R, T, Rc, Tc, E = _unique_layer_operators(tab, a.reshape(-1), tau.reshape(-1), g.reshape(-1))
     R, T = R.reshape(*ext, K, K), T.reshape(*ext, K, K)
     Rc, Tc, E = Rc.reshape(*ext, K), Tc.reshape(*ext, K), E.reshape(*ext)
 

@@ -203,3 +203,18 @@ def test_repeated_layers_are_solved_once_with_the_same_result():
     for b in (0, 57, 99):
         q = OpticalProperties.from_tensors(mua[b : b + 1], p1.mus, p1.g, p1.n, p1.thickness, 1.0, 1.0)
         assert float(reflectance(q, "adding-table").diffuse) == pytest.approx(float(batch[b]), rel=1e-12)
+
+
+def test_repeated_columns_are_solved_once_with_the_same_result():
+    # 150 columns, 3 distinct: the gathered solve equals the distinct ones, every output
+    p1, _ = stack(SKIN[0], SKIN[1], SKIN[2], SKIN_N, SKIN_D)
+    mua = torch.cat([p1.mua * f for f in (1.0, 2.0, 0.5)]).repeat(50, 1, 1)  # (150, 1, 5)
+    B = mua.shape[0]
+    p = OpticalProperties.from_tensors(mua, p1.mus.expand(B, 1, 5), p1.g.expand(B, 1, 5), p1.n, p1.thickness)
+    r = reflectance(p, "adding-table")
+    for b in (0, 4, 149):
+        q = OpticalProperties.from_tensors(mua[b : b + 1], p1.mus, p1.g, p1.n, p1.thickness)
+        s = reflectance(q, "adding-table")
+        assert float(s.diffuse) == pytest.approx(float(r.diffuse[b]), rel=1e-12)
+        assert torch.allclose(s.absorbed[0], r.absorbed[b], rtol=1e-12, atol=1e-15)
+        assert float(s.transmittance) == pytest.approx(float(r.transmittance[b]), rel=1e-12, abs=1e-15)

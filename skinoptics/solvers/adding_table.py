@@ -45,6 +45,7 @@ References
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 from pathlib import Path
 
@@ -54,6 +55,7 @@ from torch import Tensor
 from .. import fresnel
 from ..errors import ValidationError
 from ..numerics import gauss_legendre
+from ..tissue.properties import OpticalProperties
 from ._common import BIG_THICKNESS_MM, ReflectanceResult, check_props, effective_indices, phi1
 from .adding_doubling import add_elements, double_once, doubled_layer, legendre_polynomials
 
@@ -456,6 +458,43 @@ def _interfaces(n1: Tensor, n2: Tensor, K: int):
     return tuple(x[inverse].reshape(*n1.shape, K, K) for x in ops)
 
 
+def _unique_stacks(props, illumination, table, full):
+    """Solve each distinct stack × wavelength once when no gradient is needed and fewer than half are distinct (an
+    image repeats its columns); None otherwise. Results are those of the full solve, gathered."""
+    fields = (props.mua, props.mus, props.g, props.n, props.thickness)
+    if any(x.requires_grad for x in fields + (props.n_above, props.n_below)):
+        return None
+    shape = props.mua.shape
+    M = math.prod(shape[:-1])
+    if M <= 64:
+        return None
+    N = shape[-1]
+    rows = torch.cat(
+        [x.expand(shape).reshape(M, N) for x in fields]
+        + [x.expand(shape[:-1]).reshape(M, 1) for x in (props.n_above, props.n_below)],
+        -1,
+    )
+    keys, inverse = torch.unique(rows, dim=0, return_inverse=True)
+    if keys.shape[0] > M // 2:
+        return None
+    U = keys.shape[0]
+    q = OpticalProperties.from_tensors(
+        *(keys[:, i * N : (i + 1) * N].reshape(U, 1, N) for i in range(5)),
+        keys[:, 5 * N].reshape(U, 1),
+        keys[:, 5 * N + 1].reshape(U, 1),
+        validate=False,
+    )
+    r = adding_table_reflectance(q, illumination, table=table, full=full)
+
+    def back(x):
+        return x.reshape(U, *x.shape[2:])[inverse].reshape(*shape[:-1], *x.shape[2:])
+
+    def rest():
+        return back(r.transmittance), back(r.absorbed)
+
+    return ReflectanceResult(back(r.diffuse), back(r.specular), rest=rest)
+
+
 def _check(props, table: LayerTable):
     lo, hi = table.g_range
     g = props.g
@@ -496,6 +535,9 @@ def adding_table_reflectance(
         raise ValidationError("illumination", illumination, "'collimated' or 'diffuse'", source=SOURCE)
     tab = load_table(table)
     _check(props, tab)
+    dedup = _unique_stacks(props, illumination, table, full)
+    if dedup is not None:
+        return dedup
     K = tab.K
     dt, dev = props.dtype, props.device
     shape = props.mua.shape[:-1]  # (*batch, L)

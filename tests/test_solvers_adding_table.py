@@ -218,3 +218,20 @@ def test_repeated_columns_are_solved_once_with_the_same_result():
         assert float(s.diffuse) == pytest.approx(float(r.diffuse[b]), rel=1e-12)
         assert torch.allclose(s.absorbed[0], r.absorbed[b], rtol=1e-12, atol=1e-15)
         assert float(s.transmittance) == pytest.approx(float(r.transmittance[b]), rel=1e-12, abs=1e-15)
+
+
+def test_chunked_solve_and_gradient_equal_the_unchunked_one():
+    torch.manual_seed(2)
+    B, N = 40, 3
+    mua = (10 ** (torch.rand(B, 1, N, dtype=F64) * 2 - 1.5)).requires_grad_(True)
+    mus = 20 + 40 * torch.rand(B, 1, N, dtype=F64)
+    p = OpticalProperties.from_tensors(
+        mua, mus, torch.full_like(mus, 0.85), torch.full_like(mus, 1.4), [0.05, 0.2, 1.0]
+    )
+    whole = reflectance(p, "adding-table", chunk_elements=0)
+    (g_whole,) = torch.autograd.grad(whole.diffuse.sum(), mua)
+    parts = reflectance(p, "adding-table", chunk_elements=7 * N)  # 7 stacks per chunk
+    (g_parts,) = torch.autograd.grad(parts.diffuse.sum(), mua)
+    assert torch.allclose(parts.diffuse, whole.diffuse, rtol=1e-12)
+    assert torch.allclose(g_parts, g_whole, rtol=1e-10)
+    assert torch.allclose(parts.absorbed, whole.absorbed, rtol=1e-10, atol=1e-15)

@@ -154,7 +154,8 @@ def double_once(R: Tensor, T: Tensor, Rc: Tensor, Tc: Tensor, E: Tensor):
     u = X @ (R @ Tc.unsqueeze(-1) + E.unsqueeze(-1).unsqueeze(-1) * Rc.unsqueeze(-1))
     dn = Tc.unsqueeze(-1) + R @ u
     Rc, Tc = Rc + (T @ u)[..., 0], (T @ dn)[..., 0] + E.unsqueeze(-1) * Tc
-    R, T = R + T @ X @ R @ T, T @ X @ T
+    TX = T @ X
+    R, T = R + TX @ R @ T, TX @ T
     return R, T, Rc, Tc, E * E
 
 

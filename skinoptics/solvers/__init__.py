@@ -149,7 +149,7 @@ SOLVERS: dict[str, Solver] = {
         Solver(
             "km-calibrated",
             "skinoptics.solvers.kubelka_munk:km_reflectance",
-            "Kubelka-Munk with the K, S mapping fitted to adding-doubling (fast; the most accurate against MC)",
+            "Kubelka-Munk with the K, S mapping fitted to adding-doubling (fast; the default, the skin calibration uses it)",
             label="KM, calibrated mapping",
             options={"mapping": "calibrated"},
             illuminations=("collimated",),
@@ -232,7 +232,9 @@ def reflectance(
     method : str
         A name of :data:`SOLVERS`: ``"km"``: Kubelka-Munk two-flux with collimated first pass and Fresnel interface
         terms (:mod:`skinoptics.solvers.kubelka_munk`). ``"km-calibrated"``: the same with the K, S mapping fitted to
-        adding-doubling on self-generated stacks (collimated light only). ``"diffusion"``: layered δ-P1 diffusion
+        adding-doubling on self-generated stacks (collimated light only). ``"adding-table"``: six-stream adding with
+        layer operators tabulated from the project's doubling (:mod:`skinoptics.solvers.adding_table`): close to
+        adding-doubling, any indices per stack, collimated or diffuse light, ~25× the cost of KM. ``"diffusion"``: layered δ-P1 diffusion
         with the exact collimated beam (:mod:`skinoptics.solvers.diffusion`). ``"adding-doubling"``: radiative
         transport by adding-doubling (:mod:`skinoptics.solvers.adding_doubling`): the accurate, slow reference
         (collimated light only; the indices must not vary over batch and wavelength).

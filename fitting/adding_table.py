@@ -78,7 +78,8 @@ def main(argv=None):
             "tau_scaled": f"0, logspace(-4, log10({TAU0 / 2}), 8), linspace({TAU0 / 2}, {TAU0}, 9)[1:]",
             "g": "0.98 * (1 - (1 - x)^1.5), x = linspace(0, 1, 15)",
         },
-        "columns": "R (K*K), T - diag(exp(-tau'/mu)) (K*K), Rc (K), Tc (K), absorbed per direction (K), absorbed (beam)",
+        "columns": "R_ij/W_i and (T - diag(exp(-tau'/mu)))_ij/W_i, upper triangles (K(K+1)/2 each, row-major), "
+        "Rc (K), Tc (K), absorbed per direction (K), absorbed (beam)",
         "dtype": "float32 (computed in float64)",
         "code_version": version,
         "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),

@@ -139,11 +139,13 @@ def unscaled_variables(a_s: Tensor, tau_s: Tensor, g: Tensor, K: int) -> tuple[T
 
 def build_table(K: int, a_nodes: Tensor, tau_nodes: Tensor, g_nodes: Tensor) -> Tensor:
     """The scattered parts of the layer operators on a grid of scaled albedo a', scaled optical thickness τ' and g,
-    ``(Na, Nτ, Ng, 2K² + 3K + 1)`` float64.
+    ``(Na, Nτ, Ng, K(K + 1) + 3K + 1)`` float64.
 
-    Per node: R ``(K·K)``, T − diag(e^{−τ'/μ}) ``(K·K)``, Rc ``(K)``, Tc ``(K)`` (flattened row-major
-    ``[out, in]``), then the absorbed fraction per incident direction ``1 − Σ_out (R + T)`` ``(K)`` and of the
-    collimated beam ``1 − Σ (Rc + Tc) − e^{−τ'}`` ``(1)``; computed by :func:`layer_operators_by_doubling` in float64.
+    Per node: R and T − diag(e^{−τ'/μ}) divided by the outgoing flux weight, ``R_ij / W_i`` (symmetric by
+    reciprocity, so only the upper triangle, ``K(K + 1)/2`` values each, row-major), Rc ``(K)``, Tc ``(K)``, then the
+    absorbed fraction per incident direction ``1 − Σ_out (R + T)`` ``(K)`` and of the collimated beam
+    ``1 − Σ (Rc + Tc) − e^{−τ'}`` ``(1)``; computed by :func:`layer_operators_by_doubling` in float64. (The symmetric
+    form keeps the float64 table small enough for a core's cache, which the interpolation's gathers need.)
     """
     A, Tn, G = torch.meshgrid(a_nodes.double(), tau_nodes.double(), g_nodes.double(), indexing="ij")
     a, tau = unscaled_variables(A, Tn, G, K)
@@ -160,7 +162,26 @@ def build_table(K: int, a_nodes: Tensor, tau_nodes: Tensor, g_nodes: Tensor) -> 
     absorbed = torch.where(lossless, 0.0, 1 - (R + T).sum(-2))
     absorbed_c = torch.where(lossless[..., 0], 0.0, 1 - (Rc + Tc).sum(-1) - E)
     T = T - torch.diag_embed(torch.exp(-Tn.unsqueeze(-1) / mu))
-    return torch.cat([R.flatten(-2), T.flatten(-2), Rc, Tc, absorbed, absorbed_c[..., None]], -1)
+    _, W, _ = stream_grid(K)
+    iu = torch.triu_indices(K, K)
+    sym = []
+    for M in (R, T):
+        S = M / W[:, None]
+        asym = float((S - S.transpose(-1, -2)).abs().max())
+        if asym > 1e-9 * max(float(S.abs().max()), 1e-300):
+            raise RuntimeError(f"build_table: reciprocity violated by {asym:.2e}; the symmetric storage needs it")
+        sym.append(((S + S.transpose(-1, -2)) / 2)[..., iu[0], iu[1]])
+    return torch.cat([sym[0], sym[1], Rc, Tc, absorbed, absorbed_c[..., None]], -1)
+
+
+@lru_cache(maxsize=8)
+def _full_index(K: int) -> Tensor:
+    """For each of the K·K entries (row-major), its position in the upper triangle storage of :func:`build_table`."""
+    iu = torch.triu_indices(K, K)
+    pos = torch.empty(K, K, dtype=torch.long)
+    pos[iu[0], iu[1]] = torch.arange(iu.shape[1])
+    pos[iu[1], iu[0]] = torch.arange(iu.shape[1])
+    return pos.reshape(-1)
 
 
 class LayerTable:
@@ -301,13 +322,16 @@ def layer_operators(table: LayerTable, a: Tensor, tau: Tensor, g: Tensor, exact_
         m = torch.where(tau_s > tau0, m.clamp_min(1), torch.zeros_like(m))
     tau_r = tau_s * torch.ldexp(torch.ones_like(tau_s), -m)
     v = _interpolate(table, a_s, tau_r, g)
-    mu, _, _ = stream_grid(K, dt, dev)
-    KK = K * K
+    mu, W, _ = stream_grid(K, dt, dev)
+    KK = K * (K + 1) // 2
     ball = torch.exp(-tau_r.unsqueeze(-1) / mu)  # (n, K)
     E = torch.exp(-tau_r)
     absorbed = v[:, 2 * KK + 2 * K : 2 * KK + 3 * K]
     absorbed_c = v[:, -1]
-    RT = _renormalise(v[:, : 2 * KK].reshape(-1, 2 * K, K), 1 - absorbed - ball)
+    full = _full_index(K).to(dev)
+    Wout = W[:, None]
+    RT = torch.cat([v[:, full].reshape(-1, K, K) * Wout, v[:, KK + full].reshape(-1, K, K) * Wout], -2)
+    RT = _renormalise(RT, 1 - absorbed - ball)
     RTc = _renormalise(v[:, 2 * KK : 2 * KK + 2 * K, None], (1 - absorbed_c - E)[:, None])[..., 0]
     R, T = RT[:, :K], RT[:, K:] + torch.diag_embed(ball)
     Rc, Tc = RTc[:, :K], RTc[:, K:]
@@ -383,12 +407,22 @@ def single_scatter_correction(Rc: Tensor, Tc: Tensor, a: Tensor, tau_s: Tensor, 
     return Rc, torch.where(ok, Tc * scale, Tc)
 
 
+def _few_distinct(rows: Tensor) -> bool:
+    """Whether the ``(M, P)`` rows may have at most M/2 distinct values: a cheap 1-D test on a random projection
+    (equal rows project equally; a collision can only under-count, and the exact row-wise unique follows)."""
+    w = torch.rand(rows.shape[-1], generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    return torch.unique(rows.double() @ w.to(rows.device)).numel() <= rows.shape[0] // 2
+
+
 def _unique_layer_operators(table: LayerTable, a: Tensor, tau: Tensor, g: Tensor):
     """:func:`layer_operators`, once per distinct (a, τ, g) when no gradient is needed (an image repeats its
     homogeneous layers over the pixels)."""
     if a.numel() <= 64 or any(x.requires_grad for x in (a, tau, g)):
         return layer_operators(table, a, tau, g)
-    keys, inverse = torch.unique(torch.stack([a, tau, g], -1), dim=0, return_inverse=True)
+    rows = torch.stack([a, tau, g], -1)
+    if not _few_distinct(rows):
+        return layer_operators(table, a, tau, g)
+    keys, inverse = torch.unique(rows, dim=0, return_inverse=True)
     if keys.shape[0] > a.numel() // 2:
         return layer_operators(table, a, tau, g)
     ops = layer_operators(table, keys[:, 0], keys[:, 1], keys[:, 2])
@@ -474,6 +508,8 @@ def _unique_stacks(props, illumination, table, full):
         + [x.expand(shape[:-1]).reshape(M, 1) for x in (props.n_above, props.n_below)],
         -1,
     )
+    if not _few_distinct(rows):
+        return None
     keys, inverse = torch.unique(rows, dim=0, return_inverse=True)
     if keys.shape[0] > M // 2:
         return None

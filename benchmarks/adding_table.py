@@ -12,6 +12,9 @@ grid (``fitting/adding_table.py``), never from stacks and never from MCML data, 
 Speed: ``reflectance(...).diffuse`` of S stacks × 12 wavelengths × 6 layers (indices varying per stack), float32 and
 float64, ``torch.set_num_threads(1)``, median of repeats, per stack × wavelength; adding-doubling on a subset (it
 needs one index set per call; timed per call on a batch that shares it). All solvers timed in the same run.
+
+MC check: the few held-out stacks where ``adding-table`` and adding-doubling disagree most are run by the project's
+Monte Carlo (1e6 photons), to see which of the two is right there.
 """
 
 from __future__ import annotations
@@ -48,17 +51,37 @@ def props_of(arrs, dtype=torch.float64):
 def held_out(seed: int, batches: int, batch: int):
     rng = np.random.default_rng(seed)
     rd = {m: [] for m in ("adding-doubling",) + METHODS}
+    stacks = []
     for b in range(batches):
         arrs = draw_batch(rng, batch, lesion_top=bool(b % 2))
         p = props_of(arrs)
         for m in rd:
             rd[m].append(reflectance(p, m, "collimated").diffuse[:, 0].numpy())
+        stacks += [[a[i] for a in arrs] for i in range(batch)]
     rd = {m: np.concatenate(v) for m, v in rd.items()}
     out = {}
     for m in METHODS:
         e = np.abs(rd[m] / rd["adding-doubling"] - 1)
         out[m] = dict(median=float(np.median(e)), p95=float(np.percentile(e, 95)), max=float(e.max()))
-    return out, int(rd["adding-doubling"].size)
+    return out, int(rd["adding-doubling"].size), rd, stacks
+
+
+def mc_check(rd, stacks, count: int, photons: int, seed: int):
+    """The ``count`` held-out stacks where adding-table and adding-doubling disagree most, run by the project's
+    Monte Carlo (itself checked against MCML in tests/test_montecarlo_mcml_dev.py): who is right there."""
+    from skinoptics.montecarlo import simulate
+
+    worst = np.argsort(-np.abs(rd["adding-table"] / rd["adding-doubling"] - 1))[:count]
+    rows = []
+    for i in worst:
+        a = stacks[i]
+        q = OpticalProperties.from_tensors(
+            *(torch.tensor(x[None, :], dtype=torch.float64) for x in a[:4]), torch.tensor(a[4], dtype=torch.float64)
+        )
+        r = simulate(q, photons, seed=seed, n_batches=20, progress=False)
+        mc, se = float(r.diffuse_reflectance[0]), float(r.diffuse_reflectance_se[0])
+        rows.append(dict(stack=int(i), mc=mc, mc_se=se, **{m: float(rd[m][i]) for m in ("adding-doubling",) + METHODS}))
+    return rows
 
 
 def speed_stacks(S: int, dtype, seed: int = 5):
@@ -116,13 +139,17 @@ def main(argv=None):
     ap.add_argument("--stacks", type=int, default=10000, help="stacks of the speed run (× 12 wavelengths)")
     ap.add_argument("--stacks-ad", type=int, default=32)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--mc-stacks", type=int, default=3, help="worst-disagreement stacks checked by MC (0: none)")
+    ap.add_argument("--mc-photons", type=int, default=1_000_000)
     ap.add_argument("--out", default=str(OUT))
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    err, count = held_out(args.seed, args.batches, args.batch)
+    err, count, rd, stacks = held_out(args.seed, args.batches, args.batch)
+    mc_rows = mc_check(rd, stacks, args.mc_stacks, args.mc_photons, args.seed) if args.mc_stacks else []
     rows = speed(args.stacks, args.stacks_ad, args.repeats)
     res = dict(
         held_out=dict(seed=args.seed, stacks=count, reference="adding-doubling (8 nodes/segment)", errors=err),
+        mc_check=dict(photons=args.mc_photons, seed=args.seed, rows=mc_rows),
         speed=rows,
         environment=f"Python {platform.python_version()}, torch {torch.__version__}, 1 thread, {platform.machine()}",
     )
@@ -143,6 +170,20 @@ def main(argv=None):
     ]
     for m, e in err.items():
         lines.append(f"| `{m}` | {100 * e['median']:.2f} % | {100 * e['p95']:.2f} % | {100 * e['max']:.2f} % |")
+    if mc_rows:
+        lines += [
+            "",
+            f"### The {len(mc_rows)} stacks where adding-table and adding-doubling disagree most, by Monte Carlo",
+            "",
+            f"The project's MC (`skinoptics.montecarlo.simulate`, {args.mc_photons} photons, seed {args.seed}); "
+            "relative error against it:",
+            "",
+            "| stack | MC Rd ± SE | adding-doubling | adding-table | km-calibrated |",
+            "|---|---|---|---|---|",
+        ]
+        for r in mc_rows:
+            cells = " | ".join(f"{r[m]:.5f} ({r[m] / r['mc'] - 1:+.1%})" for m in ("adding-doubling",) + METHODS)
+            lines.append(f"| {r['stack']} | {r['mc']:.5f} ± {r['mc_se']:.5f} | {cells} |")
     lines += [
         "",
         f"## Speed (Rd only), 12 wavelengths × 6 layers, one thread, median of {args.repeats}",

@@ -235,3 +235,28 @@ def test_chunked_solve_and_gradient_equal_the_unchunked_one():
     assert torch.allclose(parts.diffuse, whole.diffuse, rtol=1e-12)
     assert torch.allclose(g_parts, g_whole, rtol=1e-10)
     assert torch.allclose(parts.absorbed, whole.absorbed, rtol=1e-10, atol=1e-15)
+
+
+def test_renders_an_image_with_gradients_and_the_tabulated_mode():
+    # the solver through the whole pipeline (registry → Dermatoscope), exact and table_levels, gradients flow
+    import skinoptics as so
+    from skinoptics.imaging import Camera, CameraGeometry
+    from skinoptics.imaging.dermatoscope import Dermatoscope
+
+    model = so.load_phantom("vct-derma-model2")
+    cam = Camera(torch.linspace(400, 700, 5, dtype=F64), geometry=CameraGeometry(1.2, (8, 8)))
+    m0 = torch.tensor(0.02, dtype=F64, requires_grad=True)
+    mask = torch.zeros(1, 8, 8, dtype=F64)
+    mask[:, 3:6, 3:6] = 1.0
+    maps = {"epidermal_melanin": m0 * torch.ones(1, 8, 8, dtype=F64), "lesion_mask": mask}
+    out = Dermatoscope(cam, method="adding-table").render(model, maps, lesion_depth_mm=0.1)
+    out.linear.sum().backward()
+    assert torch.isfinite(out.linear).all() and torch.isfinite(m0.grad) and float(m0.grad) < 0  # melanin darkens
+    with torch.no_grad():
+        ramp = {"epidermal_melanin": torch.linspace(0.01, 0.1, 64, dtype=F64).reshape(1, 8, 8), "lesion_mask": mask}
+        exact = Dermatoscope(cam, method="adding-table").render(model, ramp, lesion_depth_mm=0.1)
+        tab = Dermatoscope(cam, method="adding-table", table_levels=9).render(model, ramp, lesion_depth_mm=0.1)
+    # 9 levels over a 64-value melanin ramp: the render's multilinear table interpolates (measured 4.5e-3 of values
+    # up to 0.49, the table mode's own error); a solver that the table mode broke would be off by far more
+    diff = float((tab.linear - exact.linear).abs().max())
+    assert 0 < diff < 1e-2

@@ -92,15 +92,15 @@ def test_stacks_match_full_adding_doubling():
         p, _ = stack(mua, mus, g, n, d)
         ad = float(reflectance(p, "adding-doubling").diffuse)
         at = float(reflectance(p, "adding-table").diffuse)
-        assert at == pytest.approx(ad, rel=0.02)
+        assert at == pytest.approx(ad, rel=0.02)  # measured −0.17 % and +1.46 %
 
 
 def test_van_de_hulst_slab():
     # MCML manual table 6.1 (van de Hulst 1980, exact): μa 1, μs 9, g 0.75, d 0.2 mm, n 1: Rd 0.09739, Tt 0.66096
     p, _ = stack([1.0], [9.0], [0.75], [1.0], [0.2])
     r = reflectance(p, "adding-table", chunk_elements=0)
-    assert float(r.diffuse) == pytest.approx(0.09739, rel=0.01)
-    assert float(r.transmittance) == pytest.approx(0.66096, rel=0.005)
+    assert float(r.diffuse) == pytest.approx(0.09739, rel=2e-3)  # measured −0.03 %
+    assert float(r.transmittance) == pytest.approx(0.66096, rel=1e-3)  # measured +0.01 %
 
 
 @pytest.mark.parametrize("illumination", ["collimated", "diffuse"])

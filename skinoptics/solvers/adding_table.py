@@ -6,13 +6,20 @@ Each layer carries its own K directions per hemisphere: Gauss-Legendre nodes μ_
 direction cosine, with Lambertian flux weights W_k = 2 μ_k w_k (Σ W = 1). After δ-M scaling (f = g^{2K}) the
 operators of a homogeneous Henyey-Greenstein layer — flux reflection and transmission matrices R, T ``(K, K)``,
 the diffuse flux Rc, Tc ``(K,)`` that a unit collimated normal beam entering the layer sends back and forward, and
-the unscattered beam's e^{−τ'} — depend only on the albedo a = μs/(μa + μs), the optical thickness
-τ = (μa + μs)·d and g. They are read from a table (:data:`TABLE_FILE`, made by ``python fitting/adding_table.py``
-with the doubling of :mod:`skinoptics.solvers.adding_doubling`) by multilinear interpolation on
-a ∈ [0, 1], τ ∈ [0, τ0], g ∈ [g_min, g_max]; the ballistic diagonal e^{−τ'/μ_k} of T and e^{−τ'} are exact, only
-the scattered parts are interpolated. A thicker layer is read at τ/2^m ∈ (τ0/2, τ0] and doubled m times exactly
+the unscattered beam's e^{−τ'} — depend only on the scaled albedo a' = a(1 − f)/(1 − af) (a = μs/(μa + μs)), the
+scaled optical thickness τ' = (1 − af)(μa + μs)·d [dimensionless] and g. They are read from a table
+(:data:`TABLE_FILE`, made by ``python fitting/adding_table.py`` with the doubling of
+:mod:`skinoptics.solvers.adding_doubling`; R and T stored as R_ij/W_i, symmetric by reciprocity) by tricubic
+Lagrange interpolation on a' ∈ [0, 1], τ' ∈ [0, τ0 = 1], g ∈ [0, 0.98]. The ballistic diagonal e^{−τ'/μ_k} of T
+and e^{−τ'} are exact; the interpolated scattered parts are rescaled so that reflection + transmission + the
+interpolated absorbed fraction = 1 per incident direction (a lossless layer stays exactly lossless). A thicker
+layer is read at τ'/2^m ∈ (τ0/2, τ0] and doubled m times exactly
 (:func:`skinoptics.solvers.adding_doubling.double_once`); since τ0/2 and τ0 are nodes, the result is continuous
-across the octaves. A semi-infinite (``inf``) layer is a slab of :data:`~skinoptics.solvers._common.BIG_THICKNESS_MM`.
+across the octaves. A semi-infinite (``inf``) layer is a slab of 1e12 mm (doubling stops once it is opaque).
+
+The beam's single scattering back out of each layer is then replaced by the exact Henyey-Greenstein one
+(:func:`single_scatter_correction`, as in the TMS method), since δ-M with 2K terms distorts the backward lobe that
+carries much of Rd above absorbing layers; energy-neutral.
 
 Interfaces between layers of different index (any per stack, per layer and per wavelength). Refraction conserves
 s = n sin θ and Lambertian flux is uniform in sin²θ, so the K directions of a layer are taken as K cells of
@@ -30,10 +37,12 @@ W_k per ambient cell.
 
 Adding: Rd by one bottom-up sweep of K×K batched solves; transmittance and per-layer absorption, when read, by the
 two-sweep adding of :func:`skinoptics.solvers.adding_doubling.add_elements`. Energy is conserved to rounding.
+Without autograd, each distinct column and each distinct layer is solved once (images repeat them).
 
 Accuracy and limits: the few-stream discretisation (K = 6 in the shipped table) and the table interpolation;
-measured against the full adding-doubling (8 nodes per index segment) on random skin-like stacks that were not
-used to build the table, and against the external MCML dev stacks, in ``docs/accuracy.md``. g must lie in the
+measured against the full adding-doubling (8 nodes per index segment) and Monte Carlo on random skin-like stacks
+(``benchmarks/adding_table.md``; the table is built from single layers only) and against the external MCML dev
+stacks (``docs/accuracy.md``). g must lie in the
 table's range (ValidationError otherwise; nothing is clamped). Differentiable in all optical properties.
 
 References
@@ -41,6 +50,7 @@ References
 - H. C. van de Hulst (1980), *Multiple Light Scattering*, vol. 1, ch. 5 (adding and doubling).
 - S. A. Prahl (1995), "The adding-doubling method", in *Optical-Thermal Response of Laser-Irradiated Tissue*, ch. 5.
 - W. J. Wiscombe (1977), J. Atmos. Sci. 34:1408 (δ-M method).
+- T. Nakajima & M. Tanaka (1988), J. Quant. Spectrosc. Radiat. Transfer 40:51 (TMS single-scattering correction).
 """
 
 from __future__ import annotations
@@ -67,6 +77,10 @@ __all__ = [
     "load_table",
     "LayerTable",
     "interface_operators",
+    "layer_operators",
+    "single_scatter_correction",
+    "scaled_variables",
+    "unscaled_variables",
     "TABLE_FILE",
 ]
 

@@ -53,7 +53,7 @@ def test_transfer_matches_transformed_direct_kernel(depth_mm, with_lesion, radiu
 def test_frequency_domain_image_matches_real_space_kernel(depth_mm):
     """apply_lateral_spread through the transfer function (FFT window padded by the tail radius) against the
     real-space convolution with the converged direct kernel (64 slab image pairs, truncated at half the image) on
-    a disc lesion. (The default real-space path, 8 pairs, is itself 1.2e-4 off this reference at 0.06 mm.)"""
+    a disc lesion, the top kernel alone (halo=False). (The default real-space path, 8 pairs, is itself 1.2e-4 off this reference at 0.06 mm.)"""
     from skinoptics.imaging import disk_mask
     from skinoptics.imaging.lateral import spread
 
@@ -65,7 +65,7 @@ def test_frequency_domain_image_matches_real_space_kernel(depth_mm):
     les = bg - 0.3 * mask[:, None]
     stats = {}
     new = apply_lateral_spread(
-        les, bg, bg_props, depth_mm, pitch, stats=stats, lesion_props=les_props, lesion_mask=mask
+        les, bg, bg_props, depth_mm, pitch, stats=stats, lesion_props=les_props, lesion_mask=mask, halo=False
     )
     kernel = lesion_kernel(bg_props, depth_mm, pitch, max_radius_px=(n - 1) // 2, lesion=les_props, images=64)
     ref = bg + spread(les - bg, kernel)
@@ -88,10 +88,12 @@ def test_lesion_at_the_surface_is_not_spread_and_stays_finite(frequency_domain):
     mask = disk_mask((n, n), pitch, 0.3, edge_width_px=0.0)[:, 0].to(torch.float64)
     bg = torch.full((1, len(WL), n, n), 0.4, dtype=torch.float64)
     les = bg - 0.3 * mask[:, None]
-    out = apply_lateral_spread(
-        les, bg, bg_props, 0.0, pitch, lesion_props=les_props, lesion_mask=mask, frequency_domain=frequency_domain
-    )
+    kw = dict(lesion_props=les_props, lesion_mask=mask, frequency_domain=frequency_domain)
+    out = apply_lateral_spread(les, bg, bg_props, 0.0, pitch, halo=False, **kw)
     assert torch.equal(out, les)
+    halo = apply_lateral_spread(les, bg, bg_props, 0.0, pitch, **kw)  # the wall term still darkens the skin
+    assert torch.isfinite(halo).all() and torch.equal(halo[..., mask[0] == 1], les[..., mask[0] == 1])
+    assert bool((halo <= les + 1e-12).all()) and float((les - halo).max()) > 0.01
     depth = 0.004 * torch.linspace(0, 1, n, dtype=torch.float64).expand(1, n, n)  # nodes at 0 and 0.005 mm
     out = apply_lateral_spread(
         les, bg, bg_props, depth, pitch, lesion_props=les_props, lesion_mask=mask, frequency_domain=frequency_domain

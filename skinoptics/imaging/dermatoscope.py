@@ -88,6 +88,9 @@ class Dermatoscope:
         Contact plate with immersion fluid: the skin then sees the fluid's index above it.
     lateral : bool
         Apply the depth-dependent lateral spread of the lesion contrast.
+    halo : bool
+        With ``lateral``: add the side-wall loss of an absorbing lesion, the dark halo just outside its edge
+        (:mod:`skinoptics.imaging.lateral`, item 7). False: the contrast-conserving spread alone (for comparison).
     skip : SkipRules
         Exact shortcuts of the spectral solve.
     band_tolerance : float
@@ -110,12 +113,26 @@ class Dermatoscope:
     polarised: bool = True
     contact_plate: ContactPlate | None = None
     lateral: bool = True
+    halo: bool = True
     skip: SkipRules = field(default_factory=SkipRules)
     band_tolerance: float = 1e-4
     extinction_ratio: float = DEFAULT_EXTINCTION_RATIO
     chunk_columns: int | None = None
     compile: bool = False
     table_levels: int | None = None
+
+    @staticmethod
+    def _thickness(model, md) -> float:
+        """Lesion thickness [mm] for the side-wall term: the phantom's, or the mean of a ``lesion_thickness_mm``
+        map over the lesion (``lesion_mask`` > 0, or thickness > 0)."""
+        t = md.get("lesion_thickness_mm")
+        if not isinstance(t, Tensor):
+            return float(model.lesion.thickness_mm if t is None else t)
+        with torch.no_grad():
+            mask = md.get("lesion_mask")
+            where = (mask > 0) if isinstance(mask, Tensor) else (t > 0)
+            where = where & (t > 0)
+            return float(t[where].mean()) if bool(where.any()) else float(model.lesion.thickness_mm)
 
     def _background(self, model, wl, md, diffuse, stats):
         """1-D reflectance without the lesion ``(B, L, H, W)``.
@@ -229,6 +246,8 @@ class Dermatoscope:
                 lesion_mask=md.get("lesion_mask"),
                 stats=stats,
                 lesion_props=model.lesion_properties(wl),
+                halo=self.halo,
+                lesion_thickness_mm=self._thickness(model, md),
             )
         apparent = dermoscopy_reflectance(
             diffuse,

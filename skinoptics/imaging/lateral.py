@@ -66,6 +66,9 @@ __all__ = [
     "kernel_rms_radius_mm",
     "apply_lateral_spread",
     "spread",
+    "wall_model",
+    "wall_source",
+    "WallModel",
     "SAMPLED_DEPTH_MARGIN_MM",
 ]
 
@@ -83,10 +86,17 @@ TAIL_MASS = 1e-4
 ALIAS_TOL = 1e-5
 
 
-def homogenised_optics(background: OpticalProperties, depth_mm: float, margin_mm: float = SAMPLED_DEPTH_MARGIN_MM):
-    """Thickness-weighted mean mua and mus' [1/mm] of an unbatched ``(L, N)`` stack over [0, depth + margin] mm.
+def homogenised_optics(
+    background: OpticalProperties,
+    depth_mm: float,
+    margin_mm: float = SAMPLED_DEPTH_MARGIN_MM,
+    *,
+    from_mm: float = 0.0,
+):
+    """Thickness-weighted mean mua and mus' [1/mm] of an unbatched ``(L, N)`` stack over [from, depth + margin] mm.
 
-    Returns ``(mua, musp, n_top, n_above)``, each ``(L,)``.
+    Returns ``(mua, musp, n_top, n_above)``, each ``(L,)``. Beyond the stack's last layer nothing is averaged (the
+    last layer is taken as semi-infinite when the range lies below it).
     """
     if background.batch_shape != torch.Size():
         raise ShapeError(
@@ -96,7 +106,9 @@ def homogenised_optics(background: OpticalProperties, depth_mm: float, margin_mm
     z_bot = torch.cumsum(thk, -1)
     z_top = z_bot - thk
     zmax = depth_mm + margin_mm
-    w = (torch.minimum(z_bot, torch.full_like(z_bot, zmax)) - z_top).clamp_min(0.0)
+    zmin = min(float(from_mm), float(z_bot[..., -1].max()) - 1e-9)  # a range below the stack: its last layer
+    w = torch.minimum(z_bot, torch.full_like(z_bot, zmax)) - torch.maximum(z_top, torch.full_like(z_top, zmin))
+    w = w.clamp_min(0.0)
     wsum = w.sum(-1).clamp_min(1e-12)
     mua = (w * background.mua).sum(-1) / wsum
     musp = (w * background.musp).sum(-1) / wsum
@@ -229,6 +241,124 @@ def kernel_model(
     _, A = boundary_factor(n_top, n_above)  # Haskell 1994, the one implementation in solvers.diffusion
     zb = 2.0 * A / (3.0 * (mua + musp))
     return KernelModel(depth_mm, pixel_pitch_mm, mua, musp, zb, absorbing, images)
+
+
+class WallModel:
+    """The side-wall capture kernel G of one depth node (module docstring, item 7).
+
+    Built by :func:`wall_model`. ``W = min(1, 2 G ∗ m)`` is the probability that light at the lesion-top plane
+    outside the lesion (mask m) reaches the lesion before it escapes through the surface. G is radially symmetric;
+    its transfer function (2-D Fourier transform) is the 1-D transform of the exact straight-edge capture profile
+    W(d) (Fourier slice theorem: G's line marginal is −W′(d)/2):
+
+        T(k) = F_r(h) + ¼ [F(T_l) − F(2h + T_l)],
+        F(b) = 1 − (k²/q²)(1 − e^{−q b}),   F_r(h) = 1 − (k²/q²)[1 − (1 − e^{−2 q h})/(2 q h)],
+
+    q = √(μ_eff² + k²), h = z + z_b [mm] the lesion top's distance from the extrapolated surface, T_l [mm] the
+    lesion thickness. T(0) = 1 (a point at the wall is captured).
+    """
+
+    def __init__(self, pixel_pitch_mm, height_mm, mueff, thickness_mm, absorbing):
+        self.pitch = float(pixel_pitch_mm)
+        self.h = height_mm  # (L,) [mm]
+        self.mueff = mueff  # (L,) [1/mm]
+        self.thickness = float(thickness_mm)  # [mm]
+        self.absorbing = absorbing  # (L,) bool: the wavelengths with a wall term
+        self.mut = torch.ones_like(mueff)  # dtype/device carrier for pixel_transfer
+        self.ballistic = torch.zeros_like(mueff)  # no δ part (pixel_transfer)
+
+    def transfer(self, k2: Tensor, images: int | None = None) -> Tensor:
+        """Transfer function T(k) ``(L, *k2.shape)`` at squared spatial frequency ``k2`` [rad²/mm²] (``k2`` 2-D),
+        1 at k = 0 (``images`` is ignored; same call as :meth:`KernelModel.transfer`)."""
+        m, h, t = self.mueff[:, None, None], self.h[:, None, None], self.thickness
+        q2 = (m**2 + k2).clamp_min(1e-24)
+        q = torch.sqrt(q2)
+        s = k2 / q2
+
+        def far(b):  # F(b) = 1 − (k²/q²)(1 − e^{−qb})
+            return 1.0 + s * torch.expm1(-q * b)
+
+        near = 1.0 - s * (1.0 + torch.expm1(-2.0 * q * h) / (2.0 * q * h))  # F_r(h): the ramp over the gap
+        return near + 0.25 * (far(t) - far(2.0 * h + t))
+
+    def profile_1d(self, d: Tensor) -> Tensor:
+        """The straight-edge capture probability W(d) ``(L, n)`` at distances ``d`` [mm] ``(n,)`` ≥ 0 from the
+        edge, 2 ∫_d^∞ g with g the line marginal of G (numerical inverse cosine transform of :meth:`transfer`)."""
+        k_max = 200.0 / float(self.h.min())
+        kk = torch.linspace(0.0, k_max, 200_001, dtype=self.h.dtype, device=self.h.device)
+        t = self.transfer(kk[None, :] ** 2)[:, 0]  # (L, nk)
+        dk = float(kk[1] - kk[0])
+        # ∫_0^d g = (1/π) ∫ T(k) sin(kd)/k dk (trapezoid; the sinc is 1·d at k = 0)
+        sk = torch.where(
+            kk[:, None] > 0, torch.sin(kk[:, None] * d[None, :]) / kk[:, None].clamp_min(1e-30), d[None, :]
+        )
+        w = torch.full((kk.numel(),), dk, dtype=kk.dtype, device=kk.device)
+        w[0] = w[-1] = dk / 2
+        return 1.0 - 2.0 * (t * w) @ sk / math.pi
+
+    def tail_radius_px(self, tail_mass: float, max_radius_px: int) -> int:
+        """Radius [px] ≤ ``max_radius_px`` of the FFT padding: G's far tail is ~h/ρ³ (mass outside ρ ≈ h/ρ, cut
+        by absorption at 1/μ_eff), which reaches the cap here; ``max_radius_px`` unless (h/ρ) e^{−μ_eff (ρ − h)} <
+        ``tail_mass`` at every wavelength within it."""
+        rho = torch.arange(int(max_radius_px) + 1, dtype=self.h.dtype, device=self.h.device) * self.pitch
+        with torch.no_grad():
+            r = torch.sqrt(self.h[:, None] ** 2 + rho[None, :] ** 2)
+            out = self.h[:, None] / r * torch.exp(-self.mueff[:, None] * (r - self.h[:, None]))
+            ok = (out <= tail_mass).all(0)
+        idx = int(torch.nonzero(ok)[0]) if bool(ok.any()) else int(max_radius_px)
+        return max(1, idx)
+
+
+def wall_model(
+    background: OpticalProperties,
+    depth_mm: float,
+    pixel_pitch_mm: float,
+    lesion: OpticalProperties | None,
+    *,
+    thickness_mm: float | None = None,
+) -> WallModel | None:
+    """The side-wall capture kernel of a lesion whose top is ``depth_mm`` [mm] deep and ``thickness_mm`` [mm]
+    thick (None: :data:`SAMPLED_DEPTH_MARGIN_MM`), or None where it has no wall term: no ``lesion`` given, or the
+    lesion absorbs diffuse light (μa ≥ μs′) at no wavelength (see the module docstring, item 7)."""
+    if not (depth_mm >= 0 and math.isfinite(depth_mm)):
+        raise ValidationError("depth_mm", depth_mm, "[0, inf) mm", source="wall_model")
+    if not (pixel_pitch_mm > 0 and math.isfinite(pixel_pitch_mm)):
+        raise ValidationError("pixel_pitch_mm", pixel_pitch_mm, "(0, inf) mm/pixel", source="wall_model")
+    thickness = SAMPLED_DEPTH_MARGIN_MM if thickness_mm is None else float(thickness_mm)
+    if not (thickness > 0 and math.isfinite(thickness)):
+        raise ValidationError("lesion_thickness_mm", thickness_mm, "(0, inf) mm", source="wall_model")
+    if lesion is None:
+        return None
+    if lesion.mua.shape[-2] != background.mua.shape[-2]:
+        raise ShapeError(
+            f"wall_model: lesion has {lesion.mua.shape[-2]} wavelengths, background {background.mua.shape[-2]}"
+        )
+    absorbing = lesion.mua[..., 0] >= lesion.musp[..., 0]  # (L,)
+    if not bool(absorbing.any()):
+        return None
+    # escape boundary: the extrapolated surface of the tissue above the lesion (as the slab kernel's z_b)
+    s_mua, s_musp, n_top, n_above = homogenised_optics(background, max(depth_mm, 1e-4), margin_mm=0.0)
+    _, A = boundary_factor(n_top, n_above)
+    zb = 2.0 * A / (3.0 * (s_mua + s_musp))
+    # absorption on the way to the wall: the tissue over [0, z + thickness] beside the lesion
+    mua, musp, _, _ = homogenised_optics(background, depth_mm, thickness)
+    return WallModel(pixel_pitch_mm, depth_mm + zb, torch.sqrt(3.0 * mua * (mua + musp)), thickness, absorbing)
+
+
+def wall_source(part: Tensor, mask: Tensor, wm: WallModel, pad_px: int) -> Tensor:
+    """The side-wall loss ``(B, L, h, w)`` that the top kernel then spreads (module docstring, item 7):
+    (1 − m) · (G ∗ ΔR) · min(2, 1/(G ∗ m)), zero at wavelengths where the lesion is not absorbing.
+
+    ``part`` ``(B, L, h, w)`` is the lesion contrast ΔR, ``mask`` ``(B, h, w)`` the lesion mask m in [0, 1];
+    both convolutions go through :func:`spread_transfer` (reflect-padded by ``pad_px`` < min(h, w)).
+    """
+    B, L, h, w = part.shape
+    both = torch.cat([part, mask[:, None].to(part).expand(B, L, h, w)], 0)  # one FFT pass for G∗ΔR and G∗m
+    g = spread_transfer(both, wm, pad_px)
+    g_part, g_mask = g[:B], g[B:].clamp_min(0.0)
+    capture = 2.0 / (2.0 * g_mask).clamp_min(1.0)  # min(2, 1/(G∗m)): the wall takes at most all of it
+    keep = wm.absorbing.to(part.dtype)[None, :, None, None]
+    return (1.0 - mask[:, None].to(part)) * g_part * capture * keep
 
 
 def lesion_kernel(
@@ -442,6 +572,8 @@ def apply_lateral_spread(
     stats: dict | None = None,
     lesion_props: OpticalProperties | None = None,
     frequency_domain: bool = True,
+    halo: bool = True,
+    lesion_thickness_mm: float | None = None,
 ) -> Tensor:
     """Image reflectance with the lesion contrast spread by the depth-dependent kernel.
 
@@ -465,6 +597,13 @@ def apply_lateral_spread(
         Skip rule: where the kernel's RMS radius is below this many pixels the convolution is skipped (the
         kernel is then a near-δ; the error is bounded by the kernel mass off the centre pixel, reported in
         ``stats``).
+    halo : bool
+        Add the side-wall loss of an absorbing lesion (module docstring, item 7: the dark halo outside its edge;
+        needs ``lesion_props``, zero at wavelengths where the lesion is not absorbing). False: the
+        contrast-conserving top kernel alone (the model before issue 14).
+    lesion_thickness_mm : float, optional
+        Lesion thickness [mm] > 0: the depth range [z, z + thickness] beside the lesion whose optics set the wall
+        kernel (None: :data:`SAMPLED_DEPTH_MARGIN_MM`).
 
     Returns
     -------
@@ -507,11 +646,34 @@ def apply_lateral_spread(
     out = background.clone()
     rest = delta if depth.dim() else None  # contrast not yet assigned to a node (depth maps)
     stats["lateral_bins"] = []
+    cap = (min(H, W) - 1) // 2
+    # the columns that hold the lesion (its 1-D contrast is not zero there): the wall term lives outside them. A
+    # soft mask's edge pixel holds the whole (black) lesion column, so the mask value itself would double-count it.
+    m = contrast.to(delta.dtype)
     for z, where in bins:
         part = delta if where is None else delta * where[:, None]
         if rest is not None:
             rest = rest - part
-        cap = (min(H, W) - 1) // 2
+        with torch.no_grad():
+            nz = (contrast if where is None else contrast & (where != 0)).any(0)  # (H, W)
+            rows, cols = nz.any(-1).nonzero(), nz.any(-2).nonzero()
+        if rows.numel() == 0:
+            if frequency_domain:
+                continue
+            rows, cols = torch.tensor([0, H - 1]), torch.tensor([0, W - 1])  # real-space path: as before
+        box = [int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1]  # contrast bounding box
+        info = dict(depth_mm=z)
+        wm = wall_model(background_props, z, pixel_pitch_mm, lesion_props, thickness_mm=lesion_thickness_mm)
+        if halo and wm is not None and cap >= 1:
+            # the side-wall loss lives outside the lesion, within G's tail radius of it: computed on the contrast
+            # box ± that radius (G's 1/ρ tail usually reaches the cap: then on the whole image)
+            g_tail = wm.tail_radius_px(TAIL_MASS, cap)
+            y0, y1 = max(0, box[0] - g_tail), min(H, box[1] + g_tail)
+            x0, x1 = max(0, box[2] - g_tail), min(W, box[3] + g_tail)
+            wall = wall_source(part[..., y0:y1, x0:x1], m[:, y0:y1, x0:x1], wm, g_tail)
+            part = part + torch.nn.functional.pad(wall, (x0, W - x1, y0, H - y1))
+            box = [y0, y1, x0, x1]
+            info.update(halo_pad_px=g_tail, halo_window=(y0, y1, x0, x1))
         if frequency_domain:
             km = kernel_model(background_props, z, pixel_pitch_mm, lesion=lesion_props)
             tail = km.tail_radius_px(TAIL_MASS, min(cap, km.radius_px(6.0)))
@@ -519,32 +681,25 @@ def apply_lateral_spread(
                 # only the window of the contrast's bounding box ± the tail radius is convolved (outside it the
                 # spread contrast is below TAIL_MASS of the contrast); reflect padding of that window equals the
                 # image's reflect border: a window side inside the image has ≥ tail zero pixels next to it
-                with torch.no_grad():
-                    nz = (contrast if where is None else contrast & (where != 0)).any(0)  # (H, W)
-                    rows, cols = nz.any(-1).nonzero(), nz.any(-2).nonzero()
-                if rows.numel() == 0:
-                    continue
-                y0, y1 = max(0, int(rows[0]) - tail), min(H, int(rows[-1]) + 1 + tail)
-                x0, x1 = max(0, int(cols[0]) - tail), min(W, int(cols[-1]) + 1 + tail)
+                y0, y1 = max(0, box[0] - tail), min(H, box[1] + tail)
+                x0, x1 = max(0, box[2] - tail), min(W, box[3] + tail)
                 blurred = spread_transfer(part[..., y0:y1, x0:x1], km, tail)
                 stats["lateral_bins"].append(
-                    dict(depth_mm=z, skipped=False, path="transfer", pad_px=tail, window=(y0, y1, x0, x1))
+                    dict(info, skipped=False, path="transfer", pad_px=tail, window=(y0, y1, x0, x1))
                 )
                 out[..., y0:y1, x0:x1] += blurred  # out is this function's own copy
                 continue
-            cap = tail
-        kernel = lesion_kernel(background_props, z, pixel_pitch_mm, max_radius_px=cap, lesion=lesion_props)
+            kcap = tail
+        else:
+            kcap = cap
+        kernel = lesion_kernel(background_props, z, pixel_pitch_mm, max_radius_px=kcap, lesion=lesion_props)
         rms = kernel_rms_radius_mm(kernel, pixel_pitch_mm) / pixel_pitch_mm
         if float(rms.max()) < min_rms_px:
             c = kernel.shape[-1] // 2
-            stats["lateral_bins"].append(
-                dict(depth_mm=z, skipped=True, off_centre_mass=float(1 - kernel[:, c, c].min()))
-            )
+            stats["lateral_bins"].append(dict(info, skipped=True, off_centre_mass=float(1 - kernel[:, c, c].min())))
             out = out + part
             continue
         blurred = spread(part, kernel)
-        stats["lateral_bins"].append(
-            dict(depth_mm=z, skipped=False, rms_px=float(rms.max()), kernel_px=kernel.shape[-1])
-        )
+        stats["lateral_bins"].append(dict(info, skipped=False, rms_px=float(rms.max()), kernel_px=kernel.shape[-1]))
         out = out + blurred
     return out if rest is None else out + rest

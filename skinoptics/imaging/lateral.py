@@ -84,6 +84,9 @@ FFT_WAVELENGTH_CHUNK = 4
 TAIL_MASS = 1e-4
 #: Relative transfer-function amplitude at the Nyquist frequency above which the first alias ring is added.
 ALIAS_TOL = 1e-5
+#: The halo term's smooth part (G and the top kernel applied to it) runs on a grid coarsened so that the wall
+#: kernel's scale h spans at least this many coarse pixels (:meth:`WallModel.coarsening`).
+HALO_SAMPLES_PER_H = 8
 
 
 def homogenised_optics(
@@ -296,6 +299,16 @@ class WallModel:
         w[0] = w[-1] = dk / 2
         return 1.0 - 2.0 * (t * w) @ sk / math.pi
 
+    def coarsening(self, pixel_pitch_mm: float, window_px: int) -> int:
+        """Block size f ≥ 1 of the coarse grid the wall term may use: G's scale h spans at least
+        :data:`HALO_SAMPLES_PER_H` coarse pixels (at every wavelength) and the window keeps ≥ 16 of them."""
+        f = int(float(self.h.min()) / (HALO_SAMPLES_PER_H * float(pixel_pitch_mm)))
+        return max(1, min(f, int(window_px) // 16))
+
+    def at_pitch(self, pixel_pitch_mm: float) -> "WallModel":
+        """The same kernel on a grid of pitch ``pixel_pitch_mm`` [mm]."""
+        return WallModel(pixel_pitch_mm, self.h, self.mueff, self.thickness, self.absorbing)
+
     def tail_radius_px(self, tail_mass: float, max_radius_px: int) -> int:
         """Radius [px] ≤ ``max_radius_px`` of the FFT padding: G's far tail is ~h/ρ³ (mass outside ρ ≈ h/ρ, cut
         by absorption at 1/μ_eff), which reaches the cap here; ``max_radius_px`` unless (h/ρ) e^{−μ_eff (ρ − h)} <
@@ -345,20 +358,43 @@ def wall_model(
     return WallModel(pixel_pitch_mm, depth_mm + zb, torch.sqrt(3.0 * mua * (mua + musp)), thickness, absorbing)
 
 
-def wall_source(part: Tensor, mask: Tensor, wm: WallModel, pad_px: int) -> Tensor:
-    """The side-wall loss ``(B, L, h, w)`` that the top kernel then spreads (module docstring, item 7):
-    (1 − m) · (G ∗ ΔR) · min(2, 1/(G ∗ m)), zero at wavelengths where the lesion is not absorbing.
+def wall_capture(part: Tensor, mask: Tensor, wm: WallModel, pad_px: int) -> Tensor:
+    """S = (G ∗ ΔR) · min(2, 1/(G ∗ m)) ``(B, L, h, w)``, zero at wavelengths where the lesion is not absorbing:
+    the side-wall loss is (1 − m) S (module docstring, item 7).
 
-    ``part`` ``(B, L, h, w)`` is the lesion contrast ΔR, ``mask`` ``(B, h, w)`` the lesion mask m in [0, 1];
-    both convolutions go through :func:`spread_transfer` (reflect-padded by ``pad_px`` < min(h, w)).
+    ``part`` ``(B, L, h, w)`` is the lesion contrast ΔR, ``mask`` ``(B, h, w)`` the lesion columns m in [0, 1];
+    both convolutions go through :func:`spread_transfer` (reflect-padded by ``pad_px`` < min(h, w)) at the pitch
+    of ``wm``.
     """
     B, L, h, w = part.shape
     both = torch.cat([part, mask[:, None].to(part).expand(B, L, h, w)], 0)  # one FFT pass for G∗ΔR and G∗m
-    g = spread_transfer(both, wm, pad_px)
+    g = spread_transfer(both, wm, min(int(pad_px), min(h, w) - 1))
     g_part, g_mask = g[:B], g[B:].clamp_min(0.0)
     capture = 2.0 / (2.0 * g_mask).clamp_min(1.0)  # min(2, 1/(G∗m)): the wall takes at most all of it
     keep = wm.absorbing.to(part.dtype)[None, :, None, None]
-    return (1.0 - mask[:, None].to(part)) * g_part * capture * keep
+    return g_part * capture * keep
+
+
+def wall_source(part: Tensor, mask: Tensor, wm: WallModel, pad_px: int) -> Tensor:
+    """The side-wall loss (1 − m) S ``(B, L, h, w)`` (:func:`wall_capture`) that the top kernel then spreads."""
+    return (1.0 - mask[:, None].to(part)) * wall_capture(part, mask, wm, pad_px)
+
+
+def coarsen(x: Tensor, f: int) -> Tensor:
+    """``(B, C, h, w)`` → block means of f × f pixels (the last partial block padded by replication)."""
+    if f == 1:
+        return x
+    ph, pw = (-x.shape[-2]) % f, (-x.shape[-1]) % f
+    if ph or pw:
+        x = torch.nn.functional.pad(x, (0, pw, 0, ph), mode="replicate")
+    return torch.nn.functional.avg_pool2d(x, f)
+
+
+def refine(x: Tensor, f: int, h: int, w: int) -> Tensor:
+    """Inverse of :func:`coarsen`: bilinear interpolation of block means to the ``h × w`` pixel centres."""
+    if f == 1:
+        return x
+    return torch.nn.functional.interpolate(x, scale_factor=f, mode="bilinear", align_corners=False)[..., :h, :w]
 
 
 def lesion_kernel(
@@ -670,10 +706,26 @@ def apply_lateral_spread(
             g_tail = wm.tail_radius_px(TAIL_MASS, cap)
             y0, y1 = max(0, box[0] - g_tail), min(H, box[1] + g_tail)
             x0, x1 = max(0, box[2] - g_tail), min(W, box[3] + g_tail)
-            wall = wall_source(part[..., y0:y1, x0:x1], m[:, y0:y1, x0:x1], wm, g_tail)
-            part = part + torch.nn.functional.pad(wall, (x0, W - x1, y0, H - y1))
-            box = [y0, y1, x0, x1]
-            info.update(halo_pad_px=g_tail, halo_window=(y0, y1, x0, x1))
+            f = wm.coarsening(pixel_pitch_mm, min(y1 - y0, x1 - x0))
+            info.update(halo_pad_px=g_tail, halo_window=(y0, y1, x0, x1), halo_coarsening=f)
+            mw = m[:, y0:y1, x0:x1]
+            if f == 1:
+                wall = wall_source(part[..., y0:y1, x0:x1], mw, wm, g_tail)
+                part = part.clone()  # delta / the node's share: not modified in place
+                part[..., y0:y1, x0:x1] += wall
+                box = [y0, y1, x0, x1]
+            else:
+                # K ∗ ((1 − m) S) = K ∗ S − K ∗ (m S): S is smooth on the scale h ≥ HALO_SAMPLES_PER_H coarse
+                # pixels, so G and K ∗ S go through a grid f times coarser; m S lives on the lesion (its box)
+                hh, ww = y1 - y0, x1 - x0
+                wmc = wm.at_pitch(pixel_pitch_mm * f)
+                sc = wall_capture(coarsen(part[..., y0:y1, x0:x1], f), coarsen(mw[:, None], f)[:, 0], wmc, g_tail // f)
+                part = part.clone()
+                part[..., y0:y1, x0:x1] -= mw[:, None] * refine(sc, f, hh, ww)
+                kmc = kernel_model(background_props, z, pixel_pitch_mm * f, lesion=lesion_props)
+                kpad = kmc.tail_radius_px(TAIL_MASS, max(1, min(sc.shape[-2:]) - 1))
+                ks = refine(spread_transfer(sc, kmc, kpad), f, hh, ww)
+                out[..., y0:y1, x0:x1] += ks  # out is this function's own copy
         if frequency_domain:
             km = kernel_model(background_props, z, pixel_pitch_mm, lesion=lesion_props)
             tail = km.tail_radius_px(TAIL_MASS, min(cap, km.radius_px(6.0)))

@@ -272,17 +272,28 @@ class WallModel:
 
     def transfer(self, k2: Tensor, images: int | None = None) -> Tensor:
         """Transfer function T(k) ``(L, *k2.shape)`` at squared spatial frequency ``k2`` [rad²/mm²] (``k2`` 2-D),
-        1 at k = 0 (``images`` is ignored; same call as :meth:`KernelModel.transfer`)."""
+        1 at k = 0 (``images`` is ignored; same call as :meth:`KernelModel.transfer`). Closed form of the module
+        docstring, item 7: ramp + e(h) − e^{−μT}[e(h + T) − ½ s(h + T)]."""
         m, h, t = self.mueff[:, None, None], self.h[:, None, None], self.thickness
         q2 = (m**2 + k2).clamp_min(1e-24)
         q = torch.sqrt(q2)
-        s = k2 / q2
+        r = k2 / q2
 
-        def far(b):  # F(b) = 1 − (k²/q²)(1 − e^{−qb})
-            return 1.0 + s * torch.expm1(-q * b)
+        def F(b):  # the response to the data sign(Z) seen from distance b: 1 − (k²/q²)(1 − e^{−qb})
+            return 1.0 + r * torch.expm1(-q * b)
 
-        near = 1.0 - s * (1.0 + torch.expm1(-2.0 * q * h) / (2.0 * q * h))  # F_r(h): the ramp over the gap
-        return near + 0.25 * (far(t) - far(2.0 * h + t))
+        def step(s):  # data 1 on (s, ∞), s ≥ h
+            return 0.5 * (F(h + s) - F(s - h))
+
+        def expo(s):  # data e^{−μ(Z − s)} on (s, ∞), s ≥ h
+            near, far = torch.exp(-q * (s - h)), torch.exp(-q * (h + s))
+            return m / (2 * q) * (near - far) + 0.5 * (far - near)
+
+        # data Z/h on the gap (0, h): (1/2h) ∫_0^{2h} F − ½ F(2h)
+        ramp = 1.0 - r * (1.0 + torch.expm1(-2.0 * q * h) / (2.0 * q * h)) - 0.5 * F(2.0 * h)
+        at_h = m / (2 * q) * -torch.expm1(-2.0 * q * h) + 0.5 * torch.exp(-2.0 * q * h)  # expo(h): sign(0) = 0
+        wall_end = torch.exp(-m * t)  # the escape weight at the lesion's bottom corner
+        return ramp + at_h - wall_end * (expo(h + t) - 0.5 * step(h + t))
 
     def profile_1d(self, d: Tensor) -> Tensor:
         """The straight-edge capture probability W(d) ``(L, n)`` at distances ``d`` [mm] ``(n,)`` ≥ 0 from the

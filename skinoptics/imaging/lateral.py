@@ -36,11 +36,66 @@ Model and assumptions
    sums to a sinh ratio), so no real-space kernel is built and no kernel FFT is taken; the FFT grid is padded only
    by the radius outside which the kernel holds less than :data:`TAIL_MASS` of its mass, not half the image.
 
-Known limit (measured): Monte Carlo images show a dark halo *outside* the lesion edge, where light that entered
-the skin next to the lesion is absorbed through its sides. A contrast-conserving kernel (Σ K = 1) cannot
-produce that extra loss; see the validation table in the README.
+7. **Side walls: the dark halo** (issue 14; ``halo=True``, the default; :class:`WallModel`). Items 1–6 conserve
+   the lesion contrast (Σ K = 1), so the skin around an absorbing lesion keeps its 1-D reflectance. In Monte Carlo
+   it does not: light that enters beside the lesion and travels below its top depth is absorbed through its side
+   walls, a dark ring just outside the edge (2–8 % of the skin Rd at 529–700 nm for the validation lesion).
 
-It is measured against the Monte Carlo reflectance image of a finite lesion by ``skinoptics validate``.
+   *Derivation* (diffusion, extrapolated boundary, the homogenised tissue; reciprocity as in item 1). Let
+   u(x, Z) be the probability that light at (x, Z) reaches the lesion before it escapes, weighted by the chance
+   e^{−μ_eff (Z_hit − h)} it would have escaped from its hit depth without the lesion (a first-passage
+   decomposition: R_bg − R is, per photon path, "hit the lesion" × "would have come back"; the 1-D contrast ΔR
+   counts hits on the top face at depth h only, weight 1). Z is the depth below the extrapolated surface (u = 0
+   there), h = z + z_b the lesion top, T its thickness; u obeys ∇²u = μ_eff² u. The slab between the surface and
+   the plane Z = h is what the top kernel K of items 2–3 describes: by Green's reciprocity K is the Poisson kernel
+   of that slab, so u at the surface source is K ∗ u(·, h) exactly, and the image is
+   R = R_bg + K ∗ [ΔR + (1 − m) · W · ΔR_local], with m the lesion columns and W = u(·, h) outside them. Items 1–6
+   take W = 0. Here W is the *exact straight-wall solution*, generalised to any mask:
+
+   - straight wall (a half-plane lesion; the problem is 2-D in the distance d to the wall and Z). Fourier sine
+     transform in Z of the wall data f(Z) on the plane d = 0 — f = Z/h on the gap (0, h) above the lesion (the
+     slab's own 1-D trace), e^{−μ_eff (Z − h)} on the wall (h, h + T), ½ e^{−μ_eff T} below the lesion (half of
+     its bottom corner's value: that region is bounded by the lesion on one side only) — gives
+     W(d) = ∫_0^∞ A(κ) sin(κh) e^{−d √(μ_eff² + κ²)} dκ;
+   - any mask: W = min(1, 2 G ∗ m), with G radially symmetric and its line marginal −W′(d)/2, so that 2 G ∗ m
+     is W for a straight edge (a half-plane holds G mass ½ at the edge). By the Fourier slice theorem G's 2-D
+     transfer function is the 1-D transform of −W′/2, which is closed form (the κ-integrals are elementary):
+     T(k) = ramp + e(h) − e^{−μ_eff T} [e(h + T) − ½ s(h + T)], q = √(μ_eff² + k²),
+     F(b) = 1 − (k²/q²)(1 − e^{−q b}), s(σ) = ½ [F(h + σ) − F(σ − h)],
+     e(σ) = (μ_eff/2q)(e^{−q(σ−h)} − e^{−q(σ+h)}) + ½ (e^{−q(σ+h)} − e^{−q(σ−h)}) (σ > h), e(h) by continuity,
+     ramp = 1 − (k²/q²)[1 − (1 − e^{−2qh})/(2qh)] − ½ F(2h); T(0) = 1. Without absorption and for T → ∞ it is
+     (1 − e^{−2kh})/(2kh): W(d) = (2/π) atan(2h/d) − (d/2πh) ln(1 + 4h²/d²), the quarter-plane solution with the
+     ramp on the gap (a wall reaching the surface would give e^{−kh}, (2/π) atan(h/d)).
+   - ΔR_local: min(2, 1/(G ∗ m)) G ∗ ΔR, i.e. W times the G-weighted mean lesion contrast (so a uniform lesion's
+     contrast, and W ≤ 1 in the gaps of a concave mask: the walls never take more than the light there).
+   - optics: h = z + z_b with z_b of the tissue above the lesion (the slab kernel's), μ_eff of the tissue over
+     [0, z + T] (where the light travels to the wall), T the lesion thickness (``lesion_thickness_mm``). The wall
+     term is on at the wavelengths where the lesion absorbs diffuse light (item 3's μa ≥ μs′) and zero elsewhere:
+     a weakly absorbing lesion is item 1's Born picture, whose semi-infinite kernel already senses the lesion
+     from the side.
+
+   *Checks* (``tests/test_imaging_halo.py``): a finite-difference solution of the same straight-wall problem
+   (weighted data, T = 1 mm) against the closed form, W at d = 0.1 / 0.25 / 0.5 / 1 / 2 mm: h 0.45 mm, μ_eff
+   0.77 /mm: 0.648 / 0.456 / 0.262 / 0.106 / 0.024 (FD) against 0.705 / 0.481 / 0.278 / 0.110 / 0.025; h 0.3 mm,
+   μ_eff 2 /mm: 0.529 / 0.291 / 0.111 / 0.022 / 0.001 against 0.564 / 0.297 / 0.116 / 0.022 / 0.001.
+   Against the Monte Carlo reference (``benchmarks/rim_profile.py``, ``docs/rim_profile.md``): with
+   adding-doubling 1-D columns the surrounding-skin ΔE00 drops from 1.57–1.69 to 0.71–1.02 at the four depths.
+
+   *Known limits.* (a) Curvature: 2 G ∗ m is exact for a straight edge; against an axisymmetric finite-difference
+   solution for a black cylinder (h 0.45 mm, μ_eff 0.77 /mm, T 1 mm) it is 6–25 % low for radius 1.5 mm
+   (W at d = 0.1 / 0.5 / 1 / 2 mm: 0.549 / 0.187 / 0.066 / 0.012 against 0.586 / 0.217 / 0.079 / 0.016) and about
+   2× low for radius 0.5 mm (0.333 / 0.090 / 0.027 / 0.004 against 0.583 / 0.179 / 0.062 / 0.010): a small lesion's
+   walls catch light in proportion to their area, more than its footprint does. (b) Diffusion near the surface:
+   at 25.8 µm the tissue above the lesion is ≪ one transport length. (c) The ½ rule below the lesion and the ramp on
+   the gap are approximations of the trace there (the FD rows above show their effect: ≤ 0.06 near the edge).
+   (d) The wall's own reflectance is that of the top face (ΔR scales both). (e) The stack's bottom boundary is
+   ignored (an FD check with the VCT-Derma stack's 2 mm bottom moves W by < 0.005).
+   *Numerics*: G and the top kernel applied to S = ΔR_local (K ∗ ((1 − m) S) = K ∗ S − K ∗ (m S)) run on a grid
+   coarsened to :data:`HALO_SAMPLES_PER_H` pixels per h (bilinear back; ≤ 3e-3 Rd from the full-resolution result
+   at 256²–512², tested); G's 1/ρ³ tail reaches the image's half-size, so its FFT is padded by that.
+
+It is measured against the Monte Carlo reflectance image of a finite lesion by ``skinoptics validate`` and
+``benchmarks/rim_profile.py``.
 
 References
 ----------

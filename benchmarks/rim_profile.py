@@ -45,6 +45,7 @@ import torch
 from skinoptics.experiments.bench import REF_DEPTHS_MM
 from skinoptics.experiments.bench.config import MC_REF, REFERENCE_SOLVERS, skip_setting
 from skinoptics.experiments.bench.scene import ErrorScene
+from skinoptics.experiments.sweep import measure_lesion
 from skinoptics.imaging import Camera, CameraGeometry, Dermatoscope, disk_mask
 from skinoptics.imaging.colour import delta_e2000_linear_srgb
 from skinoptics.imaging.lateral import apply_lateral_spread
@@ -54,6 +55,7 @@ SOLVERS = ("km-calibrated", "adding-doubling")
 BIN_MM = 0.25
 PLOT_WL_NM = (486.0, 614.0, 700.0)
 FAR_MM = 3.25  # the "own far field" of the rim-shape comparison: annuli beyond this radius
+SUPERSAMPLE = 4  # analytic profile rendered on a 4× finer grid and averaged over each MC pixel
 
 
 def radial_bins(n: int, pitch: float, width: float = BIN_MM):
@@ -75,12 +77,16 @@ def profile_noise(h0: np.ndarray, h1: np.ndarray, idx: np.ndarray) -> np.ndarray
     return np.stack([np.sqrt(d2[:, idx == b].sum(-1)) / (idx == b).sum() for b in range(idx.max() + 1)], -1)
 
 
-def render_reflectance(model, wl, mask, depth, solver, halo):
-    """Diffuse reflectance ``(L, H, W)`` at the reference's wavelengths (no band rule)."""
-    n = mask.shape[-1]
-    cam = Camera(wl, response="linear", geometry=CameraGeometry(6.0, (n, n)))
+def render_reflectance(model, wl, n, fov, radius, depth, solver, halo, supersample=1):
+    """Diffuse reflectance ``(L, n, n)`` at the reference's wavelengths (no band rule), rendered on an
+    ``n·supersample`` grid and averaged over each MC pixel (the MC tallies exits over the pixel's area; on the
+    native grid a pixel the edge crosses is a whole partial-volume lesion column instead)."""
+    m = n * supersample
+    cam = Camera(wl, response="linear", geometry=CameraGeometry(fov, (m, m)))
+    mask = disk_mask((m, m), fov / m, radius)[:, 0]
     scope = Dermatoscope(cam, method=solver, halo=halo, polarised=True, extinction_ratio=0.0, band_tolerance=0.0)
-    return scope.render(model, {"lesion_mask": mask}, lesion_depth_mm=depth).reflectance[0].numpy()
+    a = scope.render(model, {"lesion_mask": mask}, lesion_depth_mm=depth).reflectance[0].numpy()
+    return a.reshape(len(wl), n, supersample, n, supersample).mean((2, 4))
 
 
 def render_colour(scene, depth, solver, halo):
@@ -99,7 +105,7 @@ def render_colour(scene, depth, solver, halo):
         skip=skip,
     )
     out = scope.render(scene.model, {"lesion_mask": scene.mask.to(dtype)}, lesion_depth_mm=depth)
-    return out.linear.to(torch.float64)[0].permute(1, 2, 0).numpy()
+    return out.linear.to(torch.float64)
 
 
 def time_lateral(n: int, repeats: int = 3) -> dict:
@@ -138,7 +144,6 @@ def main(argv=None) -> int:
     scene = ErrorScene(args.reference, REF_DEPTHS_MM)
     n, pitch, R = scene.n, scene.pitch, scene.radius
     wl = torch.tensor(key["wl"], dtype=torch.float64)
-    mask = scene.mask
     idx, r_mid = radial_bins(n, pitch)
     rim = (r_mid >= R - 0.5) & (r_mid <= R + 1.5)
     far = r_mid > FAR_MM
@@ -156,7 +161,8 @@ def main(argv=None) -> int:
         profiles[depth] = dict(mc=mc, sig=sig)
         noise = prov.get("noise", {}).get(depth, {})
         for solver, halo in variants:
-            a = profile(render_reflectance(scene.model, wl, mask, depth, solver, halo), idx)
+            native = profile(render_reflectance(scene.model, wl, n, scene.fov, R, depth, solver, halo), idx)
+            a = profile(render_reflectance(scene.model, wl, n, scene.fov, R, depth, solver, halo, SUPERSAMPLE), idx)
             profiles[depth][(solver, halo)] = a
             diff = (a - mc)[:, rim]
             shape = (a / a[:, far].mean(-1, keepdims=True) - mc / mc_far)[:, rim]
@@ -165,6 +171,7 @@ def main(argv=None) -> int:
                     depth_um=round(depth * 1000, 1),
                     solver=solver,
                     halo=halo,
+                    rim_rms_native=float(np.sqrt(((native - mc)[:, rim] ** 2).mean())),
                     rim_rms=float(np.sqrt((diff**2).mean())),
                     rim_max=float(np.abs(diff).max()),
                     rim_within_2sigma=float((np.abs(diff) <= 2 * sig[:, rim]).mean()),
@@ -184,12 +191,18 @@ def main(argv=None) -> int:
                             solver=solver,
                             halo=halo,
                             rd_analytic=float(a[li, b]),
+                            rd_analytic_native=float(native[li, b]),
                             rd_mc=float(mc[li, b]),
                             mc_sigma=float(sig[li, b]),
                         )
                     )
-            lin = render_colour(scene, depth, solver, halo)
+            lin_t = render_colour(scene, depth, solver, halo)
+            lin = lin_t[0].permute(1, 2, 0).numpy()
             m = scene.mc[depth]["lin"]
+            grey = (
+                measure_lesion(lin_t, pitch, R)["mean_grey"]
+                - measure_lesion(scene.mc[depth]["lin_t"], pitch, R)["mean_grey"]
+            )
             colour_rows.append(
                 dict(
                     depth_um=round(depth * 1000, 1),
@@ -197,6 +210,7 @@ def main(argv=None) -> int:
                     halo=halo,
                     de_core=float(delta_e2000_linear_srgb(lin[scene.core].mean(0), m[scene.core].mean(0))),
                     de_skin=float(delta_e2000_linear_srgb(lin[skin].mean(0), m[skin].mean(0))),
+                    grey_err=float(grey),
                     mc_noise_core=float(noise.get("core_de00", float("nan"))),
                     mc_noise_skin=float(noise.get("skin_de00", float("nan"))),
                 )
@@ -278,15 +292,19 @@ def report(rim_rows, colour_rows, timing, ref, prov, r_mid, rim) -> str:
         "",
         f"Rim zone: annuli with mid radius {r_mid[rim].min():.3f}–{r_mid[rim].max():.3f} mm (edge at 1.5 mm). "
         "σ: MC noise of an annulus mean (two halves). 'abs': analytic − MC Rd; 'shape': each profile divided by its "
-        f"own mean beyond {FAR_MM} mm (the 1-D solver's skin-Rd error removed; the lateral model alone).",
+        f"own mean beyond {FAR_MM} mm (the 1-D solver's skin-Rd error removed; the lateral model alone). The "
+        f"analytic profiles are rendered on a {SUPERSAMPLE}× finer grid and averaged over each MC pixel (the MC "
+        "tallies exits over the pixel area); 'native' is the 24² grid itself, where a pixel the edge crosses is a "
+        "whole partial-volume lesion column (black for this lesion).",
         "",
-        "| depth [µm] | 1-D solver | halo | abs RMS | abs max | abs within ±2σ | shape RMS | shape max | "
-        "shape within ±2σ | MC σ (median) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| depth [µm] | 1-D solver | halo | abs RMS, native 24² | abs RMS | abs max | abs within ±2σ | shape RMS | "
+        "shape max | shape within ±2σ | MC σ (median) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rim_rows:
         lines.append(
-            f"| {r['depth_um']:.1f} | {r['solver']} | {on(r['halo'])} | {r['rim_rms']:.4f} | {r['rim_max']:.4f} | "
+            f"| {r['depth_um']:.1f} | {r['solver']} | {on(r['halo'])} | {r['rim_rms_native']:.4f} | "
+            f"{r['rim_rms']:.4f} | {r['rim_max']:.4f} | "
             f"{100 * r['rim_within_2sigma']:.0f} % | {r['shape_rms']:.4f} | {r['shape_max']:.4f} | "
             f"{100 * r['shape_within_2sigma']:.0f} % | {r['mc_sigma_median']:.4f} |"
         )
@@ -294,12 +312,16 @@ def report(rim_rows, colour_rows, timing, ref, prov, r_mid, rim) -> str:
         "",
         "## Colour: lesion core (r < 0.7 R) and surrounding skin (r > 1.5 R), ΔE00, bench default camera (c12)",
         "",
-        "| depth [µm] | 1-D solver | halo | core ΔE00 | skin ΔE00 | MC noise core | MC noise skin |",
-        "|---|---|---|---|---|---|---|",
+        "Mean-grey error: the bench's statistic (analytic − MC mean grey of the ±1.25 R crop, which holds the rim).",
+        "",
+        "| depth [µm] | 1-D solver | halo | core ΔE00 | skin ΔE00 | mean-grey error [/255] | MC noise core | "
+        "MC noise skin |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in colour_rows:
         lines.append(
             f"| {r['depth_um']:.1f} | {r['solver']} | {on(r['halo'])} | {r['de_core']:.2f} | {r['de_skin']:.2f} | "
+            f"{r['grey_err']:+.2f} | "
             f"{r['mc_noise_core']:.2f} | {r['mc_noise_skin']:.2f} |"
         )
     if timing:

@@ -230,3 +230,33 @@ def test_bad_input_is_a_clear_error(optics):
     mask, bg, les = scene(32, 0.05, 0.5)
     with pytest.raises(ValidationError, match="lesion_thickness_mm"):
         apply_lateral_spread(les, bg, bg_p, 0.1, 0.05, lesion_mask=mask, lesion_props=les_p, lesion_thickness_mm=-1)
+
+
+def test_switch_in_the_image_path():
+    """``Dermatoscope(halo=False)`` and ``skinoptics render --no-halo`` turn the term off; on by default it darkens
+    the skin just outside an absorbing lesion and leaves the far skin alone."""
+    import argparse
+
+    from skinoptics.experiments import lesion_image
+    from skinoptics.imaging import Camera, CameraGeometry, Dermatoscope
+
+    model = load_phantom("vct-derma-model2")
+    n, fov = 32, 4.0
+    cam = Camera(WL, response="linear", geometry=CameraGeometry(fov, (n, n)))
+    mask = disk_mask((n, n), fov / n, 0.8)[:, 0]
+    out = {
+        h: Dermatoscope(cam, method="km", halo=h, band_tolerance=0.0).render(
+            model, {"lesion_mask": mask}, lesion_depth_mm=0.1
+        )
+        for h in (True, False)
+    }
+    assert Dermatoscope(cam).halo is True
+    yy, xx = np.mgrid[0:n, 0:n]
+    r = np.hypot(xx + 0.5 - n / 2, yy + 0.5 - n / 2) * fov / n
+    near, far = torch.tensor((r > 0.95) & (r < 1.2)), torch.tensor(r > 1.9)
+    diff = out[False].reflectance[0] - out[True].reflectance[0]
+    assert float(diff[:, near].min()) > 0.01 and float(diff[:, far].abs().max()) < float(diff[:, near].min())
+    p = argparse.ArgumentParser()
+    lesion_image.add_parser(p.add_subparsers(dest="command"))
+    assert p.parse_args(["render", "-o", "x.png", "--no-halo"]).no_halo
+    assert not p.parse_args(["render", "-o", "x.png"]).no_halo

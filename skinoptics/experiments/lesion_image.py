@@ -85,6 +85,7 @@ def render_lesion_image(
     exposure: float = 1.0,
     blur_sigma_mm: float | None = None,
     lateral: bool = True,
+    halo: bool = True,
     wavelengths="camera:12",
     response: str = "srgb",
     noise: bool = False,
@@ -129,6 +130,9 @@ def render_lesion_image(
         Camera settings (:class:`skinoptics.imaging.Camera`).
     lateral : bool
         Depth-dependent lateral spread of the lesion contrast.
+    halo : bool
+        With ``lateral``: the side-wall loss of an absorbing lesion, the dark halo just outside its edge
+        (:mod:`skinoptics.imaging.lateral`, item 7); False for comparison.
     wavelengths : str or Tensor
         ``"start:stop:count"`` [nm], ``"camera:N"`` (N nodes matched to the camera over 400-700 nm,
         :func:`skinoptics.imaging.camera_matched_wavelengths`) or a ``(L,)`` tensor. The default ``camera:12`` with
@@ -229,6 +233,7 @@ def render_lesion_image(
         method=method,
         polarised=polarised,
         lateral=lateral,
+        halo=halo,
         contact_plate=ContactPlate() if contact_plate else None,
     )
     gen = torch.Generator().manual_seed(int(noise_seed)) if noise else None
@@ -412,6 +417,11 @@ def add_parser(subparsers):
     g.add_argument("--response", choices=("srgb", "gamma", "linear"), default="srgb", help="default srgb")
     g.add_argument("--no-lateral", action="store_true", help="skip the lateral light spread")
     g.add_argument(
+        "--no-halo",
+        action="store_true",
+        help="lateral spread without the side-wall loss (the dark halo outside an absorbing lesion), for comparison",
+    )
+    g.add_argument(
         "--wavelengths",
         default="camera:12",
         metavar="START:STOP:COUNT|camera:N",
@@ -468,6 +478,7 @@ def run(args) -> int:
             exposure=args.exposure,
             blur_sigma_mm=args.blur_sigma_mm,
             lateral=not args.no_lateral,
+            halo=not args.no_halo,
             wavelengths=args.wavelengths,
             response=args.response,
             noise=args.noise,

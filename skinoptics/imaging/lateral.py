@@ -85,7 +85,12 @@ Model and assumptions
    solution for a black cylinder (h 0.45 mm, μ_eff 0.77 /mm, T 1 mm) it is 6–25 % low for radius 1.5 mm
    (W at d = 0.1 / 0.5 / 1 / 2 mm: 0.549 / 0.187 / 0.066 / 0.012 against 0.586 / 0.217 / 0.079 / 0.016) and about
    2× low for radius 0.5 mm (0.333 / 0.090 / 0.027 / 0.004 against 0.583 / 0.179 / 0.062 / 0.010): a small lesion's
-   walls catch light in proportion to their area, more than its footprint does. (b) Diffusion near the surface:
+   walls catch light in proportion to their area, more than its footprint does. An edge-density form E ∗ |∇m|
+   (also exact for a straight edge) is 12–20 % high for both radii, but diffusion itself over-predicts the Monte
+   Carlo halo: against MC images of lesions not in the repository (VCT-Derma Model 2 and lesion optics, 1 mm
+   thick, 6e5 photons, 24 px; adding-doubling columns) the rim RMS of Rd over r = R … R + 1.3 mm at 8 wavelengths
+   is, for radius 0.5 mm at 145.8 µm, 0.016 (2 G ∗ m), 0.030 (edge form), 0.060 (no term), and for radius 1 mm at
+   45.8 µm 0.013, 0.030, 0.081 — so the area form is the one used. (b) Diffusion near the surface:
    at 25.8 µm the tissue above the lesion is ≪ one transport length. (c) The ½ rule below the lesion and the ramp on
    the gap are approximations of the trace there (the FD rows above show their effect: ≤ 0.06 near the edge).
    (d) The wall's own reflectance is that of the top face (ΔR scales both). (e) The stack's bottom boundary is

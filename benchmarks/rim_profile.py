@@ -27,7 +27,8 @@ cross-polarised (diffuse only). Two comparisons:
    colours from the reference's provenance (8-part scatter).
 
 It also times :func:`skinoptics.imaging.lateral.apply_lateral_spread` with and without the halo term on a
-512² and a 1024² disc lesion (8 wavelengths, float64; medians of 3, same run).
+512² and a 1024² disc lesion (8 wavelengths, float64), and a whole default render at 256² and 1024² (medians of 3,
+same run).
 """
 
 from __future__ import annotations
@@ -132,6 +133,29 @@ def time_lateral(n: int, repeats: int = 3) -> dict:
     return out
 
 
+def time_render(n: int, repeats: int = 3) -> dict:
+    """Median seconds of a whole ``Dermatoscope.render`` (the bench default: km-calibrated, c12, float32, skip
+    rules on) of an n² disc-lesion scene (6 mm field, lesion at 145.8 µm), halo off/on."""
+    from skinoptics.experiments.bench.config import bench_camera
+    from skinoptics.tissue import load_phantom
+
+    model = load_phantom("vct-derma-model2")
+    cam = bench_camera("c12", torch.float32, 6.0, n, "cpu")
+    mask = disk_mask((n, n), 6.0 / n, 1.5, dtype=torch.float32)[:, 0]
+    skip, band = skip_setting("all")
+    out = {}
+    for halo in (False, True):
+        scope = Dermatoscope(cam, method="km-calibrated", halo=halo, band_tolerance=band, skip=skip)
+        scope.render(model, {"lesion_mask": mask}, lesion_depth_mm=0.1458)  # warm-up
+        ts = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            scope.render(model, {"lesion_mask": mask}, lesion_depth_mm=0.1458)
+            ts.append(time.perf_counter() - t0)
+        out[halo] = float(np.median(ts))
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reference", default=str(MC_REF), help="cached MC reference (read only)")
@@ -218,7 +242,9 @@ def main(argv=None) -> int:
                 )
             )
         print(f"depth {depth * 1000:.1f} µm done", flush=True)
-    timing = {} if args.no_timing else {s: time_lateral(s) for s in (512, 1024)}
+    timing = {} if args.no_timing else {f"lateral step, {s}²": time_lateral(s) for s in (512, 1024)}
+    if not args.no_timing:
+        timing.update({f"whole render, {s}²": time_render(s) for s in (256, 1024)})
 
     with open(out_dir / "rim_profile.csv.tmp", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(bins[0]))
@@ -331,14 +357,17 @@ def report(rim_rows, colour_rows, timing, ref, prov, r_mid, rim) -> str:
     if timing:
         lines += [
             "",
-            "## Cost of the halo term (apply_lateral_spread, disc lesion at 145.8 µm, 8 wavelengths, float64, "
-            "one thread, median of 3, same run)",
+            "## Cost of the halo term (one thread, median of 3, same run)",
             "",
-            "| image | halo off [s] | halo on [s] | ratio |",
+            "Lateral step: apply_lateral_spread on a disc lesion at 145.8 µm, 8 wavelengths, float64. Whole render: "
+            "Dermatoscope.render of a disc-lesion scene in the bench's default configuration (km-calibrated, c12, "
+            "float32, skip rules on).",
+            "",
+            "| what | halo off [s] | halo on [s] | ratio |",
             "|---|---|---|---|",
         ]
-        for size, t in timing.items():
-            lines.append(f"| {size}² | {t[False]:.3f} | {t[True]:.3f} | {t[True] / t[False]:.2f}× |")
+        for what, t in timing.items():
+            lines.append(f"| {what} | {t[False]:.3f} | {t[True]:.3f} | {t[True] / t[False]:.2f}× |")
     return "\n".join(lines) + "\n"
 
 

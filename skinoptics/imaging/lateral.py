@@ -149,17 +149,10 @@ ALIAS_TOL = 1e-5
 HALO_SAMPLES_PER_H = 8
 
 
-def homogenised_optics(
-    background: OpticalProperties,
-    depth_mm: float,
-    margin_mm: float = SAMPLED_DEPTH_MARGIN_MM,
-    *,
-    from_mm: float = 0.0,
-):
-    """Thickness-weighted mean mua and mus' [1/mm] of an unbatched ``(L, N)`` stack over [from, depth + margin] mm.
+def homogenised_optics(background: OpticalProperties, depth_mm: float, margin_mm: float = SAMPLED_DEPTH_MARGIN_MM):
+    """Thickness-weighted mean mua and mus' [1/mm] of an unbatched ``(L, N)`` stack over [0, depth + margin] mm.
 
-    Returns ``(mua, musp, n_top, n_above)``, each ``(L,)``. Beyond the stack's last layer nothing is averaged (the
-    last layer is taken as semi-infinite when the range lies below it).
+    Returns ``(mua, musp, n_top, n_above)``, each ``(L,)``.
     """
     if background.batch_shape != torch.Size():
         raise ShapeError(
@@ -169,9 +162,7 @@ def homogenised_optics(
     z_bot = torch.cumsum(thk, -1)
     z_top = z_bot - thk
     zmax = depth_mm + margin_mm
-    zmin = min(float(from_mm), float(z_bot[..., -1].max()) - 1e-9)  # a range below the stack: its last layer
-    w = torch.minimum(z_bot, torch.full_like(z_bot, zmax)) - torch.maximum(z_top, torch.full_like(z_top, zmin))
-    w = w.clamp_min(0.0)
+    w = (torch.minimum(z_bot, torch.full_like(z_bot, zmax)) - z_top).clamp_min(0.0)
     wsum = w.sum(-1).clamp_min(1e-12)
     mua = (w * background.mua).sum(-1) / wsum
     musp = (w * background.musp).sum(-1) / wsum
@@ -312,13 +303,9 @@ class WallModel:
     Built by :func:`wall_model`. ``W = min(1, 2 G ∗ m)`` is the probability that light at the lesion-top plane
     outside the lesion (mask m) reaches the lesion before it escapes through the surface. G is radially symmetric;
     its transfer function (2-D Fourier transform) is the 1-D transform of the exact straight-edge capture profile
-    W(d) (Fourier slice theorem: G's line marginal is −W′(d)/2):
-
-        T(k) = F_r(h) + ¼ [F(T_l) − F(2h + T_l)],
-        F(b) = 1 − (k²/q²)(1 − e^{−q b}),   F_r(h) = 1 − (k²/q²)[1 − (1 − e^{−2 q h})/(2 q h)],
-
-    q = √(μ_eff² + k²), h = z + z_b [mm] the lesion top's distance from the extrapolated surface, T_l [mm] the
-    lesion thickness. T(0) = 1 (a point at the wall is captured).
+    W(d) (Fourier slice theorem: G's line marginal is −W′(d)/2), closed form in :meth:`transfer` (module docstring,
+    item 7), with h = z + z_b [mm] the lesion top's distance from the extrapolated surface, μ_eff [1/mm] and the
+    lesion thickness T [mm]. T(0) = 1: a point at the wall is captured.
     """
 
     def __init__(self, pixel_pitch_mm, height_mm, mueff, thickness_mm, absorbing):
@@ -770,8 +757,12 @@ def apply_lateral_spread(
             rows, cols = torch.tensor([0, H - 1]), torch.tensor([0, W - 1])  # real-space path: as before
         box = [int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1]  # contrast bounding box
         info = dict(depth_mm=z)
-        wm = wall_model(background_props, z, pixel_pitch_mm, lesion_props, thickness_mm=lesion_thickness_mm)
-        if halo and wm is not None and cap >= 1:
+        wm = (
+            wall_model(background_props, z, pixel_pitch_mm, lesion_props, thickness_mm=lesion_thickness_mm)
+            if halo
+            else None
+        )
+        if wm is not None and cap >= 1:
             # the side-wall loss lives outside the lesion, within G's tail radius of it: computed on the contrast
             # box ± that radius (G's 1/ρ tail usually reaches the cap: then on the whole image)
             g_tail = wm.tail_radius_px(TAIL_MASS, cap)

@@ -556,6 +556,7 @@ def _check(props, table: LayerTable):
         )
 
 
+@torch.compiler.disable
 def adding_table_reflectance(
     props, illumination: str = "collimated", *, table: str | None = None, full: bool = False
 ) -> ReflectanceResult:
@@ -573,6 +574,12 @@ def adding_table_reflectance(
         Path of a table file (default :data:`TABLE_FILE`).
     full : bool
         Solve transmittance and absorption eagerly (default: on first access).
+
+    Notes
+    -----
+    Not traced by :func:`torch.compile` (``torch.compiler.disable``): its sizes depend on the data (distinct columns
+    and layers, per-layer doubling counts), and compiling it at the bench's 256² ran for over 12 minutes; a
+    compiled caller runs it eagerly.
 
     Returns
     -------

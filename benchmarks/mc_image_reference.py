@@ -1,18 +1,28 @@
-"""The image-level Monte Carlo reference ``skinoptics/data/mc_images_ref_v2.pt`` (issue 14), with provenance.
+"""The image-level Monte Carlo references of issue 14, with provenance: ``skinoptics/data/mc_images_ref_v2.pt`` (the
+validation scene in air) and the cases ``mc_images_ref_<case>.pt`` (immersion, contact plate, library lesions).
 
-The reference ``skinoptics bench`` (its default ``MC_REF``) and ``benchmarks/validate_images.py --reference`` score
-against (same ``key``/``images`` format as ``run_image_validation``'s MC cache, plus ``provenance``); it replaced the
-2e5-photon ``mc_images_ref.pt``.
+The air reference is what ``skinoptics bench`` (its default ``MC_REF``) and ``benchmarks/validate_images.py
+--reference`` score against (same ``key``/``images`` format as ``run_image_validation``'s MC cache, plus
+``provenance``); it replaced the 2e5-photon ``mc_images_ref.pt``. The cases
+(:data:`skinoptics.experiments.mc_cases.CASES`, definitions and the conversions of the contact-plate image in that
+module's notes) are scored by ``--score`` (and ``tests/test_mc_reference_cases.py``).
 
-Usage (the recorded reference: about 14 min of one core with the numba kernel)::
+Usage (the recorded references, numba kernel, one core each)::
 
-    OMP_NUM_THREADS=1 python benchmarks/mc_image_reference.py --photons 2400000 --parts 8
+    OMP_NUM_THREADS=1 python benchmarks/mc_image_reference.py --photons 2400000 --parts 8            # ~14 min
+    OMP_NUM_THREADS=1 python benchmarks/mc_image_reference.py --case immersion --photons 3200000 --parts 8
+    OMP_NUM_THREADS=1 python benchmarks/mc_image_reference.py --case contact-plate --photons 3200000 --parts 8
+    OMP_NUM_THREADS=1 python benchmarks/mc_image_reference.py --case junctional --photons 2400000 --parts 8
+    OMP_NUM_THREADS=1 python benchmarks/mc_image_reference.py --case blue-nevus --photons 2400000 --parts 8
+    python benchmarks/mc_image_reference.py --score        # the fast path against every case file (no MC run)
 
-The scene is the one of ``skinoptics validate --images`` and ``skinoptics bench``: VCT-Derma Model 2, the
-validation lesion (radius 1.5 mm, 1 mm thick) with its top at each depth of ``REF_DEPTHS_MM``, a 6 mm field of
-24² pixels, 8 wavelengths 400-700 nm, wide-field collimated illumination over a footprint 4 mm wider than the
-field. Each depth is traced in ``--parts`` independent runs (seeds ``seed + 100·i_depth + part``); the file keeps
-two halves per depth (the sums of the even and the odd parts), as the bench reads them.
+The scene is the one of ``skinoptics validate --images`` and ``skinoptics bench``: a 6 mm field of 24² pixels,
+8 wavelengths 400-700 nm, wide-field collimated illumination over a footprint ``margin_mm`` (4 mm; contact plate
+8 mm) wider than the field, a cylindrical lesion of radius 1.5 mm on the field centre. ``table2``: VCT-Derma
+Model 2 with the validation lesion (1 mm thick) with its top at each depth of ``REF_DEPTHS_MM``; the other cases
+as :data:`~skinoptics.experiments.mc_cases.CASES` defines them. Each depth is traced in ``--parts`` independent
+runs (seeds ``seed + 100·i_depth + part``, ``seed`` the case's seed base); the file keeps two halves per depth (the
+sums of the even and the odd parts), as the bench reads them.
 
 Variance reduction: the launch position is importance-sampled (``simulate(focus_mm=fov, focus_fraction=0.8)``):
 80 % of the photons start inside the field of view, weighted by uniform/mixture density, so every pixel stays
@@ -27,6 +37,10 @@ Noise stated in the file (``provenance["noise"]``, per depth), in CIEDE2000 thro
 - ``pixel_de00_p95`` / ``pixel_de00_median``: the per-pixel noise floor over the lesion (r < R): ΔE00 between the
   two halves / 2 (the noise of their mean), p95 and median;
 - the same for the skin ring (r > 1.5 R).
+
+``--score`` writes ``benchmarks/mc_reference_cases.json`` and ``.md``: per case and depth the ΔE00 of the
+lesion-core and skin-ring mean colours and the per-pixel p95 over the lesion, for the fast path (the bench's
+recommendation) and plain ``km`` (comparison), next to the reference's stated noise.
 
 The file is written after every depth (temp file, then rename), so an interrupted run leaves the depths it
 finished; ``provenance["complete"]`` says whether all depths are there.
@@ -45,16 +59,23 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from skinoptics.experiments.bench import REF_DEPTHS_MM, SPECTRAL_RANGE_NM, machine_info
+from skinoptics.experiments.bench import SPECTRAL_RANGE_NM, machine_info
+from skinoptics.experiments.mc_cases import (
+    CASES,
+    FAST_PATH,
+    CaseScene,
+    case_model,
+    mc_stack,
+    plate_terms,
+    reference_path,
+)
 from skinoptics.imaging import Camera, CameraGeometry
 from skinoptics.montecarlo import Cylinder, ImageGrid, simulate
-from skinoptics.tissue import load_phantom
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "skinoptics" / "data" / "mc_images_ref_v2.pt"
 WAVELENGTHS = tuple(float(x) for x in np.linspace(400, 700, 8))
-FOV_MM, PIXELS, RADIUS_MM, MARGIN_MM = 6.0, 24, 1.5, 4.0
-FOCUS_FRACTION = 0.8
+FOV_MM, PIXELS = 6.0, 24
 
 
 def reference_camera(key: dict) -> Camera:
@@ -116,46 +137,130 @@ def noise_stats(key, parts: list[torch.Tensor], halves: list[torch.Tensor]) -> d
     return out
 
 
+SCORE_OUT = ROOT / "benchmarks" / "mc_reference_cases"
+#: Configurations scored by ``--score``: the fast path (the bench's recommendation) and plain km (comparison only).
+SCORED = {"fast path (km-calibrated, c12, float32, skip all)": FAST_PATH, "km (comparison)": ("km",) + FAST_PATH[1:]}
+
+
+def score(out_stem: Path = SCORE_OUT) -> int:
+    """Score the fast path against every case file present (module notes); write ``<out_stem>.json`` and ``.md``."""
+    import json
+
+    rows = []
+    for name, case in CASES.items():
+        if name == "table2" or not reference_path(case).is_file():
+            continue
+        scene = CaseScene(case=case)
+        prov = scene.provenance
+        for label, cfg in SCORED.items():
+            for d, e in scene.errors(*cfg).items():
+                n = e["noise"]
+                rows.append(
+                    dict(
+                        case=name,
+                        geometry=case.geometry,
+                        host=case.host,
+                        lesion=case.lesion_type or "VCT-Derma Table 2",
+                        depth_um=round(d * 1000, 1),
+                        config=label,
+                        core_de00=e["core"],
+                        skin_de00=e["skin"],
+                        pixel_p95_de00=e["pixel_p95"],
+                        pixel_median_de00=e["pixel_median"],
+                        mc_core_noise=n["core_de00"],
+                        mc_skin_noise=n["skin_de00"],
+                        mc_pixel_noise_p95=n["pixel_de00_p95"],
+                        mc_pixel_noise_median=n["pixel_de00_median"],
+                        photons=prov["photons_per_depth"],
+                    )
+                )
+    if not rows:
+        print("no case reference files found", file=sys.stderr)
+        return 1
+    tmp = out_stem.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(dict(rows=rows), indent=1) + "\n")
+    tmp.replace(out_stem.with_suffix(".json"))
+    lines = [
+        "# The fast path against the MC reference cases (issue 14)",
+        "",
+        "ΔE00 of the lesion-core (r < 0.7 R) and skin-ring (r > 1.5 R) mean colours and the per-pixel p95 over the "
+        "lesion; `noise`: the reference's own (core / skin mean colour; per-pixel p95). Made by "
+        "`python benchmarks/mc_image_reference.py --score`.",
+        "",
+        "| case | depth µm | configuration | core | skin | pixel p95 | noise core / skin / pixel p95 | photons |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['case']} | {r['depth_um']:.1f} | {r['config']} | {r['core_de00']:.2f} | {r['skin_de00']:.2f} | "
+            f"{r['pixel_p95_de00']:.2f} | {r['mc_core_noise']:.2f} / {r['mc_skin_noise']:.2f} / "
+            f"{r['mc_pixel_noise_p95']:.2f} | {r['photons']:.1e} |"
+        )
+    tmp = out_stem.with_suffix(".md.tmp")
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(out_stem.with_suffix(".md"))
+    print("\n".join(lines))
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--score", action="store_true", help="score the fast path against the case files (no MC run)")
+    ap.add_argument(
+        "--case",
+        default="table2",
+        choices=sorted(CASES),
+        help="reference case (skinoptics.experiments.mc_cases.CASES); table2: the air validation scene",
+    )
     ap.add_argument("--photons", type=int, default=2_400_000, help="photons per depth (all parts)")
     ap.add_argument("--parts", type=int, default=8, help="independent runs per depth (even, ≥ 4)")
-    ap.add_argument("--seed", type=int, default=1400)
-    ap.add_argument("--out", default=str(OUT))
+    ap.add_argument("--seed", type=int, default=None, help="seed base (default: the case's)")
+    ap.add_argument("--out", default=None, help="output file (default: the case's file in skinoptics/data)")
     args = ap.parse_args(argv)
+    if args.score:
+        torch.set_num_threads(1)
+        return score()
     if args.parts < 4 or args.parts % 2:
         ap.error("--parts must be even and ≥ 4")
     torch.set_num_threads(1)
-    out = Path(args.out)
+    case = CASES[args.case]
+    seed = case.seed if args.seed is None else args.seed
+    out = Path(args.out) if args.out else (OUT if case.name == "table2" else reference_path(case))
     command = (
-        f"OMP_NUM_THREADS=1 python benchmarks/mc_image_reference.py --photons {args.photons} "
-        f"--parts {args.parts} --seed {args.seed}"
+        "OMP_NUM_THREADS=1 python benchmarks/mc_image_reference.py "
+        + ("" if case.name == "table2" else f"--case {case.name} ")
+        + f"--photons {args.photons} --parts {args.parts} --seed {seed}"
     )
-    model = load_phantom("vct-derma-model2")
+    model, depths = case_model(case)
     wl = torch.tensor(WAVELENGTHS, dtype=torch.float64)
-    bg, les = model.optical_properties(wl), model.lesion_properties(wl)
+    bg, surface_mm = mc_stack(case, model, wl)
+    les = model.lesion_properties(wl)
+    ballistic, white = plate_terms(case, bg.n[:, 2] if case.geometry == "contact-plate" else bg.n[:, 0])
     key = dict(
-        model="vct-derma-model2",
+        model=case.host,
         wl=list(WAVELENGTHS),
         fov=FOV_MM,
         px=PIXELS,
-        r=RADIUS_MM,
+        r=case.radius_mm,
         photons=args.photons,
-        seed=args.seed,
+        seed=seed,
     )
+    if case.name != "table2":
+        key.update(case=case.name, case_definition=case.as_dict(), geometry=case.geometry)
+    footprint = FOV_MM + case.margin_mm
     per_part = args.photons // args.parts
     images, seeds, noise, cpu_s, backend = {}, {}, {}, {}, None
-    for i, depth in enumerate(REF_DEPTHS_MM):
+    for i, depth in enumerate(depths):
         cyl = Cylinder(
-            radius_mm=RADIUS_MM,
-            top_mm=depth,
+            radius_mm=case.radius_mm,
+            top_mm=surface_mm + depth,
             thickness_mm=model.lesion.thickness_mm,
             mua=les.mua[:, 0],
             mus=les.mus[:, 0],
             g=les.g[:, 0],
             n=les.n[:, 0],
         )
-        parts, seeds[depth] = [], [args.seed + 100 * i + k for k in range(args.parts)]
+        parts, seeds[depth] = [], [seed + 100 * i + k for k in range(args.parts)]
         c0 = time.process_time()
         for s in seeds[depth]:
             res = simulate(
@@ -165,13 +270,14 @@ def main(argv=None) -> int:
                 source="wide",
                 inclusion=cyl,
                 image=ImageGrid(FOV_MM, PIXELS),
-                footprint_mm=FOV_MM + MARGIN_MM,
+                footprint_mm=footprint,
                 focus_mm=FOV_MM,
-                focus_fraction=FOCUS_FRACTION,
+                focus_fraction=case.focus_fraction,
                 progress=False,
             )
             backend = res.extra["backend"]
-            parts.append(res.image.reshape(1, len(wl), PIXELS, PIXELS))
+            img = (res.image - ballistic[:, None, None]) / white[:, None, None]  # contact plate: module notes
+            parts.append(img.reshape(1, len(wl), PIXELS, PIXELS))
         cpu_s[depth] = time.process_time() - c0
         halves = [sum(parts[0::2]) / (args.parts // 2), sum(parts[1::2]) / (args.parts // 2)]
         images[depth] = halves
@@ -185,17 +291,30 @@ def main(argv=None) -> int:
             seeds=seeds,
             backend=backend,
             variance_reduction=f"launch importance sampling: focus_mm={FOV_MM}, "
-            f"focus_fraction={FOCUS_FRACTION}, footprint {FOV_MM + MARGIN_MM} mm",
+            f"focus_fraction={case.focus_fraction}, footprint {footprint} mm",
             source="wide",
-            footprint_mm=FOV_MM + MARGIN_MM,
+            footprint_mm=footprint,
             noise=noise,
             cpu_seconds=cpu_s,
             depths_done=list(images),
-            complete=len(images) == len(REF_DEPTHS_MM),
+            complete=len(images) == len(depths),
             machine={k: str(v) if not isinstance(v, (int, float)) else v for k, v in machine_info(1).items()},
             load_avg_1min=os.getloadavg()[0],
             date_utc=datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M"),
         )
+        if case.name != "table2":
+            prov.update(
+                geometry=case.geometry,
+                simplification=case.simplification,
+                lesion_top_mm=list(depths),
+                lesion_thickness_mm=model.lesion.thickness_mm,
+                image_conversion=(
+                    "(MC image − ballistic) / white per wavelength (contact plate: ballistic plate/skin-surface "
+                    "reflections removed, white = 1 − R_p); identity otherwise"
+                ),
+                ballistic=ballistic.tolist(),
+                white=white.tolist(),
+            )
         tmp = out.with_suffix(".tmp")
         torch.save(dict(key=key, images=images, provenance=prov), tmp)
         tmp.replace(out)

@@ -152,8 +152,11 @@ def score(out_stem: Path = SCORE_OUT) -> int:
             continue
         scene = CaseScene(case=case)
         prov = scene.provenance
-        for label, cfg in SCORED.items():
-            for d, e in scene.errors(*cfg).items():
+        scored = [(label, cfg, False) for label, cfg in SCORED.items()]
+        if case.lesion_type is not None:  # the lesion library's own path (compose_lesion: no lateral spread)
+            scored.append(("fast path via compose_lesion (no lateral spread)", FAST_PATH, True))
+        for label, cfg, composed in scored:
+            for d, e in scene.errors(*cfg, composed=composed).items():
                 n = e["noise"]
                 rows.append(
                     dict(

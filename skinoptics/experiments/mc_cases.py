@@ -87,6 +87,10 @@ class MCCase:
         Lesion radius [mm].
     margin_mm : float
         Illuminated footprint minus the field of view [mm] (light reaches a pixel from up to ``margin/2`` outside).
+        The skin phantoms of ``models/skin-*.toml`` spread red light far: in ``skin-caucasian`` at 700 nm 11 % of
+        a pencil beam's diffuse reflectance leaves > 2 mm from the entry, 2 % > 4 mm (measured), and with the 4 mm
+        margin of the air reference the lesion-free skin ring came out 1.5-2 % low at 614-700 nm, so the library
+        cases use 10 mm.
     focus_fraction : float
         Share of the photons launched inside the field of view (launch importance sampling, :func:`simulate`).
     components : tuple of str or None
@@ -157,6 +161,8 @@ CASES: dict[str, MCCase] = {
             "skin-caucasian",
             lesion_type="junctional-nevus-dense",
             seed=4400,
+            margin_mm=10.0,
+            focus_fraction=0.6,
             components=("basal_melanin",),
             changes={"basal_melanin": {"thickness_mm": 0.012, "profile": None}},
             simplification=(
@@ -171,6 +177,8 @@ CASES: dict[str, MCCase] = {
             "skin-caucasian",
             lesion_type="blue-nevus",
             seed=5400,
+            margin_mm=10.0,
+            focus_fraction=0.6,
             simplification="blue-nevus as in the library (one piece: dermal melanin 0.04 in the reticular dermis, "
             "0.8 mm thick, 0.1 mm below its top); radius 1.5 mm instead of the type's 2 mm (the reference grid)",
         ),

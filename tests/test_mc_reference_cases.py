@@ -15,7 +15,7 @@ is a **miss** of the target of 1, so each test asserts the measured level plus t
   which adding-doubling matches to 1 % (adding-doubling on this image: core 0.23, 0.28).
 - contact-plate (air | glass 1.52, 0.17 mm | oil 1.47, 50 µm | skin): 85.8 µm 4.21 / 4.03 (0.24 / 0.15). The
   ContactPlate model itself is off: with adding-doubling the core is 10.1 ΔE00 away (its normal-incidence plate
-  with the fluid index above the skin returns 21-34 % more light than the MC, which is 3-5 % above air).
+  with the fluid index above the skin returns 21-34 % more light than the MC, which is 4-5 % above air).
 - junctional (skin-caucasian, junctional-nevus-dense basal band, 12 µm at the DEJ): 2.68 / 2.38 (0.12 / 0.11).
 - blue-nevus (skin-caucasian, library blue nevus 0.42-1.22 mm deep): 2.60 / 2.49 (0.18 / 0.10).
 

@@ -7,16 +7,16 @@ the bench's recommendation (km-calibrated, 12 camera-matched wavelengths, float3
 on the reference's 24² grid; the tolerance convention is the one of ``tests/test_mc_reference.py``: the issue-14
 target (ΔE00 ≤ 1) plus twice the reference's own noise of that colour.
 
-Measured (recorded references; ΔE00 lesion core / skin ring, reference noise core / skin in brackets) — every case
+Measured (recorded references, main with the rim model merged; ΔE00 lesion core / skin ring, reference noise core / skin in brackets) — every case
 is a **miss** of the target of 1, so each test asserts the measured level plus twice the noise (a regression bound):
 
-- immersion (n 1.33 above VCT-Derma Model 2, Table 2 lesion): 85.8 µm 5.30 / 2.84 (0.25 / 0.11); 285.8 µm
-  2.70 / 2.73 (0.18 / 0.12). km-calibrated is fitted in air only: its 1-D Rd under the fluid is 8-11 % below MC,
+- immersion (n 1.33 above VCT-Derma Model 2, Table 2 lesion): 85.8 µm 5.30 / 2.78 (0.25 / 0.11); 285.8 µm
+  2.71 / 2.64 (0.18 / 0.12). km-calibrated is fitted in air only: its 1-D Rd under the fluid is 8-11 % below MC,
   which adding-doubling matches to 1 % (adding-doubling on this image: core 0.23, 0.28).
-- contact-plate (air | glass 1.52, 0.17 mm | oil 1.47, 50 µm | skin): 85.8 µm 4.21 / 4.03 (0.24 / 0.15). The
+- contact-plate (air | glass 1.52, 0.17 mm | oil 1.47, 50 µm | skin): 85.8 µm 4.21 / 3.78 (0.24 / 0.15). The
   ContactPlate model itself is off: with adding-doubling the core is 10.1 ΔE00 away (its normal-incidence plate
   with the fluid index above the skin returns 21-34 % more light than the MC, which is 4-5 % above air).
-- junctional (skin-caucasian, junctional-nevus-dense basal band, 12 µm at the DEJ): 2.68 / 2.38 (0.12 / 0.11).
+- junctional (skin-caucasian, junctional-nevus-dense basal band, 12 µm at the DEJ): 2.68 / 2.40 (0.12 / 0.11).
 - blue-nevus (skin-caucasian, library blue nevus 0.42-1.22 mm deep): 2.60 / 2.49 (0.18 / 0.10).
 
 Power (``test_the_bounds_have_power``): a configuration known to be worse fails the same bounds — the fast path that
@@ -129,9 +129,9 @@ def _bound(scene, d, region):
 #: value exceeds the target plus twice the noise the case is a miss (module notes); its test then asserts the
 #: measured level (plus twice the noise) as the true bound, so a regression still fails it.
 MEASURED = {
-    "immersion": {0.0858: (5.30, 2.84), 0.2858: (2.70, 2.73)},
-    "contact-plate": {0.0858: (4.21, 4.03)},
-    "junctional": {0.075: (2.68, 2.38)},
+    "immersion": {0.0858: (5.30, 2.78), 0.2858: (2.71, 2.64)},
+    "contact-plate": {0.0858: (4.21, 3.78)},
+    "junctional": {0.075: (2.68, 2.40)},
     "blue-nevus": {0.417: (2.60, 2.49)},
 }
 

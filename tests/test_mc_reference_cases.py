@@ -176,3 +176,10 @@ def test_the_bounds_have_power(name):
         for d, e in scene.errors(*cfg).items()
     ]
     assert max(excess) > 0, excess
+
+
+def test_unknown_case_is_refused_with_the_known_ones():
+    from skinoptics.errors import ValidationError
+
+    with pytest.raises(ValidationError, match="immersion"):
+        CaseScene(case="no-such-case")

@@ -52,6 +52,7 @@ from .bench.config import REF_DEPTHS_MM, SPECTRAL_RANGE_NM
 __all__ = [
     "MCCase",
     "CASES",
+    "get_case",
     "FAST_PATH",
     "case_model",
     "case_lesion_type",
@@ -188,6 +189,13 @@ CASES: dict[str, MCCase] = {
 #: The fast path scored against every case: the bench's recommendation (``skinoptics bench``): km-calibrated on
 #: 12 camera-matched wavelengths, float32, every skip rule on, with the lateral spread.
 FAST_PATH = ("km-calibrated", "c12", "float32", "all")
+
+
+def get_case(name: str) -> MCCase:
+    """The case called ``name`` in :data:`CASES` (a :class:`ValidationError` naming the known cases otherwise)."""
+    if name not in CASES:
+        raise ValidationError("case", name, "one of " + ", ".join(CASES), source="mc_cases")
+    return CASES[name]
 
 
 def _lesion_from_piece(piece, top_mm: float):
@@ -341,18 +349,24 @@ class CaseScene:
 
     ``errors(solver, grid, dtype, skip)`` scores a configuration at every depth of the file (ΔE00: lesion-core and
     skin-ring mean colours, per-pixel p95 over the lesion, with the reference's stated noise).
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        The reference file; default: the case's file in ``skinoptics/data``.
+    case : MCCase or str, optional
+        The case (default: the one named in the file's ``key["case"]``).
     """
 
     def __init__(self, path=None, case: MCCase | str | None = None):
         from ..imaging import Camera, CameraGeometry, disk_mask
 
-        stored = torch.load(
-            path if path is not None else reference_path(CASES[case] if isinstance(case, str) else case)
-        )
+        if path is None and case is None:
+            raise ValidationError("case", None, "a case (name or MCCase) or a reference path", source="CaseScene")
+        case = get_case(case) if isinstance(case, str) else case
+        stored = torch.load(path if path is not None else reference_path(case))
         self.key, self.images, self.provenance = stored["key"], stored["images"], stored["provenance"]
-        self.case = (
-            CASES[self.key.get("case", "table2")] if case is None else (CASES[case] if isinstance(case, str) else case)
-        )
+        self.case = get_case(self.key.get("case", "table2")) if case is None else case
         self.model, _ = case_model(self.case)
         n, fov = self.key["px"], self.key["fov"]
         self.n, self.fov, self.radius = n, fov, self.key["r"]

@@ -406,10 +406,18 @@ def test_geometry():
 
 # ------------------------------------------------------------------------------------------- dermoscopy optics
 def test_dermoscopy_white_diffuser_is_one_in_every_mode():
+    # a lossless white diffuser under the plate: the stack returns the plate's normal-incidence reflection R_p
+    # (specular, the incoherent air/glass + glass/fluid sum, written out here) and 1 − R_p diffuse
     ones = torch.ones(1, 4, 2, 2, dtype=torch.float64)
     for polarised in (True, False):
-        for plate in (None, ContactPlate(), ContactPlate(1.6, 1.47)):
-            r = dermoscopy_reflectance(ones, 0.0, polarised=polarised, contact_plate=plate)
+        for plate, (n1, n2) in (
+            (None, (1.0, 1.0)),
+            (ContactPlate(), (1.52, 1.33)),
+            (ContactPlate(1.6, 1.47), (1.6, 1.47)),
+        ):
+            r1, r2 = ((1.0 - n1) / (1.0 + n1)) ** 2, ((n1 - n2) / (n1 + n2)) ** 2
+            rp = r1 + (1 - r1) ** 2 * r2 / (1 - r1 * r2)
+            r = dermoscopy_reflectance((1.0 - rp) * ones, rp, polarised=polarised, contact_plate=plate)
             torch.testing.assert_close(r, ones, rtol=0, atol=1e-14)
 
 
@@ -431,13 +439,14 @@ def test_dermoscopy_limits():
         rtol=0,
         atol=1e-15,
     )
-    # contact plate, non-polarised: plate reflex adds a veil, so dark skin looks lighter than without the plate
+    # contact plate: the stack's Rd, Rs already hold the plate; only the white reference (1 − R_p diffuse) changes
     dark = torch.full((1, 4, 1, 1), 0.05, dtype=torch.float64)
-    assert bool(
-        (
-            dermoscopy_reflectance(dark, 0.0, polarised=False, contact_plate=ContactPlate())
-            > dermoscopy_reflectance(dark, 0.0, polarised=False)
-        ).all()
+    rp, _ = ContactPlate().reflectance_transmittance()
+    torch.testing.assert_close(
+        dermoscopy_reflectance(dark, 0.0, extinction_ratio=0.0, contact_plate=ContactPlate()),
+        dark / (1.0 - rp),
+        rtol=1e-14,
+        atol=0,
     )
 
 
@@ -465,6 +474,17 @@ def test_dermoscopy_raise_exception():
         dermoscopy_reflectance(rd, 0.0, extinction_ratio=2.0)
     with pytest.raises(ValidationError):
         ContactPlate(0.9, 1.33)
+    for field, value in (
+        ("plate_mm", 0.0),
+        ("plate_mm", -1.0),
+        ("plate_mm", float("nan")),
+        ("fluid_mm", -0.01),
+        ("fluid_mm", 6.0),
+        ("plate_mua", 0.0),
+        ("fluid_index", float("inf")),
+    ):
+        with pytest.raises(ValidationError, match=field):
+            ContactPlate(**{field: value})
 
 
 # ------------------------------------------------------------------------------------------- colour correction

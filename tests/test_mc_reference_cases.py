@@ -13,15 +13,21 @@ is a **miss** of the target of 1, so each test asserts the measured level plus t
 - immersion (n 1.33 above VCT-Derma Model 2, Table 2 lesion): 85.8 µm 5.30 / 2.78 (0.25 / 0.11); 285.8 µm
   2.71 / 2.64 (0.18 / 0.12). km-calibrated is fitted in air only: its 1-D Rd under the fluid is 8-11 % below MC,
   which adding-doubling matches to 1 % (adding-doubling on this image: core 0.23, 0.28).
-- contact-plate (air | glass 1.52, 0.17 mm | oil 1.47, 50 µm | skin): 85.8 µm 4.21 / 3.78 (0.24 / 0.15). The
-  ContactPlate model itself is off: with adding-doubling the core is 10.1 ΔE00 away (its normal-incidence plate
-  with the fluid index above the skin returns 21-34 % more light than the MC, which is 4-5 % above air).
+- contact-plate (air | glass 1.52, 0.17 mm | oil 1.47, 50 µm | skin): 85.8 µm 4.55 / 1.86 (0.24 / 0.15). The
+  plate is now two clear layers in the solver's stack with air above (``ContactPlate.cover``), so light outside
+  the air cone is trapped and returned to the skin: the 1-D plate/air Rd ratio is 1.045-1.047 with adding-table /
+  adding-doubling and 1.034-1.037 with km-calibrated (MC: 1.045-1.05). The old physics (skin emitting into a
+  semi-infinite fluid, plus a separate plate sheet) scored 4.21 / 3.78 with km-calibrated and 10.1 / 6.0 with
+  adding-doubling; now adding-doubling (float64) gives 2.81 / 1.40, adding-table 2.44 / 1.39 and plain km
+  1.66 / 1.26. The core left is km-calibrated's missing calibration at the fluid index on the skin and the plate's
+  sideways transport (1-D model; the lesion rim is too dark, per-pixel p95 14).
 - junctional (skin-caucasian, junctional-nevus-dense basal band, 12 µm at the DEJ): 2.68 / 2.40 (0.12 / 0.11).
 - blue-nevus (skin-caucasian, library blue nevus 0.42-1.22 mm deep): 2.60 / 2.49 (0.18 / 0.10).
 
 Power (``test_the_bounds_have_power``): a configuration known to be worse fails the same bounds — the fast path that
-forgets the immersion medium (core 13.5), plain km under the plate (10.3) and on the junctional nevus (3.48), the
-fast path without the blue nevus (core 8.1).
+forgets the immersion medium (core 13.5), the fast path with the old plate physics (the skin emitting into a
+semi-infinite oil: 4.98 / 4.12, its skin ring fails), plain km on the junctional nevus (3.48), the fast path without
+the blue nevus (core 8.1).
 """
 
 from __future__ import annotations
@@ -130,7 +136,7 @@ def _bound(scene, d, region):
 #: measured level (plus twice the noise) as the true bound, so a regression still fails it.
 MEASURED = {
     "immersion": {0.0858: (5.30, 2.78), 0.2858: (2.71, 2.64)},
-    "contact-plate": {0.0858: (4.21, 3.78)},
+    "contact-plate": {0.0858: (4.55, 1.86)},
     "junctional": {0.075: (2.68, 2.40)},
     "blue-nevus": {0.417: (2.60, 2.49)},
 }
@@ -154,12 +160,17 @@ def test_fast_path_against_the_case_within_the_stated_bound(name):
 
 def _worse_config(name):
     """A configuration known to be worse, for the power checks: the fast path that forgets the immersion medium
-    (skin in air) for ``immersion``, the fast path without the lesion for ``blue-nevus``, plain km otherwise."""
+    (skin in air) for ``immersion``, the fast path with the old plate physics (the skin emitting into a
+    semi-infinite fluid, no plate layers) for ``contact-plate``, the fast path without the lesion for
+    ``blue-nevus``, plain km otherwise."""
     from dataclasses import replace
 
     scene = CaseScene(case=name)
     if name == "immersion":
         scene.case = replace(scene.case, fluid_index=None)
+        return scene, FAST
+    if name == "contact-plate":  # plain km is now better than the fast path under the plate
+        scene.case = replace(scene.case, plate_index=None)
         return scene, FAST
     if name == "blue-nevus":  # every solver is within 0.5 of the fast path here: the witness drops the lesion
         scene.mask = torch.zeros_like(scene.mask)

@@ -17,7 +17,8 @@ Geometries above the skin
   ``plate_index``) | a clear fluid film (``fluid_mm``, ``fluid_index``) | skin, traced as two non-scattering,
   non-absorbing MC layers on top of the skin (light trapped in the plate by total internal reflection travels
   sideways and re-enters the skin, which the MC follows). The fast path is the Dermatoscope with
-  :class:`~skinoptics.imaging.ContactPlate` ``(plate_index, fluid_index)``. Two conversions make the MC image the
+  :class:`~skinoptics.imaging.ContactPlate` ``(plate_index, fluid_index, plate_mm, fluid_mm)``, which the
+  solver sees as the same two clear layers with air above. Two conversions make the MC image the
   quantity the fast path returns (:func:`plate_terms`): (1) the ballistic (never scattered) reflections of the
   collimated beam at the plate's lower face and at the skin surface leave straight up and land in the MC image; a
   crossed polariser removes them (the fast path's ``a_s = ε = 0``), so their exact normal-incidence value (incoherent
@@ -404,7 +405,12 @@ class CaseScene:
         plate = None
         model = self.model
         if self.case.geometry == "contact-plate":
-            plate = ContactPlate(plate_index=self.case.plate_index, fluid_index=self.case.fluid_index)
+            plate = ContactPlate(
+                plate_index=self.case.plate_index,
+                fluid_index=self.case.fluid_index,
+                plate_mm=self.case.plate_mm,
+                fluid_mm=self.case.fluid_mm,
+            )
         elif self.case.geometry == "immersion":
             model = model.with_media(n_above=self.case.fluid_index)
         scope = Dermatoscope(

@@ -85,7 +85,9 @@ class Dermatoscope:
     polarised : bool
         Cross-polarised (specular removed) or non-polarised (specular added) dermoscopy.
     contact_plate : ContactPlate or None
-        Contact plate with immersion fluid: the skin then sees the fluid's index above it.
+        Contact plate with immersion fluid: the skin sees the fluid's index above it, and the plate and fluid film
+        are solved as clear layers on top of the skin with air above (:meth:`ContactPlate.cover`), so light outside
+        the air escape cone is trapped and returned to the skin.
     lateral : bool
         Apply the depth-dependent lateral spread of the lesion contrast.
     halo : bool
@@ -163,6 +165,7 @@ class Dermatoscope:
                 chunk_columns=self.chunk_columns,
                 compile=self.compile,
                 table_levels=self.table_levels,
+                cover=self.contact_plate,
             )
             stats["background"] = dict(bg.stats, pixels_solved=B * H * W)
             return bg.diffuse
@@ -183,6 +186,7 @@ class Dermatoscope:
             chunk_columns=self.chunk_columns,
             compile=self.compile,
             table_levels=self.table_levels,
+            cover=self.contact_plate,
         )
         stats["background"] = dict(bg.stats, pixels_solved=P)
         flat = flat.index_copy(1, idx, bg.diffuse.reshape(L, P))
@@ -208,6 +212,8 @@ class Dermatoscope:
         wl_all = cam.wavelengths
         md = SkinModel.maps_to_dict(maps, map_names)
         if self.contact_plate is not None:
+            # the skin meets the fluid; the plate's clear layers (air above) are put on top of every column's stack
+            # by reflectance_image(cover=...), so the solver handles the air escape cone (TIR in the plate) itself
             model = model.with_media(n_above=self.contact_plate.fluid_index)
         stats: dict = {}
         if self.band_tolerance > 0:
@@ -227,6 +233,7 @@ class Dermatoscope:
             chunk_columns=self.chunk_columns,
             compile=self.compile,
             table_levels=self.table_levels,
+            cover=self.contact_plate,
         )
         stats["with_lesion"] = spec.stats
         diffuse = spec.diffuse

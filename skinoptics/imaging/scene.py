@@ -163,6 +163,7 @@ def reflectance_image(
     checkpoint: bool | None = None,
     compile: bool = False,
     table_levels: int | None = None,
+    cover=None,
     **solver_options,
 ) -> SpectralImage:
     """Spectral reflectance images of a phantom with per-pixel maps.
@@ -202,11 +203,14 @@ def reflectance_image(
         corner nodes of the cells some pixel falls in, and every pixel is the multilinear interpolation of its
         cell (:func:`skinoptics.solvers.table.interpolate_sparse`). Gradients flow to the maps through the
         interpolation weights (piecewise-linear in each map), not to the tabulated values.
+    cover : object with a ``cover(props)`` method, optional
+        Clear layers put on top of every column's stack before it is solved, e.g. a
+        :class:`~skinoptics.imaging.ContactPlate` (glass and immersion film, air above); None: the phantom as is.
 
     Returns
     -------
     SpectralImage
-        ``diffuse`` and ``specular`` ``(B, L, H, W)``.
+        ``diffuse`` and ``specular`` ``(B, L, H, W)`` (of the covered stack when ``cover`` is given).
     """
     if not isinstance(compile, bool):
         raise ValidationError("compile", compile, "True or False", source="reflectance_image")
@@ -226,6 +230,7 @@ def reflectance_image(
                 lesion_depth_mm=lesion_depth_mm,
                 checkpoint=checkpoint,
                 compile=compile,
+                cover=cover,
                 **solver_options,
             ),
         )
@@ -281,6 +286,8 @@ def reflectance_image(
             props = model.optical_properties(wl, dict(zip(names, values)), **kwargs).reshape_batch(-1)
         else:
             props = model.optical_properties(wl, **kwargs).reshape_batch(1)
+        if cover is not None:
+            props = cover.cover(props)
         stats["slabs"] = max(stats["slabs"], props.n_layers)
         if skip.zero_slabs:
             props = _drop_empty_slabs(props)

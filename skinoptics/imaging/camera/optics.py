@@ -48,32 +48,74 @@ def specular_fraction(polarised: bool = True, extinction_ratio: float = DEFAULT_
     return a_s / a_d
 
 
+#: Typical contact dermatoscope plates: glass 1-2 mm thick (e.g. the HEINE DELTA 20 and DermLite contact plates);
+#: the immersion film under the pressed plate is some tens of µm (oil, gel, alcohol). Defaults: 1.5 mm glass, 50 µm fluid.
+DEFAULT_PLATE_MM = 1.5
+DEFAULT_FLUID_MM = 0.05
+#: Internal absorption of optical crown glass [1/mm]: N-BK7's internal transmittance is about 0.998 over 10 mm at
+#: 400-700 nm (SCHOTT N-BK7 data sheet), μa = −ln(0.998)/10 ≈ 2e-4 /mm. Besides being real, it keeps the directions
+#: that are totally reflected at *both* plate faces (s = n sin θ between the fluid's index and the glass's, which no
+#: light from the skin can reach) from making the adding solvers' (I − R R) singular.
+DEFAULT_PLATE_MUA = 2e-4
+
+
 @dataclass(frozen=True)
 class ContactPlate:
-    """A glass contact plate with an immersion fluid between plate and skin (contact dermoscopy).
+    """A glass contact plate with an immersion fluid film between plate and skin (contact dermoscopy).
+
+    Physics. The plate and the film are clear layers with parallel faces and air above. Snell invariance
+    (s = n sin θ is conserved across parallel interfaces) means only light with s < 1 can leave into the air: the
+    plate does *not* widen the skin's escape cone the way a semi-infinite immersion medium would. Light leaving the
+    skin into the fluid outside the air cone is totally reflected at the glass/air face and sent back into the skin.
+    So the plate is given to the solver as two clear layers (:meth:`cover`: glass, fluid; μs = 0, μa the glass's
+    :data:`DEFAULT_PLATE_MUA` / 0) on top of the skin, with air above, and the solver's own interface algebra
+    handles the refraction, the total internal reflection and the multiple reflections in 1-D. The lateral offset
+    of the trapped light (about 2 × thickness × tan θ per round trip) is not modelled (1-D).
+
+    Solver support (measured on VCT-Derma Model 2 under 0.17 mm glass 1.52 + 50 µm oil 1.47, MC: 1.045-1.05 × the
+    skin in air, white-normalised): ``adding-table`` (per-cell Fresnel with TIR, s² cells) 1.045-1.046;
+    ``km`` / ``km-calibrated`` (Lambertian two-flux interfaces; a Lambertian flux in a clear layer stays Lambertian,
+    so the trapped light is returned as diffuse flux, which is what the skin makes of it anyway) 1.030-1.037.
+    ``adding-doubling`` needs the same indices at every wavelength (a property of that solver, not of the plate).
 
     Attributes
     ----------
     plate_index : float
-        Refractive index of the plate (BK7 about 1.52).
+        Refractive index of the plate (BK7 about 1.52), in [1, 3].
     fluid_index : float
         Refractive index of the immersion fluid (water/ultrasound gel about 1.33, 70 % ethanol about 1.36,
-        immersion oil about 1.47-1.52). The caller must compute the skin's specular reflection and the diffuse
-        reflectance with this index above the skin.
+        immersion oil about 1.47-1.52), in [1, 3]. The skin's own surface (specular and diffuse) meets this index.
+    plate_mm : float
+        Plate thickness [mm], in (0, 20] (default :data:`DEFAULT_PLATE_MM`).
+    fluid_mm : float
+        Immersion film thickness [mm], in [0, 5] (default :data:`DEFAULT_FLUID_MM`).
+    plate_mua : float
+        Absorption coefficient of the glass [1/mm], in (0, 1] (default :data:`DEFAULT_PLATE_MUA`).
     """
 
     plate_index: float = 1.52
     fluid_index: float = 1.33
+    plate_mm: float = DEFAULT_PLATE_MM
+    fluid_mm: float = DEFAULT_FLUID_MM
+    plate_mua: float = DEFAULT_PLATE_MUA
 
     def __post_init__(self):
-        for f in ("plate_index", "fluid_index"):
+        ranges = {
+            "plate_index": (1.0, 3.0, "[1, 3]", False),
+            "fluid_index": (1.0, 3.0, "[1, 3]", False),
+            "plate_mm": (0.0, 20.0, "(0, 20] mm", True),
+            "fluid_mm": (0.0, 5.0, "[0, 5] mm", False),
+            "plate_mua": (0.0, 1.0, "(0, 1] 1/mm", True),
+        }
+        for f, (lo, hi, text, open_lo) in ranges.items():
             v = getattr(self, f)
-            if not (math.isfinite(v) and v >= 1.0):
-                raise ValidationError(f, v, "[1, inf)", source="ContactPlate")
+            ok = isinstance(v, (int, float)) and math.isfinite(v) and (v > lo if open_lo else v >= lo) and v <= hi
+            if not ok:
+                raise ValidationError(f, v, text, source="ContactPlate")
 
     def reflectance_transmittance(self) -> tuple[float, float]:
         """Normal-incidence reflectance and transmittance of the plate (air/glass and glass/fluid interfaces,
-        non-absorbing glass, incoherent multiple reflections):
+        glass absorption neglected here, incoherent multiple reflections):
         ``R_p = r1 + (1-r1)² r2 / (1 - r1 r2)``, ``T_p = (1-r1)(1-r2) / (1 - r1 r2)``."""
         r1 = float(
             normal_incidence(
@@ -87,6 +129,41 @@ class ContactPlate:
         )
         den = 1.0 - r1 * r2
         return r1 + (1.0 - r1) ** 2 * r2 / den, (1.0 - r1) * (1.0 - r2) / den
+
+    def cover(self, props):
+        """The stack the solver sees: glass and fluid as clear layers on top of ``props``, air above.
+
+        Parameters
+        ----------
+        props : OpticalProperties
+            ``(*batch, L, N)`` skin optics (their ``n_above`` is ignored: the fluid is above the skin).
+
+        Returns
+        -------
+        OpticalProperties
+            ``(*batch, L, N + 2)``: glass (μa = ``plate_mua``, μs = 0, g = 0, ``plate_index``, ``plate_mm``), fluid
+            (μa = μs = 0, ``fluid_index``, ``fluid_mm``; a zero-thickness film is a no-op), then the skin;
+            ``n_above`` 1 (air), ``n_below`` unchanged.
+        """
+        from ...tissue import OpticalProperties
+
+        z = props.mua.new_zeros(*props.mua.shape[:-1], 2)
+        one = torch.ones_like(z[..., :1])
+        top = {
+            "mua": torch.cat([one * self.plate_mua, z[..., 1:]], dim=-1),
+            "mus": z,
+            "g": z,
+            "n": torch.cat([one * self.plate_index, one * self.fluid_index], dim=-1),
+            "thickness": torch.cat([one * self.plate_mm, one * self.fluid_mm], dim=-1),
+        }
+        return OpticalProperties.from_tensors(
+            *(torch.cat([top[k], getattr(props, k).expand_as(props.mua)], dim=-1) for k in top),
+            1.0,
+            props.n_below,
+            wavelengths=props.wavelengths,
+            layer_names=("plate", "immersion_fluid", *props.layer_names) if props.layer_names else None,
+            source="ContactPlate.cover",
+        )
 
 
 def dermoscopy_reflectance(
@@ -110,14 +187,17 @@ def dermoscopy_reflectance(
     * Cross-polarised (``polarised=True``): source polariser and crossed analyser. The diffuse light is assumed fully
       depolarised, so the analyser passes ``a_d = (1 + ε)/2`` of it; specular light keeps its polarisation and passes
       ``a_s = ε`` (the analyser's extinction ratio, Malus's law for crossed polarisers).
-    * Contact plate: a non-absorbing plate of reflectance ``R_p`` and transmittance ``T_p``
-      (:meth:`ContactPlate.reflectance_transmittance`) above the skin. The plate's own reflection is specular; light
-      reflected back and forth between plate and skin is counted as depolarised. With ``R = Rd + Rs``::
+    * Contact plate: the plate and its fluid film are part of the solver's stack (:meth:`ContactPlate.cover`), so
+      ``Rd`` and ``Rs`` here are those of the whole stack air | glass | fluid | skin: ``Rs`` (the collimated,
+      never-scattered reflections: the plate's faces and the skin surface under the fluid) keeps its polarisation,
+      ``Rd`` is depolarised. The plate is therefore *not* added again here; only the white reference changes: a
+      lossless white diffuser under the same plate returns the plate's normal-incidence reflection ``R_p``
+      (specular) and all the light the plate lets in, ``1 − R_p`` (diffuse)::
 
-          observed = a_s R_p + T_p² (a_d Rd + a_s Rs + a_d R · R_p R / (1 − R_p R))
+          observed = (a_d Rd + a_s Rs) / (a_d (1 − R_p) + a_s R_p)
 
-      and the white reference is the same with ``Rd = 1, Rs = 0``. Without a plate ``R_p = 0, T_p = 1`` and the
-      result is ``Rd + (a_s / a_d) Rs``: ``Rd + Rs`` non-polarised, ``Rd + 2ε/(1+ε) Rs`` cross-polarised.
+      Without a plate ``R_p = 0`` and the result is ``Rd + (a_s / a_d) Rs``: ``Rd + Rs`` non-polarised,
+      ``Rd + 2ε/(1+ε) Rs`` cross-polarised.
 
     Parameters
     ----------
@@ -131,7 +211,8 @@ def dermoscopy_reflectance(
         ``ε`` in [0, 1]: transmittance of the crossed analyser for polarised light (1e-3 for a common film
         polariser; 0 is ideal).
     contact_plate : ContactPlate, optional
-        Contact plate and immersion fluid; None for non-contact dermoscopy.
+        Contact plate and immersion fluid (already in the stack that gave ``diffuse`` and ``specular``; only the
+        white reference uses it); None for non-contact dermoscopy.
 
     Returns
     -------
@@ -157,9 +238,5 @@ def dermoscopy_reflectance(
     rd, rs = torch.broadcast_tensors(diffuse, specular.to(diffuse))
     if contact_plate is None:
         return rd + (a_s / a_d) * rs
-    r_p, t_p = contact_plate.reflectance_transmittance()
-    r = rd + rs
-    multiple = r * (r_p * r) / (1.0 - r_p * r)
-    observed = a_s * r_p + t_p**2 * (a_d * rd + a_s * rs + a_d * multiple)
-    white = a_s * r_p + t_p**2 * a_d / (1.0 - r_p)
-    return observed / white
+    r_p, _ = contact_plate.reflectance_transmittance()
+    return (a_d * rd + a_s * rs) / (a_d * (1.0 - r_p) + a_s * r_p)

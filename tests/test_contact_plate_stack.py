@@ -81,3 +81,22 @@ def test_plate_thicknesses_are_validated_with_field_value_and_range():
         ContactPlate(plate_mm=-0.5)
     with pytest.raises(ValidationError, match=r"fluid_mm.*7.*\[0, 5\]"):
         ContactPlate(fluid_mm=7.0)
+
+
+@pytest.mark.parametrize("method", ("km-calibrated", "adding-table"))
+def test_dermatoscope_plate_over_air_matches_the_mc_ratio(method):
+    # uniform VCT-Derma Model 2, cross-polarised (ε = 0): the apparent reflectance under 0.17 mm glass 1.52 + 50 µm
+    # oil 1.47 over the same in air; the MC (plate note, 40k photons per wavelength, SE 0.4 %) gives 1.045-1.05
+    from skinoptics.imaging import Camera, CameraGeometry, Dermatoscope
+    from skinoptics.tissue import load_phantom
+
+    model = load_phantom("vct-derma-model2")
+    cam = Camera(torch.linspace(420, 680, 6, dtype=torch.float64), geometry=CameraGeometry(1.0, (2, 2)))
+    maps = {"lesion_mask": torch.zeros(1, 2, 2, dtype=torch.float64)}
+    plate = ContactPlate(1.52, 1.47, plate_mm=0.17, fluid_mm=0.05)
+    kw = dict(method=method, extinction_ratio=0.0, band_tolerance=0.0)
+    air = Dermatoscope(cam, **kw).render(model, maps).reflectance
+    under = Dermatoscope(cam, contact_plate=plate, **kw).render(model, maps).reflectance
+    ratio = under / air
+    # measured 1.034-1.037 (km-calibrated), 1.045-1.046 (adding-table); the old physics (semi-infinite fluid + plate sheet) gave 1.22-1.41, so this fails on it
+    assert float((ratio - 1.047).abs().max()) < 0.02, ratio

@@ -76,7 +76,10 @@ class ContactPlate:
     skin in air, white-normalised): ``adding-table`` (per-cell Fresnel with TIR, s² cells) 1.045-1.046;
     ``km`` / ``km-calibrated`` (Lambertian two-flux interfaces; a Lambertian flux in a clear layer stays Lambertian,
     so the trapped light is returned as diffuse flux, which is what the skin makes of it anyway) 1.030-1.037.
-    ``adding-doubling`` needs the same indices at every wavelength (a property of that solver, not of the plate).
+    ``adding-doubling`` (float64, one wavelength per call) 1.047. In float32 the adding-doubling solve of the
+    plate's nearly lossless trapped directions is singular (a torch LinAlgError; use float64 with that reference).
+    The MC's 1-D plate/air ratio lies between the two families, so the KM closed form needs no separate branch: the
+    same clear layers go to every solver.
 
     Attributes
     ----------

@@ -48,8 +48,10 @@ def specular_fraction(polarised: bool = True, extinction_ratio: float = DEFAULT_
     return a_s / a_d
 
 
-#: Typical contact dermatoscope plates: glass 1-2 mm thick (e.g. the HEINE DELTA 20 and DermLite contact plates);
-#: the immersion film under the pressed plate is some tens of µm (oil, gel, alcohol). Defaults: 1.5 mm glass, 50 µm fluid.
+#: Contact dermatoscope plates are glass a millimetre or two thick; the immersion film under the pressed plate is
+#: some tens of µm (oil, gel, alcohol). Defaults: 1.5 mm glass, 50 µm fluid — assumed typical values, not taken from
+#: a manufacturer's data sheet. In the 1-D solve the thicknesses only set the glass absorption (and make a film of
+#: 0 mm a no-op); the plate's sideways transport, which grows with thickness, is not modelled.
 DEFAULT_PLATE_MM = 1.5
 DEFAULT_FLUID_MM = 0.05
 #: Internal absorption of optical crown glass [1/mm]: N-BK7's internal transmittance is about 0.998 over 10 mm at

@@ -128,6 +128,7 @@ BAD = {
     "escaping parts folder": (lambda r: r.update(outputs=dict(parts="../elsewhere")), "outputs.parts"),
     "absolute images folder": (lambda r: r.update(outputs=dict(images_dir="/tmp/x")), "outputs.images_dir"),
     "python callable": (lambda r: r["population"].update(sampler="mymodule:sample"), "population.sampler"),
+    "reference-only solver": (lambda r: r.setdefault("imaging", {}).update(method="adding-doubling"), "imaging.method"),
 }
 
 
@@ -365,6 +366,16 @@ def test_builtin_specs_validate():
     assert len(demo.devices) == 3 and len(demo.population["mix"]) == 6
     sweep = load_spec("vct-derma-sweep")
     assert sweep.population["patients"] == 28
+
+
+def test_every_image_solver_of_the_registry_is_a_valid_method():
+    """The spec's method choices are the solver registry's image solvers (one place to add a solver)."""
+    from skinoptics.solvers import image_solvers
+
+    for method in image_solvers():
+        raw = tiny_raw()
+        raw.setdefault("imaging", {})["method"] = method
+        assert spec_from_dict(raw).data["imaging"]["method"] == method
 
 
 def test_plan_refuses_another_spec_in_the_same_folder(tmp_path):

@@ -40,6 +40,7 @@ from importlib import resources
 from pathlib import Path, PurePosixPath
 
 from ..errors import SkinOpticsError, ValidationError
+from ..solvers import image_solvers
 
 __all__ = [
     "TrialSpec",
@@ -61,7 +62,8 @@ SAMPLERS = ("phantom-mix", "issa")
 LESION_SHAPES = ("disk", "ellipse", "irregular")
 #: Lesion structures the lesion library will provide (pigment network, dots, …); none is implemented yet.
 STRUCTURES: tuple[str, ...] = ()
-METHODS = ("km-calibrated", "km", "diffusion")
+#: The image solvers of the registry (:func:`skinoptics.solvers.image_solvers`; reading it does not import torch).
+METHODS = image_solvers()
 RESPONSES = ("srgb", "gamma", "linear")
 #: Columns the report can rank devices by (lower is better for ΔE, higher for contrast/agreement).
 METRIC_NAMES = ("de00_lesion", "de00_skin", "abcd_agree", "contrast")

@@ -40,7 +40,8 @@ Noise stated in the file (``provenance["noise"]``, per depth), in CIEDE2000 thro
 
 ``--score`` writes ``benchmarks/mc_reference_cases.json`` and ``.md``: per case and depth the ΔE00 of the
 lesion-core and skin-ring mean colours and the per-pixel p95 over the lesion, for the fast path (the bench's
-recommendation) and plain ``km`` (comparison), next to the reference's stated noise.
+recommendation), plain ``km`` (comparison) and the ``adding-table`` fast mode where registered, next to the
+reference's stated noise.
 
 The file is written after every depth (temp file, then rename), so an interrupted run leaves the depths it
 finished; ``provenance["complete"]`` says whether all depths are there.
@@ -71,6 +72,7 @@ from skinoptics.experiments.mc_cases import (
 )
 from skinoptics.imaging import Camera, CameraGeometry
 from skinoptics.montecarlo import Cylinder, ImageGrid, simulate
+from skinoptics.solvers import image_solvers
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "skinoptics" / "data" / "mc_images_ref_v2.pt"
@@ -140,6 +142,8 @@ def noise_stats(key, parts: list[torch.Tensor], halves: list[torch.Tensor]) -> d
 SCORE_OUT = ROOT / "benchmarks" / "mc_reference_cases"
 #: Configurations scored by ``--score``: the fast path (the bench's recommendation) and plain km (comparison only).
 SCORED = {"fast path (km-calibrated, c12, float32, skip all)": FAST_PATH, "km (comparison)": ("km",) + FAST_PATH[1:]}
+if "adding-table" in image_solvers():  # the tabulated adding-doubling fast mode, where registered
+    SCORED["adding-table (c12, float32, skip all)"] = ("adding-table",) + FAST_PATH[1:]
 
 
 def score(out_stem: Path = SCORE_OUT) -> int:

@@ -183,3 +183,20 @@ def test_unknown_case_is_refused_with_the_known_ones():
 
     with pytest.raises(ValidationError, match="immersion"):
         CaseScene(case="no-such-case")
+
+
+def test_the_immersion_reference_confirms_a_pass():
+    """The immersion case can be met: the ``adding-table`` fast mode (tabulated adding-doubling) is within the target
+    plus twice the noise in core and skin at both depths (measured 0.30 / 0.87 and 0.32 / 0.62), where the default
+    km-calibrated, fitted in air only, is not (5.30 / 2.78 and 2.71 / 2.64)."""
+    from skinoptics import solvers
+
+    if "adding-table" not in solvers.image_solvers():
+        pytest.skip("the adding-table solver is not registered")
+    scene = _scene("immersion")
+    for cfg, should_pass in ((("adding-table",) + FAST[1:], True), (FAST, False)):
+        ok = [
+            e["core"] <= _bound(scene, d, "core") and e["skin"] <= _bound(scene, d, "skin")
+            for d, e in scene.errors(*cfg).items()
+        ]
+        assert all(ok) if should_pass else not any(ok), (cfg, ok)

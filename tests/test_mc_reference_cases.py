@@ -13,14 +13,15 @@ is a **miss** of the target of 1, so each test asserts the measured level plus t
 - immersion (n 1.33 above VCT-Derma Model 2, Table 2 lesion): 85.8 µm 5.30 / 2.78 (0.25 / 0.11); 285.8 µm
   2.71 / 2.64 (0.18 / 0.12). km-calibrated is fitted in air only: its 1-D Rd under the fluid is 8-11 % below MC,
   which adding-doubling matches to 1 % (adding-doubling on this image: core 0.23, 0.28).
-- contact-plate (air | glass 1.52, 0.17 mm | oil 1.47, 50 µm | skin): 85.8 µm 4.55 / 1.86 (0.24 / 0.15). The
+- contact-plate (air | glass 1.52, 0.17 mm | oil 1.47, 50 µm | skin): 85.8 µm 4.55 / 1.75 (0.24 / 0.15). The
   plate is now two clear layers in the solver's stack with air above (``ContactPlate.cover``), so light outside
-  the air cone is trapped and returned to the skin: the 1-D plate/air Rd ratio is 1.045-1.047 with adding-table /
-  adding-doubling and 1.034-1.037 with km-calibrated (MC: 1.045-1.05). The old physics (skin emitting into a
-  semi-infinite fluid, plus a separate plate sheet) scored 4.21 / 3.78 with km-calibrated and 10.1 / 6.0 with
-  adding-doubling; now adding-doubling (float64) gives 2.81 / 1.40, adding-table 2.44 / 1.39 and plain km
-  1.66 / 1.26. The core left is km-calibrated's missing calibration at the fluid index on the skin and the plate's
-  sideways transport (1-D model; the lesion rim is too dark, per-pixel p95 14).
+  the air cone is trapped and returned to the skin (and the lateral spread escapes through the air boundary): the
+  1-D plate/air Rd ratio is 1.045-1.047 with adding-table / adding-doubling and 1.034-1.037 with km-calibrated
+  (MC: 1.045-1.05). The old physics (skin emitting into a semi-infinite fluid, plus a separate plate sheet) scored
+  4.21 / 3.78 with km-calibrated, 10.19 / 5.99 with adding-table and 10.1 / 6.0 with adding-doubling; now
+  adding-table gives 2.44 / 0.82 and plain km 1.66 / 1.05. The core left is km-calibrated's missing calibration at
+  the fluid index on the skin (its 1-D Rd is ~8 % low there) and the plate's sideways transport, which the 1-D
+  stack does not carry (the lesion rim comes out too dark: per-pixel p95 14).
 - junctional (skin-caucasian, junctional-nevus-dense basal band, 12 µm at the DEJ): 2.68 / 2.40 (0.12 / 0.11).
 - blue-nevus (skin-caucasian, library blue nevus 0.42-1.22 mm deep): 2.60 / 2.49 (0.18 / 0.10).
 
@@ -136,7 +137,7 @@ def _bound(scene, d, region):
 #: measured level (plus twice the noise) as the true bound, so a regression still fails it.
 MEASURED = {
     "immersion": {0.0858: (5.30, 2.78), 0.2858: (2.71, 2.64)},
-    "contact-plate": {0.0858: (4.55, 1.86)},
+    "contact-plate": {0.0858: (4.55, 1.75)},
     "junctional": {0.075: (2.68, 2.40)},
     "blue-nevus": {0.417: (2.60, 2.49)},
 }

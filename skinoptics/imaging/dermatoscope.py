@@ -211,6 +211,9 @@ class Dermatoscope:
         cam = self.camera
         wl_all = cam.wavelengths
         md = SkinModel.maps_to_dict(maps, map_names)
+        # the lateral spread's escape boundary: under a plate with air above the diffuse light escapes through the
+        # air cone (the rest is trapped and returned), so its boundary is the phantom's own (air), not the fluid's
+        escape_model = model
         if self.contact_plate is not None:
             # the skin meets the fluid; the plate's clear layers (air above) are put on top of every column's stack
             # by reflectance_image(cover=...), so the solver handles the air escape cone (TIR in the plate) itself
@@ -247,7 +250,7 @@ class Dermatoscope:
             diffuse = apply_lateral_spread(
                 diffuse,
                 bg_diffuse,
-                model.optical_properties(wl),
+                escape_model.optical_properties(wl),
                 depth,
                 cam.pixel_pitch_mm,
                 lesion_mask=md.get("lesion_mask"),

@@ -23,7 +23,7 @@ cross-polarised (diffuse only). Two comparisons:
    (``c12``: 12 camera-matched wavelengths, projected quadrature, skip rules on; float32, float64 for
    adding-doubling as the bench runs its reference solvers), as
    ``skinoptics bench`` computes them, with the halo term on and off, for ``km-calibrated`` (the default 1-D
-   solver) and ``adding-doubling`` (the 1-D accuracy a fast adding-doubling-class solver gives). MC noise of the
+   solver), ``adding-table`` (the fast mode with adding-doubling accuracy) and ``adding-doubling``. MC noise of the
    colours from the reference's provenance (8-part scatter).
 
 It also times :func:`skinoptics.imaging.lateral.apply_lateral_spread` with and without the halo term on a
@@ -54,7 +54,7 @@ from skinoptics.imaging.lateral import apply_lateral_spread
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
-SOLVERS = ("km-calibrated", "adding-doubling")
+SOLVERS = ("km-calibrated", "adding-table", "adding-doubling")
 BIN_MM = 0.25
 PLOT_WL_NM = (486.0, 614.0, 700.0)
 FAR_MM = 3.25  # the "own far field" of the rim-shape comparison: annuli beyond this radius
@@ -273,6 +273,8 @@ def figure(profiles, r_mid, wl, R, path):
     style = {
         ("adding-doubling", True): dict(color="C3", ls="-", label="adding-doubling + halo"),
         ("adding-doubling", False): dict(color="C3", ls=":", label="adding-doubling, no halo"),
+        ("adding-table", True): dict(color="C2", ls="-", label="adding-table + halo"),
+        ("adding-table", False): dict(color="C2", ls=":", label="adding-table, no halo"),
         ("km-calibrated", True): dict(color="C0", ls="-", label="km-calibrated + halo"),
         ("km-calibrated", False): dict(color="C0", ls=":", label="km-calibrated, no halo"),
     }

@@ -1,8 +1,10 @@
 """The image-level Monte Carlo reference (issue 14): provenance, stated noise, and the fast path against it.
 
 ``skinoptics/data/mc_images_ref_v2.pt`` is made by ``benchmarks/mc_image_reference.py`` (the command, photon counts and
-seeds are stored in the file). The fast path is the bench's recommended configuration (km-calibrated, 12
-camera-matched wavelengths, float32, every skip rule on) rendered on the reference's 24² grid.
+seeds are stored in the file). The fast path is the bench's recommended configuration (``adding-table``, 12
+camera-matched wavelengths, float32, every skip rule on, lateral spread with the side-wall halo term) rendered on the
+reference's 24² grid; the library's image default (``km-calibrated``, kept for textured patients' speed) is held to
+the lesion-core tolerance too.
 """
 
 from __future__ import annotations
@@ -17,13 +19,19 @@ from skinoptics.experiments.bench import MC_REF, REF_DEPTHS_MM
 from skinoptics.experiments.bench.config import BenchConfig
 from skinoptics.experiments.bench.scene import ErrorScene
 
-#: The fast path: the bench's recommended configuration.
-FAST_PATH = BenchConfig("km-calibrated", "c12", "float32", "all")
-#: Issue-14 target for the lesion-core colour, ΔE00 at every depth. The stated tolerance is the target plus twice
-#: the reference's own noise of that colour (``provenance["noise"][depth]["core_de00"]``): the fast path must not be
-#: demonstrably worse than the target. Measured (recorded reference, 2.4e6 photons per depth): 0.47, 1.41, 0.70,
-#: 0.54 at 25.8, 85.8, 145.8, 285.8 µm, noise 0.29, 0.28, 0.24, 0.10 — 85.8 µm misses the target of 1 by 1.5 σ.
+#: The fast path: the bench's recommended configuration (``benchmarks/bench_results/bench.json``, "recommended").
+FAST_PATH = BenchConfig("adding-table", "c12", "float32", "all")
+#: The library's image default (``solvers.DEFAULT_IMAGE_SOLVER``) in the same camera configuration.
+DEFAULT_PATH = BenchConfig("km-calibrated", "c12", "float32", "all")
+#: Issue-14 targets for the lesion-core and surrounding-skin colours, ΔE00 at every depth. The stated tolerance is
+#: the target plus twice the reference's own noise of that colour (``provenance["noise"][depth]["core_de00"]``,
+#: ``["skin_de00"]``): the fast path must not be demonstrably worse than the target. Measured (2.4e6 photons per
+#: depth) at 25.8, 85.8, 145.8, 285.8 µm: ``adding-table`` core 0.34, 0.37, 0.40, 0.32 and skin 1.05, 0.81, 0.73,
+#: 0.81 (25.8 µm misses the skin target by 0.05, under its noise 0.09); ``km-calibrated`` core 0.47, 1.41, 0.71,
+#: 0.57 (85.8 µm misses by 1.5 σ, inside the stated tolerance) and skin 2.16, 2.04, 1.97, 1.99 (a miss; asserted to
+#: fail). Noise: core 0.29, 0.28, 0.24, 0.10; skin 0.09, 0.14, 0.13, 0.14.
 TARGET_LESION_DE00 = 1.0
+TARGET_SKIN_DE00 = 1.0
 
 
 @pytest.fixture(scope="module")
@@ -77,6 +85,16 @@ def _lab(lin):
     return colour.XYZ_to_Lab(colour.sRGB_to_XYZ(colour.cctf_encoding(np.clip(lin, 0, None), function="sRGB")))
 
 
+def _skin_de00(scene, cfg, d):
+    import colour
+
+    n = scene.core.shape[0]
+    yy, xx = np.mgrid[0:n, 0:n]
+    ring = np.hypot((xx + 0.5 - n / 2) * scene.pitch, (yy + 0.5 - n / 2) * scene.pitch) > 1.5 * scene.radius
+    lin = scene.render(cfg, d)[0].permute(1, 2, 0).numpy()
+    return float(colour.delta_E(_lab(lin[ring].mean(0)), _lab(scene.mc[d]["lin"][ring].mean(0)), method="CIE 2000"))
+
+
 def _core_de00(scene, cfg, d):
     import colour
 
@@ -86,12 +104,27 @@ def _core_de00(scene, cfg, d):
     )
 
 
-def test_fast_path_against_the_reference_within_the_stated_tolerance(stored):
+@pytest.mark.parametrize("cfg", [FAST_PATH, DEFAULT_PATH], ids=lambda c: c.solver)
+def test_fast_path_against_the_reference_within_the_stated_tolerance(stored, cfg):
     scene = ErrorScene(MC_REF, REF_DEPTHS_MM)
     for d in REF_DEPTHS_MM:
-        de = _core_de00(scene, FAST_PATH, d)
+        de = _core_de00(scene, cfg, d)
         stated = TARGET_LESION_DE00 + 2.0 * stored["provenance"]["noise"][d]["core_de00"]
         assert de <= stated, f"{d * 1000:.1f} µm: lesion-core ΔE00 {de:.2f} > stated {stated:.2f}"
+
+
+def test_recommended_fast_path_skin_ring_within_the_stated_tolerance(stored):
+    """The surrounding skin (r > 1.5 R) needs both the 1-D accuracy and the side-wall halo term.
+
+    The library default km-calibrated misses it (its 1-D Rd is 2-6 % low on this skin), which gives the check its
+    power.
+    """
+    scene = ErrorScene(MC_REF, REF_DEPTHS_MM)
+    for d in REF_DEPTHS_MM:
+        de = _skin_de00(scene, FAST_PATH, d)
+        stated = TARGET_SKIN_DE00 + 2.0 * stored["provenance"]["noise"][d]["skin_de00"]
+        assert de <= stated, f"{d * 1000:.1f} µm: skin-ring ΔE00 {de:.2f} > stated {stated:.2f}"
+        assert _skin_de00(scene, DEFAULT_PATH, d) > stated
 
 
 def test_the_tolerance_has_power(stored):

@@ -181,8 +181,11 @@ SOLVERS: dict[str, Solver] = {
 }
 #: Every method name (kept for callers of the former tuple).
 METHODS = tuple(SOLVERS)
-#: The solver images use by default (``skinoptics sweep``/``render``, the image validation), the recommendation of
-#: ``skinoptics bench``.
+#: The solver images use by default (``skinoptics sweep``/``render``, trial specs, the image validation's first
+#: column). ``km-calibrated`` (2.6 %/7.8 % on the MCML dev set) rather than the more accurate ``adding-table``
+#: (0.6 %/2.8 %, which ``skinoptics bench`` recommends on its phantom scene): textured patients cost 16–28× more per
+#: column with ``adding-table``, and the virtual patients' skin calibration (``fitting/issa_calibration.py``) was
+#: fitted through ``km-calibrated``. Pass ``method="adding-table"`` where colour accuracy matters more than time.
 DEFAULT_IMAGE_SOLVER = "km-calibrated"
 
 

@@ -58,7 +58,12 @@ DIFFUSION_BAR = (0.05, 0.15)
 #: Recorded by ``benchmarks/solvers_accuracy.py`` on the 20 MCML dev stacks (see ``docs/accuracy.md``).
 SOLVER_LABELS: dict[str, SolverLabel] = {
     "km-calibrated": SolverLabel(
-        "km-calibrated", *FAST_BAR, 0.0264, 0.0776, BELOW, "default: the most accurate fast mode, above the 2 %/5 % bar"
+        "km-calibrated",
+        *FAST_BAR,
+        0.0264,
+        0.0776,
+        BELOW,
+        "the image default (speed on textured patients; the skin calibration was fitted through it), above the 2 %/5 % bar",
     ),
     "adding-table": SolverLabel(
         "adding-table",

@@ -6,11 +6,19 @@ import math
 
 import numpy as np
 
+from ...solvers import image_solvers
 from .config import HET_SIZE, SELF_TOLERANCE
 
 __all__ = ["write_plots"]
 
-COLOURS = {"km": "tab:blue", "km-calibrated": "tab:green", "diffusion": "tab:red"}
+#: One colour per image solver of the registry: the recorded ones keep theirs, a new solver gets the next free tab10
+#: colour (so every solver the bench rows is in the legend).
+_KNOWN = {"km": "tab:blue", "km-calibrated": "tab:green", "diffusion": "tab:red", "adding-table": "tab:purple"}
+_FREE = [f"C{i}" for i in (1, 5, 6, 7, 8, 9)]
+COLOURS = {
+    **_KNOWN,
+    **{s: _FREE[i % len(_FREE)] for i, s in enumerate(n for n in image_solvers() if n not in _KNOWN)},
+}
 MARKERS = {"u": "o", "p": "s", "c": "D"}
 
 

@@ -136,6 +136,22 @@ class Dermatoscope:
             where = where & (t > 0)
             return float(t[where].mean()) if bool(where.any()) else float(model.lesion.thickness_mm)
 
+    def _solve(self, model, wl, maps, lesion_depth_mm=None):
+        """:func:`reflectance_image` of ``maps`` with this dermatoscope's solver, skip rules, chunking, compile,
+        table and contact-plate settings."""
+        return reflectance_image(
+            model,
+            wl,
+            maps,
+            method=self.method,
+            skip=self.skip,
+            lesion_depth_mm=lesion_depth_mm,
+            chunk_columns=self.chunk_columns,
+            compile=self.compile,
+            table_levels=self.table_levels,
+            cover=self.contact_plate,
+        )
+
     def _background(self, model, wl, md, diffuse, stats):
         """1-D reflectance without the lesion ``(B, L, H, W)``.
 
@@ -156,17 +172,7 @@ class Dermatoscope:
         if idx is None:  # the lesion is everywhere: solve the whole background
             if not bg_maps:
                 bg_maps = {"lesion_mask": torch.zeros(B, H, W, dtype=wl.dtype, device=wl.device)}
-            bg = reflectance_image(
-                model,
-                wl,
-                bg_maps,
-                method=self.method,
-                skip=self.skip,
-                chunk_columns=self.chunk_columns,
-                compile=self.compile,
-                table_levels=self.table_levels,
-                cover=self.contact_plate,
-            )
+            bg = self._solve(model, wl, bg_maps)
             stats["background"] = dict(bg.stats, pixels_solved=B * H * W)
             return bg.diffuse
         flat = diffuse.permute(1, 0, 2, 3).reshape(L, B * H * W)
@@ -177,17 +183,7 @@ class Dermatoscope:
         sub = {k: v.to(dtype=wl.dtype, device=wl.device).reshape(1, 1, -1)[..., idx] for k, v in bg_maps.items()}
         if not sub:
             sub = {"lesion_mask": torch.zeros(1, 1, P, dtype=wl.dtype, device=wl.device)}
-        bg = reflectance_image(
-            model,
-            wl,
-            sub,
-            method=self.method,
-            skip=self.skip,
-            chunk_columns=self.chunk_columns,
-            compile=self.compile,
-            table_levels=self.table_levels,
-            cover=self.contact_plate,
-        )
+        bg = self._solve(model, wl, sub)
         stats["background"] = dict(bg.stats, pixels_solved=P)
         flat = flat.index_copy(1, idx, bg.diffuse.reshape(L, P))
         return flat.reshape(L, B, H, W).permute(1, 0, 2, 3)
@@ -226,18 +222,7 @@ class Dermatoscope:
         stats.update(wavelengths=int(wl_all.numel()), wavelengths_solved=int(keep.sum()), band_error_bound=bound)
         wl = wl_all[keep]
         has_lesion = any(k in md for k in _LESION_GEOMETRY) or lesion_depth_mm is not None
-        spec = reflectance_image(
-            model,
-            wl,
-            md,
-            method=self.method,
-            skip=self.skip,
-            lesion_depth_mm=lesion_depth_mm,
-            chunk_columns=self.chunk_columns,
-            compile=self.compile,
-            table_levels=self.table_levels,
-            cover=self.contact_plate,
-        )
+        spec = self._solve(model, wl, md, lesion_depth_mm=lesion_depth_mm)
         stats["with_lesion"] = spec.stats
         diffuse = spec.diffuse
         if self.lateral and has_lesion and model.lesion is not None:

@@ -288,14 +288,14 @@ def figure(profiles, r_mid, wl, R, path):
             for k, st in style.items():
                 ax.plot(r_mid, p[k][li], lw=1.4, **st)
             ax.axvline(R, color="0.4", lw=0.8, ls="--")
-            ax.axvspan(R - 0.5, R + 1.5, color="C2", alpha=0.06)
+            ax.axvspan(R - 0.5, R + 1.5, color="goldenrod", alpha=0.08)
             ax.set_xlim(0, 4.25)
             if i == 0:
                 ax.set_title(f"lesion top {d * 1000:.1f} µm")
             if j == 0:
                 ax.set_ylabel(f"Rd at {float(wl[li]):.0f} nm")
             if i == len(rows) - 1:
-                ax.set_xlabel("radius [mm] (edge at 1.5 mm; green: rim zone)")
+                ax.set_xlabel("radius [mm] (edge at 1.5 mm; shaded: rim zone)")
     axes[0, 0].legend(fontsize=7, loc="lower right")
     fig.suptitle(
         "Diffuse reflectance across the lesion edge: analytic (with/without the side-wall halo term) vs the converged "

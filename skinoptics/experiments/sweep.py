@@ -23,8 +23,6 @@ Measurement choices (documented, all parameters of :class:`SweepConfig`):
 from __future__ import annotations
 
 import math
-import shutil
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +32,7 @@ import numpy as np
 
 from .. import solvers
 from ..errors import SkinOpticsError, ValidationError
+from ..outputs import check_replaceable, staged_folder
 from .options import float_list, name_list
 from .sweep_report import write_report
 
@@ -182,7 +181,8 @@ def run_sweep(out_dir, config: SweepConfig | None = None, *, force: bool = False
     config : SweepConfig
         Parameters (defaults: the VCT-Derma experiment).
     force : bool
-        Replace an existing output folder.
+        Replace an existing output folder; only one that skinoptics wrote (it holds the
+        :data:`skinoptics.outputs.MARKER` file) or an empty one: any other folder is refused.
     progress : bool
         Show a tqdm progress bar.
 
@@ -203,6 +203,7 @@ def run_sweep(out_dir, config: SweepConfig | None = None, *, force: bool = False
     out = Path(out_dir)
     if out.exists() and not force:
         raise SkinOpticsError(f"{out}: output folder exists; pass --force (force=True) to replace it")
+    check_replaceable(out, what="sweep output folder")  # --force never deletes a folder skinoptics did not write
     models = {m: load_phantom(m) for m in cfg.models}
     t0 = time.perf_counter()
     wl = torch.linspace(cfg.wavelengths_nm[0], cfg.wavelengths_nm[1], int(cfg.wavelengths_nm[2]), dtype=torch.float64)
@@ -244,9 +245,7 @@ def run_sweep(out_dir, config: SweepConfig | None = None, *, force: bool = False
     analytic_seconds = time.perf_counter() - t0
     mc_rows = _mc_overlay(cfg, models, cam, pitch, progress) if cfg.mc_depths_mm else []
     seconds = time.perf_counter() - t0
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=out.name + ".tmp-", dir=out.parent))
-    try:
+    with staged_folder(out, prefix=out.name + ".tmp-", kind="sweep-report") as tmp:
         files = write_report(
             tmp,
             cfg,
@@ -260,12 +259,6 @@ def run_sweep(out_dir, config: SweepConfig | None = None, *, force: bool = False
             paper_tables=PAPER,
             paper_depths_mm=DEFAULT_DEPTHS_MM,
         )
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return dict(
         rows=rows,
         summary=summary,

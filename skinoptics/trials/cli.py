@@ -101,7 +101,11 @@ def add_parser(subparsers) -> None:
     pl = sub.add_parser("plan", help="write the manifest (one row per case) into the run folder")
     pl.add_argument("spec", nargs="?", default=DEFAULT_SPEC, help="built-in spec name or .toml path (default demo)")
     pl.add_argument("--run", default=None, help="run folder (default ./trial-SPEC)")
-    pl.add_argument("--force", action="store_true", help="replace a run folder that holds another spec")
+    pl.add_argument(
+        "--force",
+        action="store_true",
+        help="replace a run folder of another spec (only one that `plan` created; never a folder of other files)",
+    )
     pl.set_defaults(func=_plan)
     r = sub.add_parser("run", help="run or resume the cases (plans first when needed)")
     r.add_argument(

@@ -1,28 +1,9 @@
-"""Atomic folder writes for the trial layer: a folder is built under a temporary name beside its destination and
-renamed into place only when complete, so a crash never leaves a half-written manifest or report."""
+"""Atomic folder writes for the trial layer: :func:`skinoptics.outputs.staged_folder` (a folder is built under a
+temporary name beside its destination, marked as skinoptics's, and renamed into place only when complete; a folder
+skinoptics did not create is never replaced)."""
 
 from __future__ import annotations
 
-import os
-import shutil
-import tempfile
-from contextlib import contextmanager
-from pathlib import Path
+from ..outputs import staged_folder
 
 __all__ = ["staged_folder"]
-
-
-@contextmanager
-def staged_folder(dst, *, prefix: str = ".staged-"):
-    """Yield a fresh temporary folder beside ``dst``; on normal exit it replaces ``dst`` (an existing ``dst`` is
-    removed first), on any exception it is deleted and ``dst`` is left as it was."""
-    dst = Path(dst)
-    tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=dst.parent))
-    try:
-        yield tmp
-        if dst.exists():
-            shutil.rmtree(dst)
-        os.replace(tmp, dst)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise

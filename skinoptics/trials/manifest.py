@@ -13,6 +13,7 @@ import platform
 from pathlib import Path
 
 from ..errors import SkinOpticsError
+from ..outputs import check_replaceable, is_owned
 from .files import staged_folder
 from .population import derive_seed, sample_patients
 from .spec import TrialSpec
@@ -133,12 +134,19 @@ def plan_trial(spec: TrialSpec, run_dir, *, force: bool = False) -> dict:
     """Write the manifest of ``spec`` into ``run_dir`` (atomic: a temporary folder beside it, then renamed).
 
     An existing run folder with the same spec hash is kept as it is (its results stay valid; ``run`` resumes);
-    one with another spec is refused unless ``force`` (which deletes it).
+    one with another spec is refused unless ``force``, which replaces it. A folder is only ever replaced when
+    skinoptics created it (it holds the :data:`skinoptics.outputs.MARKER` file that ``plan`` writes) or is empty:
+    a non-empty folder of anything else is refused whatever ``force`` says, and nothing in it is touched.
 
     Returns
     -------
     dict
         The run's metadata (``trial.json``).
+
+    Raises
+    ------
+    SkinOpticsError
+        The folder holds a run of another spec (and not ``force``), or is not a skinoptics run folder and not empty.
     """
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -149,14 +157,18 @@ def plan_trial(spec: TrialSpec, run_dir, *, force: bool = False) -> dict:
         if meta["spec_hash"] == spec.hash and not force:
             return meta
         if not force:
-            raise SkinOpticsError(
-                f"{run}: holds a run of another spec (hash {meta['spec_hash'][:12]} ≠ "
-                f"{spec.hash[:12]}); choose another folder or pass --force to replace it"
+            hint = (
+                f"replace it with `skinoptics trial plan SPEC --run {run_dir} --force`"
+                if is_owned(run)
+                else "it was not created by this version of skinoptics, so it is never replaced: remove it yourself"
             )
-    elif run.exists() and any(run.iterdir()) and not force:
-        raise SkinOpticsError(f"{run}: exists and is not a trial run folder; choose another folder or pass --force")
+            raise SkinOpticsError(
+                f"{run}: holds a run of another spec (hash {meta['spec_hash'][:12]} ≠ {spec.hash[:12]}); choose "
+                f"another run folder, or {hint}"
+            )
+    check_replaceable(run, what="trial run folder")
     run.parent.mkdir(parents=True, exist_ok=True)
-    with staged_folder(run, prefix=f".{run.name}.plan-") as tmp:
+    with staged_folder(run, prefix=f".{run.name}.plan-", kind="trial-run") as tmp:
         schema = manifest_schema()
         shard_size = spec.data["outputs"]["shard_size"]
         n = 0

@@ -98,6 +98,7 @@ __all__ = [
     "km_layer_collimated",
     "km_layer_all",
     "km_reflectance",
+    "series_depth",
     "solve_stack",
     "solve_rd",
     "transport_albedo",
@@ -188,21 +189,39 @@ def km_coefficients(mua: Tensor, musp: Tensor, mapping: str = "star", params=Non
     raise ValidationError("mapping", mapping, f"one of {MAPPINGS}", source="kubelka_munk")
 
 
-def _layer_terms(K: Tensor, S: Tensor, d: Tensor, K2S: Tensor | None = None):
-    """Dimensionless k = K d, s = S d, x = β d (β = √(K(K+2S))), ρ = R∞, E = e^{−x} and 1 − ρ.
+def series_depth(dtype: torch.dtype) -> float:
+    """Optical depth below which a KM layer is evaluated by its second-order series [dimensionless].
+
+    The series' error is O(τ³) (≤ 2e-9 in float32, 3e-18 in float64 at this depth), below rounding; above it the
+    closed forms are well conditioned. Thin layers include zero-thickness and clear (K = S = σ = 0) layers, where
+    the closed forms are 0/0 and their gradients overflow in float32.
+    """
+    return torch.finfo(dtype).eps ** (1.0 / 3.0) / 4.0
+
+
+def _layer_terms(K: Tensor, S: Tensor, d: Tensor, K2S: Tensor | None = None, sigma: Tensor | None = None):
+    """Optical depths k = K d, s = S d and the mask of thin layers, with the closed-form terms x = β d
+    (β = √(K(K+2S))), ρ = R∞, 1 − ρ and E = e^{−x} evaluated on safe depths where the layer is thin.
 
     ``K2S`` = K + 2S may be passed when it is known in closed form (S may then be negative, as in the δ-P1
-    form of the diffusion solver, where K + 2S = 3 μtr/2 avoids a cancellation).
+    form of the diffusion solver, where K + 2S = 3 μtr/2 avoids a cancellation). A layer is thin where
+    k + |s| (+ σd when ``sigma`` is given) < :func:`series_depth`; there the closed-form terms are computed from
+    k = s = 1 instead (double-where: the series replaces them, and no 0/0 reaches the gradient).
     """
+    k, s = K * d, S * d
+    depth = k + s.abs() + (0.0 if sigma is None else sigma * d)
+    thin = depth < series_depth(K.dtype)
+    one = torch.ones_like(depth)
     floor = _k_floor(K.dtype)
-    k, s = K * d + floor, S * d
-    k2s = (k + 2.0 * s) if K2S is None else (K2S * d + floor)
-    x = torch.sqrt(k * k2s)
-    den = k + s + x
-    rho = s / den  # R∞ = S / (K + S + β)
-    one_m_rho = (k + x) / den  # 1 − R∞ without cancellation
+    k_ = torch.where(thin, one, k) + floor
+    s_ = torch.where(thin, one, s)
+    k2s = (k_ + 2.0 * s_) if K2S is None else (torch.where(thin, 3.0 * one, K2S * d) + floor)
+    x = torch.sqrt(k_ * k2s)
+    den = k_ + s_ + x
+    rho = s_ / den  # R∞ = S / (K + S + β)
+    one_m_rho = (k_ + x) / den  # 1 − R∞ without cancellation
     E = torch.exp(-x)
-    return k, s, x, rho, one_m_rho, E
+    return (k, s, thin), (k_, s_, x, rho, one_m_rho, E)
 
 
 def _diffuse_layer(rho: Tensor, one_m_rho: Tensor, x: Tensor, E: Tensor):
@@ -216,6 +235,13 @@ def _diffuse_layer(rho: Tensor, one_m_rho: Tensor, x: Tensor, E: Tensor):
     return R, T, one_m_E2, den
 
 
+def _diffuse_series(k: Tensor, s: Tensor, thin: Tensor, R: Tensor, T: Tensor):
+    """R, T with thin layers replaced by the series R = s − s(k + s), T = 1 − (k + s) + k²/2 + ks + s² (+ O(τ³);
+    the expansion of Kubelka's sinh/cosh solution, exact in value and first derivative at τ = 0)."""
+    ks = k + s
+    return torch.where(thin, s - s * ks, R), torch.where(thin, 1.0 - ks + 0.5 * k * k + k * s + s * s, T)
+
+
 def km_layer(K: Tensor, S: Tensor, d: Tensor, K2S: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """Diffuse reflectance and transmittance of one KM layer (symmetric), exp-only, overflow-free.
 
@@ -223,7 +249,9 @@ def km_layer(K: Tensor, S: Tensor, d: Tensor, K2S: Tensor | None = None) -> tupl
 
     which is Kubelka's sinh/cosh solution R = S sinh(βd) / ((K+S) sinh(βd) + β cosh(βd)) with numerator and
     denominator multiplied by 2 e^{−βd}/(K+S+β). Exact at K → 0 (R = Sd/(1+Sd)), S → 0 (T = e^{−Kd}),
-    d → 0 (R = 0, T = 1) and d → ∞ (R = R∞, T = 0). Computed in optical depths, so ``d`` may be 1e12.
+    d → 0 (R = 0, T = 1) and d → ∞ (R = R∞, T = 0). Computed in optical depths, so ``d`` may be 1e12. Optically
+    thin layers (zero thickness, clear layers) use the second-order series (:func:`series_depth`), so values and
+    gradients stay finite in float32.
 
     Parameters
     ----------
@@ -237,8 +265,8 @@ def km_layer(K: Tensor, S: Tensor, d: Tensor, K2S: Tensor | None = None) -> tupl
     R, T : Tensor
         [dimensionless], broadcast shape.
     """
-    _, _, x, rho, one_m_rho, E = _layer_terms(K, S, d, K2S)
-    return _diffuse_layer(rho, one_m_rho, x, E)[:2]
+    (k, s, thin), (_, _, x, rho, one_m_rho, E) = _layer_terms(K, S, d, K2S)
+    return _diffuse_series(k, s, thin, *_diffuse_layer(rho, one_m_rho, x, E)[:2])
 
 
 def km_layer_collimated(
@@ -249,7 +277,9 @@ def km_layer_collimated(
     Solves the two-flux equations with the source terms S₁ I, S₂ I (module docstring) with F⁺(0) = 0,
     F⁻(d) = 0. The particular solution ∝ e^{−σz} is singular at σ = β; the combination below is not: it is
     written with the divided difference (e^{−σd} − e^{−βd})/(β − σ) (:func:`divided_exp`) and
-    b − R∞ a = (S₂ + R∞ S₁)/(β + σ), so it is finite and smooth through σ = β, K = 0 and d = 0.
+    b − R∞ a = (S₂ + R∞ S₁)/(β + σ), so it is finite and smooth through σ = β, K = 0 and d = 0. Optically thin
+    layers use the second-order series Rc = s₂ − (k + s + σd) s₂/2 + s s₁/2, Tcd likewise with s₁ ↔ s₂
+    (:func:`series_depth`).
 
     Parameters
     ----------
@@ -274,10 +304,12 @@ def km_layer_collimated(
 def km_layer_all(K: Tensor, S: Tensor, sigma: Tensor, S1: Tensor, S2: Tensor, d: Tensor, K2S: Tensor | None = None):
     """:func:`km_layer` and :func:`km_layer_collimated` of the same layer in one pass (the shared terms — β, R∞,
     e^{−βd}, 1 − R∞²E² — are computed once): returns ``R, T, Rc, Tcd, Tcc`` [dimensionless]."""
-    k, s, x, rho, one_m_rho, E = _layer_terms(K, S, d, K2S)
+    (k0, s0, thin), (k, s, x, rho, one_m_rho, E) = _layer_terms(K, S, d, K2S, sigma)
     R, T, one_m_E2, den = _diffuse_layer(rho, one_m_rho, x, E)
-    sg, s1, s2 = sigma * d, S1 * d, S2 * d
-    eps = torch.exp(-sg)
+    sg0, s10, s20 = sigma * d, S1 * d, S2 * d
+    eps = torch.exp(-sg0)
+    half = torch.full_like(sg0, 0.5)
+    sg, s1, s2 = torch.where(thin, 2.0 * half, sg0), torch.where(thin, half, s10), torch.where(thin, half, s20)
     one_m_rho2 = one_m_rho * (1.0 + rho)
     dd = divided_exp(x, sg)  # (e^{−σd} − e^{−βd}) / ((β − σ) d)
     ks = k + s
@@ -286,8 +318,11 @@ def km_layer_all(K: Tensor, S: Tensor, sigma: Tensor, S1: Tensor, S2: Tensor, d:
     q = s2 + rho * s1
     inv = 1.0 / ((x + sg) * den)
     Rc = (q * one_m_E2 - b_num * one_m_rho2 * E * dd) * inv
-    Tcd = (a_num * one_m_rho2 * dd - rho * eps * one_m_E2 * q) * inv
-    return R, T, Rc, Tcd, eps
+    Tcd = (a_num * one_m_rho2 * dd - rho * torch.exp(-sg) * one_m_E2 * q) * inv
+    h = 0.5 * (k0 + s0 + sg0)  # second-order series of thin layers (module docstring of km_layer_collimated)
+    Rc = torch.where(thin, s20 - h * s20 + 0.5 * s0 * s10, Rc)
+    Tcd = torch.where(thin, s10 - h * s10 + 0.5 * s0 * s20, Tcd)
+    return (*_diffuse_series(k0, s0, thin, R, T), Rc, Tcd, eps)
 
 
 def _add_below(Ra_bot, Ea_down, R_top, R_bot, T_down, T_up, E_up, E_down):

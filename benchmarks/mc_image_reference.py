@@ -72,6 +72,7 @@ from skinoptics.experiments.mc_cases import (
 )
 from skinoptics.imaging import Camera, CameraGeometry
 from skinoptics.montecarlo import Cylinder, ImageGrid, simulate
+from skinoptics.montecarlo.reference import save_mc_reference
 from skinoptics.solvers import image_solvers
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -258,15 +259,7 @@ def main(argv=None) -> int:
     per_part = args.photons // args.parts
     images, seeds, noise, cpu_s, backend = {}, {}, {}, {}, None
     for i, depth in enumerate(depths):
-        cyl = Cylinder(
-            radius_mm=case.radius_mm,
-            top_mm=surface_mm + depth,
-            thickness_mm=model.lesion.thickness_mm,
-            mua=les.mua[:, 0],
-            mus=les.mus[:, 0],
-            g=les.g[:, 0],
-            n=les.n[:, 0],
-        )
+        cyl = Cylinder.from_properties(les, case.radius_mm, surface_mm + depth)  # the lesion's own thickness
         parts, seeds[depth] = [], [seed + 100 * i + k for k in range(args.parts)]
         c0 = time.process_time()
         for s in seeds[depth]:
@@ -322,9 +315,7 @@ def main(argv=None) -> int:
                 ballistic=ballistic.tolist(),
                 white=white.tolist(),
             )
-        tmp = out.with_suffix(".tmp")
-        torch.save(dict(key=key, images=images, provenance=prov), tmp)
-        tmp.replace(out)
+        save_mc_reference(out, key, images, prov)
     print(f"wrote {out}", file=sys.stderr)
     return 0
 

@@ -51,6 +51,7 @@ from skinoptics.experiments.sweep import measure_lesion
 from skinoptics.imaging import Camera, CameraGeometry, Dermatoscope, disk_mask
 from skinoptics.imaging.colour import delta_e2000_linear_srgb
 from skinoptics.imaging.lateral import apply_lateral_spread
+from skinoptics.montecarlo.reference import load_mc_reference
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
@@ -165,7 +166,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    stored = torch.load(args.reference, weights_only=True)
+    stored = load_mc_reference(args.reference)
     key, prov = stored["key"], stored.get("provenance", {})
     scene = ErrorScene(args.reference, REF_DEPTHS_MM)
     n, pitch, R = scene.n, scene.pitch, scene.radius

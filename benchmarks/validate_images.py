@@ -21,6 +21,7 @@ from pathlib import Path
 import torch
 
 from skinoptics.experiments.validate_images import ImageValidationConfig, format_table, run_image_validation
+from skinoptics.montecarlo.reference import load_mc_reference
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
@@ -39,7 +40,7 @@ if __name__ == "__main__":
         with tempfile.TemporaryDirectory() as tmp:  # a copy: nothing can be written into the reference
             ref = Path(tmp) / "ref.pt"
             shutil.copy(a.reference, ref)
-            stored = torch.load(ref, weights_only=True)
+            stored = load_mc_reference(ref)
             cfg = ImageValidationConfig.from_reference(stored)
             res = run_image_validation(cfg, out_dir=DOCS, progress=True, verbose=False, mc_cache=ref)
         if res["mc_seconds"] != 0.0:

@@ -3,10 +3,8 @@
 import argparse
 
 import pytest
-import torch
 
-from skinoptics.errors import ValidationError
-from skinoptics.experiments.options import float_list, name_list, wavelength_grid
+from skinoptics.experiments.options import float_list, name_list
 
 
 def test_float_list():
@@ -18,12 +16,3 @@ def test_float_list():
 
 def test_name_list():
     assert name_list(" a, b,,c ") == ("a", "b", "c")
-
-
-def test_wavelength_grid():
-    torch.testing.assert_close(
-        wavelength_grid("400:700:4", source="t"), torch.tensor([400.0, 500.0, 600.0, 700.0], dtype=torch.float64)
-    )
-    for bad in ("400:700", "700:400:4", "400:700:1", "a:b:c"):
-        with pytest.raises(ValidationError, match="wavelengths"):
-            wavelength_grid(bad, source="t")

@@ -36,6 +36,8 @@ import numpy as np
 import pytest
 import torch
 
+from skinoptics.montecarlo.reference import load_mc_reference
+
 from helpers import load_mcml_dev, mcml_case_props
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -154,7 +156,7 @@ def test_image_validation_as_recorded(tmp_path):
 
     ref = tmp_path / bench.MC_REF.name
     shutil.copy(bench.MC_REF, ref)
-    stored = torch.load(ref)
+    stored = load_mc_reference(ref)
     cfg = ImageValidationConfig.from_reference(stored, methods=("km-calibrated",))
     res = run_image_validation(cfg, progress=False, verbose=False, mc_cache=ref)
     assert res["mc_seconds"] == 0.0, "the MC reference did not match the configuration: MC was run"

@@ -15,6 +15,7 @@ from skinoptics.experiments.bench.config import MC_REF, skip_setting
 from skinoptics.experiments.bench.scene import ErrorScene
 from skinoptics.imaging import Camera, CameraGeometry, Dermatoscope
 from skinoptics.imaging.colour import delta_e2000_linear_srgb
+from skinoptics.montecarlo.reference import load_mc_reference
 
 #: Rim-shape tolerance: RMS over the rim zone (annuli of mid radius R − 0.5 … R + 1.5 mm) and the 8 wavelengths
 #: of (profile / its own mean beyond 3.25 mm), analytic − MC. Measured (docs/rim_profile.md, km-calibrated):
@@ -24,7 +25,7 @@ SHAPE_TOL = 0.065
 
 @pytest.fixture(scope="module")
 def ref():
-    stored = torch.load(MC_REF, weights_only=True)
+    stored = load_mc_reference(MC_REF)
     return stored, ErrorScene(MC_REF, REF_DEPTHS_MM)
 
 

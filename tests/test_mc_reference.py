@@ -18,6 +18,7 @@ import torch
 from skinoptics.experiments.bench import MC_REF, REF_DEPTHS_MM
 from skinoptics.experiments.bench.config import BenchConfig
 from skinoptics.experiments.bench.scene import ErrorScene
+from skinoptics.montecarlo.reference import load_mc_reference
 
 #: The fast path: the bench's recommended configuration (``benchmarks/bench_results/bench.json``, "recommended").
 FAST_PATH = BenchConfig("adding-table", "c12", "float32", "all")
@@ -38,7 +39,7 @@ TARGET_SKIN_DE00 = 1.0
 def stored():
     if not MC_REF.is_file():
         pytest.skip(f"MC reference {MC_REF} absent")
-    return torch.load(MC_REF)
+    return load_mc_reference(MC_REF)
 
 
 def test_reference_provenance(stored):

@@ -37,6 +37,7 @@ import pytest
 import torch
 
 from skinoptics.experiments.mc_cases import CASES, CaseScene, case_model, mc_stack, plate_terms, reference_path
+from skinoptics.montecarlo.reference import load_mc_reference
 
 NEW_CASES = ("immersion", "contact-plate", "junctional", "blue-nevus")
 TARGET_DE00 = 1.0
@@ -48,7 +49,7 @@ def _stored(name):
     path = reference_path(CASES[name])
     if not path.is_file():
         pytest.skip(f"MC reference {path} absent")
-    return torch.load(path)
+    return load_mc_reference(path)
 
 
 _SCENES: dict = {}

@@ -18,7 +18,7 @@ import numpy as np
 
 from .. import solvers
 from ..errors import SkinOpticsError, ValidationError
-from .options import name_list, wavelength_grid
+from .options import name_list
 
 __all__ = ["add_parser", "run", "read_spectra_csv"]
 
@@ -146,21 +146,23 @@ def run(args) -> int:
         if suffix == ".png":
             if out.suffix.lower() != ".npz":
                 raise ValidationError("--output", str(out), "a .npz path for a PNG input", source=_SRC)
-            from ..imaging import Camera
             from ..imaging.camera import DEFAULT_ILLUMINANT, DEFAULT_SENSITIVITIES
+            from ..imaging.camera.grid import parse_wavelength_grid
+            from ..imaging.dermatoscope import camera_from_device
             from ..imaging.io import read_png
 
             img = read_png(src)
-            wl = wavelength_grid(args.wavelengths, source=_SRC)
             sens = args.camera or DEFAULT_SENSITIVITIES
-            cam = Camera(
-                wl,
-                illuminant=args.illuminant or DEFAULT_ILLUMINANT,
-                sensitivities=sens,
+            light = args.illuminant or DEFAULT_ILLUMINANT
+            device = dict(
+                illuminant=light,
+                camera=sens,
                 exposure=args.exposure,
                 response=args.response,
                 colour_correction=not args.no_colour_correction and not sens.lower().startswith("cie"),
             )
+            grid = parse_wavelength_grid(args.wavelengths, illuminant=light, sensitivities=sens, source=_SRC)
+            cam = camera_from_device(device, wavelengths=grid)
             # 8-bit quantisation: σ = 1/255/√12 per value unless given
             res = fit_image(
                 img,

@@ -52,42 +52,30 @@ GALLERY_PHANTOMS = ("fitzpatrick-i", "fitzpatrick-iii", "fitzpatrick-v")
 #: Lesion lowered in the realistic sweep: a pigmented nest 0.1 mm thick with 5 % melanosomes (dermal-nevus-like).
 SWEEP_LESION = {"thickness_mm": 0.1, "melanin": 0.05, "eumelanin_ratio": 0.9}
 _SRC = "skinoptics gallery"
+#: The gallery's device (:meth:`skinoptics.imaging.Dermatoscope.from_device`): the camera defaults (white LED,
+#: Nikon D5100, sRGB response) with colour correction, cross-polarised.
+GALLERY_DEVICE = {"colour_correction": True, "polarised": True}
 
 
 def default_camera(pixels=(2, 1), field_of_view_mm: float = 1.0, wavelengths: int = 12, dtype=None):
     """The default render camera (as ``skinoptics render``): 12 camera-matched nodes, projected quadrature, sRGB;
     ``dtype`` default float64."""
-    import torch
-
-    from ..imaging import Camera, CameraGeometry, camera_matched_wavelengths
-    from ..imaging.camera import DEFAULT_ILLUMINANT, DEFAULT_SENSITIVITIES
-    from .lesion_image import CAMERA_GRID_RANGE_NM
+    from ..imaging import CameraGeometry
+    from ..imaging.dermatoscope import camera_from_device
 
     h, w = pixels
-    wl = camera_matched_wavelengths(
-        wavelengths,
-        illuminant=DEFAULT_ILLUMINANT,
-        sensitivities=DEFAULT_SENSITIVITIES,
-        spectral_range_nm=CAMERA_GRID_RANGE_NM,
-        dtype=dtype or torch.float64,
-    )
-    geo = CameraGeometry(float(field_of_view_mm), (h, w), 6.0)
-    return Camera(
-        wl,
-        illuminant=DEFAULT_ILLUMINANT,
-        sensitivities=DEFAULT_SENSITIVITIES,
-        response="srgb",
-        geometry=geo,
-        colour_correction=True,
-        quadrature="projected",
-        spectral_range_nm=CAMERA_GRID_RANGE_NM,
+    return camera_from_device(
+        GALLERY_DEVICE,
+        wavelengths=f"camera:{wavelengths}",
+        geometry=CameraGeometry(float(field_of_view_mm), (h, w), 6.0),
+        dtype=dtype,
     )
 
 
 def _scope(camera, method="km-calibrated"):
     from ..imaging.dermatoscope import Dermatoscope
 
-    return Dermatoscope(camera, method=method, polarised=True, lateral=False)
+    return Dermatoscope.from_device(GALLERY_DEVICE, camera=camera, method=method, lateral=False)
 
 
 def _lab(srgb) -> np.ndarray:
@@ -353,7 +341,7 @@ def run_gallery(
     existing = [n for n in names if (out / n).exists()]
     if existing and not force:
         raise ValidationError("--out", str(out / existing[0]), "a new file (pass --force to replace)", source=_SRC)
-    types = list(lesion_types or list_lesion_types())
+    types = list(lesion_types or list_lesion_types(kind="layered"))
     t0 = time.time()
     cam_img = default_camera((pixels, pixels), field_of_view_mm)
     cam_core = default_camera()

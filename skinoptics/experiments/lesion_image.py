@@ -23,7 +23,6 @@ import numpy as np
 
 from .. import solvers
 from ..errors import SkinOpticsError, ValidationError
-from .options import wavelength_grid
 
 __all__ = ["render_lesion_image", "add_parser", "run", "SHAPES"]
 
@@ -31,33 +30,12 @@ SHAPES = ("disk", "ellipse", "irregular")
 _SRC = "skinoptics render"
 
 
-#: Range [nm] of the camera-matched grids (``camera:N``).
-CAMERA_GRID_RANGE_NM = (400.0, 700.0)
-
-
-def _camera_grid(text: str, illuminant, sensitivities, dtype=None):
-    """``"camera:N"`` → N camera-matched nodes [nm] (:func:`skinoptics.imaging.camera_matched_wavelengths`);
-    ``dtype`` default float64."""
-    import torch
-
-    from ..imaging import camera_matched_wavelengths
-
-    n = text.split(":", 1)[1]
-    if not n.isdigit() or int(n) < 2:
-        raise ValidationError("wavelengths", text, "'camera:N' with N >= 2 nodes, e.g. camera:12", source=_SRC)
-    return camera_matched_wavelengths(
-        int(n),
-        illuminant=illuminant,
-        sensitivities=sensitivities,
-        spectral_range_nm=CAMERA_GRID_RANGE_NM,
-        dtype=dtype or torch.float64,
-    )
-
-
 #: The default patient and lesion of ``skinoptics render``: the ISSA-calibrated Caucasian skin phantom with a compound
 #: nevus from the lesion library (``models/lesions``).
 DEFAULT_PHANTOM = "skin-caucasian"
 DEFAULT_LESION_TYPE = "compound-nevus"
+#: The lesion type of a phantom's own ``[lesion]`` table (VCT-Derma Table 2): its slab at ``depth_mm``.
+PHANTOM_LESION_TYPE = "vct-derma-slab"
 
 
 def render_lesion_image(
@@ -154,8 +132,9 @@ def render_lesion_image(
     """
     import torch
 
-    from ..imaging import Camera, CameraGeometry, ContactPlate, disk_mask, ellipse_mask, irregular_mask
+    from ..imaging import CameraGeometry, disk_mask, ellipse_mask, irregular_mask
     from ..imaging.camera import DEFAULT_ILLUMINANT, DEFAULT_SENSITIVITIES
+    from ..imaging.camera.grid import parse_wavelength_grid
     from ..imaging.dermatoscope import Dermatoscope
     from ..tissue import load_phantom
 
@@ -188,33 +167,32 @@ def render_lesion_image(
         depth = model.lesion.default_depth_mm if depth_mm is None else float(depth_mm)
     sens = sensitivities or DEFAULT_SENSITIVITIES
     light = illuminant or DEFAULT_ILLUMINANT
-    spectral_range = None
-    if isinstance(wavelengths, str) and wavelengths.startswith("camera:"):
-        if quadrature not in (None, "projected"):
-            raise ValidationError(
-                "quadrature", quadrature, f"'projected' with camera-matched wavelengths ({wavelengths})", source=_SRC
-            )
-        wl = _camera_grid(wavelengths, light, sens)
-        quadrature, spectral_range = "projected", CAMERA_GRID_RANGE_NM
-    else:
-        wl = wavelength_grid(wavelengths, source=_SRC) if isinstance(wavelengths, str) else torch.as_tensor(wavelengths)
-    quadrature = quadrature or "trapezoid"
+    grid = parse_wavelength_grid(wavelengths, illuminant=light, sensitivities=sens, source=_SRC)
+    if grid.quadrature == "projected" and quadrature not in (None, "projected"):
+        raise ValidationError(
+            "quadrature", quadrature, f"'projected' with camera-matched wavelengths ({wavelengths})", source=_SRC
+        )
+    quadrature = quadrature or grid.quadrature
     if quadrature not in ("trapezoid", "projected"):
         raise ValidationError("quadrature", quadrature, "'trapezoid' or 'projected'", source=_SRC)
-    correct = colour_correction and not sens.lower().startswith("cie")
-    cam = Camera(
-        wl,
+    wl = grid.nodes
+    device = dict(
         illuminant=light,
-        sensitivities=sens,
+        camera=sens,
         exposure=exposure,
         response=response,
         blur_sigma_mm=blur_sigma_mm,
-        geometry=geometry,
         noise=noise,
-        colour_correction=correct,
+        colour_correction=colour_correction and not sens.lower().startswith("cie"),
         quadrature=quadrature,
-        spectral_range_nm=spectral_range,
+        spectral_range_nm=grid.spectral_range_nm,
+        polarised=polarised,
+        contact_plate=contact_plate,
     )
+    scope = Dermatoscope.from_device(
+        device, wavelengths=grid, geometry=geometry, method=method, lateral=lateral, halo=halo
+    )
+    cam = scope.camera
     if shape == "disk":
         mask = disk_mask((h, w), pitch, radius_mm, edge_width_px=edge_width_px, dtype=wl.dtype)
     elif shape == "ellipse":
@@ -225,26 +203,18 @@ def render_lesion_image(
             (h, w), pitch, radius_mm, irregularity=irregularity, seed=seed, edge_width_px=edge_width_px, dtype=wl.dtype
         )
     mask = mask[:, 0]
-    maps = {"lesion_mask": mask}
-    if thickness_mm is not None:
-        maps["lesion_thickness_mm"] = torch.full_like(mask, float(thickness_mm))
-    scope = Dermatoscope(
-        cam,
-        method=method,
-        polarised=polarised,
-        lateral=lateral,
-        halo=halo,
-        contact_plate=ContactPlate() if contact_plate else None,
-    )
     gen = torch.Generator().manual_seed(int(noise_seed)) if noise else None
-    if lesion_type is not None:
-        from ..tissue.lesion_types import compose_lesion
+    from ..tissue.lesion_compose import compose_lesion
 
+    if lesion_type is not None:
         comp = compose_lesion(model, lesion_type, mask, pixel_pitch_mm=pitch, seed=seed, dtype=wl.dtype)
-        result = scope.render(comp.model, comp.maps, generator=gen)
-        maps = {"lesion_mask": comp.mask, **comp.maps}
-    else:
-        result = scope.render(model, maps, lesion_depth_mm=depth, generator=gen)
+    else:  # the phantom's own [lesion] slab
+        comp = compose_lesion(model, PHANTOM_LESION_TYPE, mask, dtype=wl.dtype, depth_mm=depth)
+    render_maps = dict(comp.maps)
+    if thickness_mm is not None:
+        render_maps["lesion_thickness_mm"] = torch.full_like(comp.mask, float(thickness_mm))
+    result = scope.render(comp.model, render_maps, lesion_depth_mm=comp.lesion_depth_mm, generator=gen)
+    maps = {"lesion_mask": comp.mask, **render_maps}
     saved = {k: v[0].detach().cpu().numpy() for k, v in maps.items()}
     saved.update(
         lesion_depth_mm=np.float64(np.nan if depth is None else depth),

@@ -48,7 +48,8 @@ import torch
 from torch import Tensor
 
 from ..errors import ValidationError
-from .bench.config import REF_DEPTHS_MM, SPECTRAL_RANGE_NM
+from .bench.config import REF_DEPTHS_MM
+from .bench.scene import ReferenceScene
 
 __all__ = [
     "MCCase",
@@ -345,8 +346,9 @@ def reference_path(case: MCCase):
     return Path(str(resources.files("skinoptics.data").joinpath(name)))
 
 
-class CaseScene:
-    """A cached case reference and the fast path rendered on its grid, in linear sRGB through the bench's camera.
+class CaseScene(ReferenceScene):
+    """A cached case reference and the fast path rendered on its grid, in linear sRGB through the bench's camera
+    (a :class:`~skinoptics.experiments.bench.scene.ReferenceScene`).
 
     ``errors(solver, grid, dtype, skip)`` scores a configuration at every depth of the file (ΔE00: lesion-core and
     skin-ring mean colours, per-pixel p95 over the lesion, with the reference's stated noise).
@@ -360,30 +362,14 @@ class CaseScene:
     """
 
     def __init__(self, path=None, case: MCCase | str | None = None):
-        from ..imaging import Camera, CameraGeometry, disk_mask
+        from ..montecarlo.reference import load_mc_reference
 
         if path is None and case is None:
             raise ValidationError("case", None, "a case (name or MCCase) or a reference path", source="CaseScene")
         case = get_case(case) if isinstance(case, str) else case
-        stored = torch.load(path if path is not None else reference_path(case))
-        self.key, self.images, self.provenance = stored["key"], stored["images"], stored["provenance"]
-        self.case = get_case(self.key.get("case", "table2")) if case is None else case
-        self.model, _ = case_model(self.case)
-        n, fov = self.key["px"], self.key["fov"]
-        self.n, self.fov, self.radius = n, fov, self.key["r"]
-        self.mc_cam = Camera(
-            torch.tensor(self.key["wl"], dtype=torch.float64),
-            response="linear",
-            colour_correction=True,
-            quadrature="projected",
-            spectral_range_nm=SPECTRAL_RANGE_NM,
-            geometry=CameraGeometry(fov, (n, n)),
-        )
-        pitch = self.pitch = self.mc_cam.pixel_pitch_mm
-        yy, xx = np.mgrid[0:n, 0:n]
-        r = np.hypot((xx + 0.5 - n / 2) * pitch, (yy + 0.5 - n / 2) * pitch)
-        self.core, self.inside, self.skin = r < 0.7 * self.radius, r < self.radius, r > 1.5 * self.radius
-        self.mask = disk_mask((n, n), pitch, self.radius)[:, 0]
+        stored = load_mc_reference(path if path is not None else reference_path(case))
+        self.case = get_case(stored["key"].get("case", "table2")) if case is None else case
+        super().__init__(stored, case_model(self.case)[0])
         self.depths = sorted(self.images)
         self.mc = {}
         for d in self.depths:
@@ -393,19 +379,15 @@ class CaseScene:
             )
 
     def _lin(self, refl):
-        return self.mc_cam.linear(refl.clamp_min(0))[0].permute(1, 2, 0).numpy()
+        return self.mc_linear(refl)[0].permute(1, 2, 0).numpy()
 
     def render(self, solver="km-calibrated", grid="c12", dtype="float32", skip="all", depth=None):
         """Linear sRGB ``(H, W, 3)`` float64 of the fast path at one lesion depth [mm]."""
-        from ..imaging import ContactPlate, Dermatoscope
-        from .bench.config import bench_camera, skip_setting
-
         dt = getattr(torch, dtype)
-        rules, band = skip_setting(skip)
         plate = None
         model = self.model
         if self.case.geometry == "contact-plate":
-            plate = ContactPlate(
+            plate = dict(
                 plate_index=self.case.plate_index,
                 fluid_index=self.case.fluid_index,
                 plate_mm=self.case.plate_mm,
@@ -413,16 +395,7 @@ class CaseScene:
             )
         elif self.case.geometry == "immersion":
             model = model.with_media(n_above=self.case.fluid_index)
-        scope = Dermatoscope(
-            bench_camera(grid, dt, self.fov, self.n, "cpu"),
-            method=solver,
-            lateral=True,
-            polarised=True,
-            extinction_ratio=0.0,
-            band_tolerance=band,
-            skip=rules,
-            contact_plate=plate,
-        )
+        scope = self.scope(solver, grid, dt, skip, contact_plate=plate)
         out = scope.render(model, {"lesion_mask": self.mask.to(dtype=dt)}, lesion_depth_mm=depth)
         return out.linear.to(torch.float64)[0].permute(1, 2, 0).numpy()
 
@@ -430,10 +403,8 @@ class CaseScene:
         """Linear sRGB ``(H, W, 3)`` of a library case through :func:`~skinoptics.tissue.lesion_types.compose_lesion`
         (the lesion library's own path: per-pixel sub-layer maps, uniform profiles). The Dermatoscope applies its
         lateral spread only to a phantom's ``[lesion]``, so this path has none (``render`` has it)."""
-        from ..imaging import Dermatoscope
         from ..tissue import load_phantom
         from ..tissue.lesion_types import compose_lesion
-        from .bench.config import bench_camera, skip_setting
 
         lt = case_lesion_type(self.case)
         if lt is None:
@@ -443,15 +414,7 @@ class CaseScene:
         comp = compose_lesion(
             load_phantom(self.case.host), lt, mask, profiles={c.name: torch.ones_like(mask) for c in lt.components}
         )
-        rules, band = skip_setting(skip)
-        scope = Dermatoscope(
-            bench_camera(grid, dt, self.fov, self.n, "cpu"),
-            method=solver,
-            polarised=True,
-            extinction_ratio=0.0,
-            band_tolerance=band,
-            skip=rules,
-        )
+        scope = self.scope(solver, grid, dt, skip)
         out = scope.render(comp.model, {k: v.to(dt) for k, v in comp.maps.items()})
         return out.linear.to(torch.float64)[0].permute(1, 2, 0).numpy()
 

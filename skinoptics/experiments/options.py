@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..errors import ValidationError
-
-__all__ = ["float_list", "name_list", "wavelength_grid", "print_listing"]
+__all__ = ["float_list", "name_list", "print_listing"]
 
 
 def float_list(text: str) -> tuple[float, ...]:
@@ -24,25 +22,6 @@ def float_list(text: str) -> tuple[float, ...]:
 def name_list(text: str) -> tuple[str, ...]:
     """``"a, b,,c"`` → ``("a", "b", "c")``: comma-separated names, blanks dropped."""
     return tuple(s.strip() for s in str(text).split(",") if s.strip())
-
-
-def wavelength_grid(text: str, *, source: str, dtype=None):
-    """``"START:STOP:COUNT"`` [nm] → ``(COUNT,)`` float tensor from START to STOP inclusive (``dtype`` default
-    float64). Bad text raises :class:`ValidationError` naming ``wavelengths``, the text and the allowed form."""
-    import torch
-
-    parts = text.split(":")
-    try:
-        start, stop, count = float(parts[0]), float(parts[1]), int(parts[2])
-        if len(parts) != 3:
-            raise ValueError
-    except (ValueError, IndexError):
-        raise ValidationError(
-            "wavelengths", text, "'START:STOP:COUNT' [nm], e.g. 400:700:31, or 'camera:N'", source=source
-        ) from None
-    if not (0 < start < stop and count >= 2):
-        raise ValidationError("wavelengths", text, "0 < START < STOP [nm] and COUNT >= 2", source=source)
-    return torch.linspace(start, stop, count, dtype=dtype or torch.float64)
 
 
 def print_listing(items: dict[str, str]) -> int:

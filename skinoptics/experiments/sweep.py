@@ -80,6 +80,10 @@ PAPER_TABLE4 = (
 PAPER = {"vct-derma-model1": (PAPER_TABLE3, 0.92, "Table 3"), "vct-derma-model2": (PAPER_TABLE4, 0.31, "Table 4")}
 
 
+#: The swept lesion (``models/lesions/vct-derma-slab.toml``): the phantom's Table 2 ``[lesion]`` slab at ``depth_mm``.
+SWEEP_LESION_TYPE = "vct-derma-slab"
+
+
 @dataclass
 class SweepConfig:
     """Parameters of the depth sweep (defaults: the VCT-Derma experiment). Lengths in mm, wavelengths in nm."""
@@ -192,36 +196,45 @@ def run_sweep(out_dir, config: SweepConfig | None = None, *, force: bool = False
         ``rows`` (one per model and depth), ``summary`` per model, ``tyndall``, ``mc`` rows, ``files`` and
         ``seconds`` (wall time of the simulation and measurement, before writing).
     """
-    import torch
     from tqdm.auto import tqdm
 
-    from ..imaging import Camera, CameraGeometry, disk_mask, srgb_encode
+    from ..imaging import CameraGeometry, disk_mask, srgb_encode
     from ..imaging.dermatoscope import Dermatoscope
     from ..tissue import load_phantom
+    from ..tissue.lesion_compose import compose_lesion
+    from ..tissue.lesion_types import load_lesion_type
 
     cfg = (config or SweepConfig()).validate()
+    slab = load_lesion_type(SWEEP_LESION_TYPE)
     out = Path(out_dir)
     if out.exists() and not force:
         raise SkinOpticsError(f"{out}: output folder exists; pass --force (force=True) to replace it")
     models = {m: load_phantom(m) for m in cfg.models}
     t0 = time.perf_counter()
-    wl = torch.linspace(cfg.wavelengths_nm[0], cfg.wavelengths_nm[1], int(cfg.wavelengths_nm[2]), dtype=torch.float64)
-    cam = Camera(
-        wl,
+    lo, hi, n_wl = cfg.wavelengths_nm
+    device = dict(
         illuminant=cfg.illuminant,
-        sensitivities=cfg.sensitivities,
+        camera=cfg.sensitivities,
         response=cfg.response,
         colour_correction=not cfg.sensitivities.lower().startswith("cie"),
-        geometry=CameraGeometry(cfg.field_of_view_mm, (cfg.pixels, cfg.pixels), cfg.working_distance_mm),
+        polarised=cfg.polarised,
     )
-    scope = Dermatoscope(cam, method=cfg.method, polarised=cfg.polarised, lateral=cfg.lateral)
+    scope = Dermatoscope.from_device(
+        device,
+        wavelengths=[lo, hi, int(n_wl)],
+        geometry=CameraGeometry(cfg.field_of_view_mm, (cfg.pixels, cfg.pixels), cfg.working_distance_mm),
+        method=cfg.method,
+        lateral=cfg.lateral,
+    )
+    cam = scope.camera
     pitch = cam.pixel_pitch_mm
     mask = disk_mask((cfg.pixels, cfg.pixels), pitch, cfg.lesion_radius_mm)[:, 0]
     core = disk_mask((cfg.pixels, cfg.pixels), pitch, 0.8 * cfg.lesion_radius_mm, edge_width_px=0.0)[:, 0]
     rows, images = [], {}
     jobs = [(m, d) for m in cfg.models for d in cfg.depths_mm]
     for name, depth in tqdm(jobs, desc="sweep", disable=not progress, unit="image"):
-        res = scope.render(models[name], {"lesion_mask": mask}, lesion_depth_mm=depth)
+        les = compose_lesion(models[name], slab, mask, depth_mm=depth)
+        res = scope.render(les.model, les.maps, lesion_depth_mm=les.lesion_depth_mm)
         row = dict(
             model=name,
             depth_um=round(depth * 1000, 3),
@@ -305,7 +318,8 @@ def _mc_overlay(cfg, models, cam, pitch, progress) -> list[dict]:
     The MC image is traced on a coarser grid (at most 64² pixels over the field of view) and upsampled (nearest)."""
     import torch
 
-    from ..montecarlo import Cylinder, ImageGrid, simulate
+    from ..montecarlo import ImageGrid, simulate
+    from ..montecarlo.inclusion import lesion_cylinder
 
     rows = []
     n_mc = min(cfg.pixels, 64)
@@ -313,17 +327,8 @@ def _mc_overlay(cfg, models, cam, pitch, progress) -> list[dict]:
     for name in cfg.models:
         model = models[name]
         bg = model.optical_properties(wl)
-        les = model.lesion_properties(wl)
         for depth in cfg.mc_depths_mm:
-            cyl = Cylinder(
-                radius_mm=cfg.lesion_radius_mm,
-                top_mm=depth,
-                thickness_mm=model.lesion.thickness_mm,
-                mua=les.mua[:, 0],
-                mus=les.mus[:, 0],
-                g=les.g[:, 0],
-                n=les.n[:, 0],
-            )
+            cyl = lesion_cylinder(model, SWEEP_LESION_TYPE, wl, cfg.lesion_radius_mm, depth_mm=depth)
             res = simulate(
                 bg,
                 cfg.mc_photons,

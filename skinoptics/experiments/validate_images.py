@@ -102,25 +102,30 @@ def run_image_validation(
     dict
         ``rows`` (one per depth and method), ``mc_seconds``, ``analytic_seconds`` per method, and the files written.
     """
-    from ..imaging import Camera, CameraGeometry, Dermatoscope, disk_mask
+    from ..imaging import CameraGeometry, Dermatoscope, disk_mask
     from ..imaging.colour import (
         delta_e2000_array,
         delta_e2000_linear_srgb,
         linear_srgb_to_lab_array,
         relative_luminance,
     )
-    from ..montecarlo import Cylinder, ImageGrid, simulate
+    from ..montecarlo import ImageGrid, simulate
+    from ..montecarlo.inclusion import lesion_cylinder
+    from ..montecarlo.reference import load_mc_reference, save_mc_reference
     from ..tissue import load_phantom
+    from .bench.config import MC_DEVICE
+    from .sweep import SWEEP_LESION_TYPE
 
     cfg = (config or ImageValidationConfig()).validate()
     model = load_phantom(cfg.model)
     wl = torch.tensor(cfg.wavelengths_nm, dtype=torch.float64)
-    cam = Camera(
-        wl,
-        response="linear",
-        colour_correction=True,
+    base = Dermatoscope.from_device(
+        MC_DEVICE,
+        wavelengths=wl,
         geometry=CameraGeometry(cfg.field_of_view_mm, (cfg.pixels, cfg.pixels)),
+        band_tolerance=0.0,
     )
+    cam = base.camera
     pitch = cam.pixel_pitch_mm
     n = cfg.pixels
     yy, xx = np.mgrid[0:n, 0:n]
@@ -128,7 +133,6 @@ def run_image_validation(
     core, inside, skin = r < 0.7 * cfg.lesion_radius_mm, r < cfg.lesion_radius_mm, r > 1.5 * cfg.lesion_radius_mm
     mask = disk_mask((n, n), pitch, cfg.lesion_radius_mm)[:, 0]
     bg = model.optical_properties(wl)
-    les = model.lesion_properties(wl)
     rows, analytic_seconds, mc_seconds = [], {m: 0.0 for m in cfg.methods}, 0.0
     key = dict(
         model=cfg.model,
@@ -141,19 +145,11 @@ def run_image_validation(
     )
     cache = {}
     if mc_cache is not None and Path(mc_cache).is_file():
-        stored = torch.load(mc_cache)
-        if stored.get("key") == key:
+        stored = load_mc_reference(mc_cache)
+        if stored["key"] == key:
             cache = stored["images"]
     for i, depth in enumerate(cfg.depths_mm):
-        cyl = Cylinder(
-            radius_mm=cfg.lesion_radius_mm,
-            top_mm=depth,
-            thickness_mm=model.lesion.thickness_mm,
-            mua=les.mua[:, 0],
-            mus=les.mus[:, 0],
-            g=les.g[:, 0],
-            n=les.n[:, 0],
-        )
+        cyl = lesion_cylinder(model, SWEEP_LESION_TYPE, wl, cfg.lesion_radius_mm, depth_mm=depth)
         halves = cache.get(depth)
         if halves is None:
             halves = []
@@ -172,7 +168,7 @@ def run_image_validation(
                 halves.append(res.image.reshape(1, len(wl), n, n))
             cache[depth] = halves
             if mc_cache is not None:
-                torch.save(dict(key=key, images=cache), mc_cache)
+                save_mc_reference(mc_cache, key, cache)
         mc_refl = 0.5 * (halves[0] + halves[1])
         mc_lin = cam.linear(mc_refl.clamp_min(0))[0].permute(1, 2, 0).numpy()
         half_lin = [cam.linear(h.clamp_min(0))[0].permute(1, 2, 0).numpy() for h in halves]
@@ -181,9 +177,9 @@ def run_image_validation(
         for method in cfg.methods:
             for lateral in (True, False):
                 t0 = time.perf_counter()
-                out = Dermatoscope(
-                    cam, method=method, lateral=lateral, polarised=True, extinction_ratio=0.0, band_tolerance=0.0
-                ).render(model, {"lesion_mask": mask}, lesion_depth_mm=depth)
+                out = base.with_options(method=method, lateral=lateral).render(
+                    model, {"lesion_mask": mask}, lesion_depth_mm=depth
+                )
                 if lateral:
                     analytic_seconds[method] += time.perf_counter() - t0
                 lin = out.linear[0].permute(1, 2, 0).numpy()

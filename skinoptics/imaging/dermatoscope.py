@@ -19,17 +19,21 @@ checks them against finite differences). Large images are solved in chunks with 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import json
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import torch
 from torch import Tensor
 
+from ..errors import ValidationError
 from ..tissue import SkinModel
-from .camera import DEFAULT_EXTINCTION_RATIO, Camera, ContactPlate, dermoscopy_reflectance
+from .camera import DEFAULT_EXTINCTION_RATIO, Camera, CameraGeometry, ContactPlate, dermoscopy_reflectance
+from .camera.grid import parse_wavelength_grid
 from .lateral import apply_lateral_spread
 from .scene import SkipRules, reflectance_image
 
-__all__ = ["camera_band", "Dermatoscope", "DermoscopyResult"]
+__all__ = ["camera_band", "camera_from_device", "device_table", "Dermatoscope", "DermoscopyResult", "DEVICE_KEYS"]
 
 _LESION_GEOMETRY = ("lesion_mask", "lesion_depth_mm", "lesion_thickness_mm")
 
@@ -259,3 +263,152 @@ class Dermatoscope:
             full = full.index_copy(1, keep.nonzero().squeeze(1), apparent)
         out = cam.capture(full, generator)
         return DermoscopyResult(out.image, out.linear, full, stats)
+
+    @classmethod
+    def from_device(
+        cls,
+        device: dict | str,
+        *,
+        wavelengths="400:700:31",
+        geometry=None,
+        dtype=None,
+        torch_device=None,
+        camera: Camera | None = None,
+        **options,
+    ) -> Dermatoscope:
+        """The one way to build a dermatoscope: from a device description (a trial spec's device table).
+
+        Parameters
+        ----------
+        device : dict or str
+            Device keys (:data:`DEVICE_KEYS`; missing keys take the :class:`Camera` / :class:`Dermatoscope`
+            defaults), JSON text of them, or a ``.toml`` / ``.json`` file holding them (:func:`device_table`).
+        wavelengths : str, list, dict or Tensor
+            Any spelling of :func:`~skinoptics.imaging.camera.grid.parse_wavelength_grid` (``"400:700:31"``,
+            ``"camera:12"``, ``"c12"``, ``"u8"``, ``[lo, hi, n]``, ``{camera = 12}``, a tensor [nm]); a named or
+            camera-matched grid also sets the quadrature and integration range unless the device sets them.
+        geometry : CameraGeometry or dict, optional
+            Field of view [mm], image size [px] and working distance [mm]; a dict with ``field_of_view_mm``,
+            ``pixels`` (int or (H, W)) and ``working_distance_mm`` (a trial spec's ``[imaging]`` table).
+        dtype, torch_device : optional
+            dtype and torch device of the wavelength nodes (and so of the camera's tensors).
+        camera : Camera, optional
+            This device's camera, already built by :func:`camera_from_device` (reused: building one resamples
+            colour-science data and fits the colour correction); the device's camera keys are then not read.
+        **options
+            Render settings of :class:`Dermatoscope` that are not device hardware: ``method``, ``lateral``,
+            ``halo``, ``skip``, ``band_tolerance``, ``chunk_columns``, ``compile``, ``table_levels``.
+        """
+        d = device_table(device)
+        if camera is None:
+            camera = camera_from_device(
+                d, wavelengths=wavelengths, geometry=geometry, dtype=dtype, torch_device=torch_device
+            )
+        plate = d.get("contact_plate", False)
+        if plate is True:
+            plate = {}
+        scope = {k: d[k] for k in ("polarised", "extinction_ratio") if k in d}
+        bad = sorted(set(options) - _RENDER_OPTIONS)
+        if bad:
+            raise ValidationError(bad[0], options[bad[0]], ", ".join(sorted(_RENDER_OPTIONS)), source="from_device")
+        return cls(camera, contact_plate=ContactPlate(**plate) if isinstance(plate, dict) else None, **scope, **options)
+
+    def with_options(self, **options) -> Dermatoscope:
+        """The same device (camera, optics) with other render settings (``method``, ``lateral``, ``skip``, …)."""
+        bad = sorted(set(options) - _RENDER_OPTIONS - {"polarised", "extinction_ratio"})
+        if bad:
+            raise ValidationError(bad[0], options[bad[0]], ", ".join(sorted(_RENDER_OPTIONS)), source="with_options")
+        return replace(self, **options)
+
+
+_RENDER_OPTIONS = {"method", "lateral", "halo", "skip", "band_tolerance", "chunk_columns", "compile", "table_levels"}
+#: Device keys of :meth:`Dermatoscope.from_device` → what they set (the trial spec's device table, plus the
+#: camera's quadrature settings).
+DEVICE_KEYS = {
+    "name": "the device's name (not used to render)",
+    "illuminant": "Camera illuminant (colour-science name)",
+    "camera": "Camera sensitivities (colour-science camera or CIE observer name)",
+    "colour_correction": "Camera colour correction to linear sRGB (bool)",
+    "white_balance": "Camera per-channel white balance (bool)",
+    "response": "Camera response curve ('srgb', 'gamma', 'linear')",
+    "gamma": "Camera gamma of response 'gamma'",
+    "exposure": "Camera exposure (white diffuser's linear value)",
+    "blur_sigma_mm": "Camera Gaussian lens blur [mm] (0: none)",
+    "noise": "false, true or {full_well_electrons, read_noise_electrons} [e-]",
+    "quadrature": "Camera spectral quadrature (default: the wavelength grid's)",
+    "spectral_range_nm": "Camera projected integration range [nm] (default: the wavelength grid's)",
+    "polarised": "cross-polarised (true) or non-polarised dermoscopy",
+    "contact_plate": "false, true or {plate_index, fluid_index, plate_mm, fluid_mm}",
+    "extinction_ratio": "crossed-polariser extinction",
+}
+_CAMERA_ARGS = {
+    "illuminant": "illuminant",
+    "camera": "sensitivities",
+    "colour_correction": "colour_correction",
+    "white_balance": "white_balance",
+    "response": "response",
+    "gamma": "gamma",
+    "exposure": "exposure",
+    "quadrature": "quadrature",
+    "spectral_range_nm": "spectral_range_nm",
+}
+
+
+def device_table(device: dict | str) -> dict:
+    """A device description as a dict: a dict (checked), JSON text, or a ``.toml`` / ``.json`` file whose top level
+    (or ``[device]`` table) holds the :data:`DEVICE_KEYS`. Unknown keys raise a :class:`ValidationError`."""
+    source = "device"
+    if isinstance(device, str):
+        text = device.strip()
+        if text.startswith("{"):
+            device = json.loads(text)
+        else:
+            path = Path(device)
+            if not path.is_file():
+                raise ValidationError("device", device, "a device dict, JSON text or a .toml/.json file", source=source)
+            source = str(path)
+            if path.suffix.lower() == ".toml":
+                import tomllib
+
+                device = tomllib.loads(path.read_text())
+            else:
+                device = json.loads(path.read_text())
+            device = device.get("device", device)
+    if not isinstance(device, dict):
+        raise ValidationError("device", type(device).__name__, "a device dict, JSON text or a file", source=source)
+    for k in device:
+        if k not in DEVICE_KEYS:
+            raise ValidationError(k, device[k], "a device key: " + ", ".join(DEVICE_KEYS), source=source)
+    return dict(device)
+
+
+def camera_from_device(device: dict | str, *, wavelengths="400:700:31", geometry=None, dtype=None, torch_device=None):
+    """The :class:`Camera` of a device description (the camera half of :meth:`Dermatoscope.from_device`, for
+    callers that need a camera alone, e.g. to read a Monte Carlo reflectance image or to fit a photograph)."""
+    d = device_table(device)
+    kw = {arg: d[k] for k, arg in _CAMERA_ARGS.items() if k in d}
+    grid = parse_wavelength_grid(
+        wavelengths,
+        illuminant=d.get("illuminant"),
+        sensitivities=d.get("camera"),
+        dtype=dtype,
+        device=torch_device,
+        source="device wavelengths",
+    )
+    kw.setdefault("quadrature", grid.quadrature)
+    if kw["quadrature"] == "projected":
+        kw.setdefault("spectral_range_nm", grid.spectral_range_nm)
+    blur = d.get("blur_sigma_mm")
+    if blur is not None and not (isinstance(blur, (int, float)) and blur == 0):
+        kw["blur_sigma_mm"] = blur
+    noise = d.get("noise", False)
+    if noise is not False:
+        kw.update(noise=True, **(noise if isinstance(noise, dict) else {}))
+    if isinstance(geometry, dict):
+        px = geometry["pixels"]
+        geometry = CameraGeometry(
+            float(geometry["field_of_view_mm"]),
+            (px, px) if isinstance(px, int) else tuple(px),
+            float(geometry.get("working_distance_mm", 6.0)),
+        )
+    return Camera(grid.nodes, geometry=geometry, **kw)

@@ -133,7 +133,11 @@ class Cylinder:
 def lesion_cylinder(
     host, lesion_type, wavelengths, radius_mm: float, *, x0_mm: float = 0.0, y0_mm: float = 0.0, **parameters
 ) -> Cylinder:
-    """The Monte Carlo inclusion of a lesion type (``models/lesions/*.toml``) composed into a host phantom.
+    """The Monte Carlo inclusion of a lesion type (``models/lesions/*.toml``) composed into a host phantom: the one
+    conversion of a lesion to the MC's geometry.
+
+    A ``slab`` type (``vct-derma-slab``) is the host's ``[lesion]`` material (``SkinModel.lesion_properties``) with
+    its top at the ``depth_mm`` parameter and the lesion's thickness [mm].
 
     The lesion type is composed at its nominal parameters (every profile at 1,
     :func:`skinoptics.tissue.lesion_types.compose_lesion`); each component piece is host tissue with the component's
@@ -158,6 +162,9 @@ def lesion_cylinder(
     wl = torch.as_tensor(wavelengths)
     mask = torch.ones(1, 1, 1, dtype=wl.dtype)
     comp = compose_lesion(host, lt, mask, profiles={c.name: torch.ones_like(mask) for c in lt.components}, **parameters)
+    if comp.lesion_depth_mm is not None:  # a slab type: the host's own [lesion] at its depth
+        les = comp.model.lesion_properties(wl)
+        return Cylinder.from_properties(les, radius_mm, comp.lesion_depth_mm, x0_mm=x0_mm, y0_mm=y0_mm)
     props = comp.model.optical_properties(wl, comp.maps)
     thick = props.thickness[0, 0, 0, 0]  # (N,)
     pieces = [i for i, name in enumerate(props.layer_names) if "+" in name and float(thick[i]) > 0]

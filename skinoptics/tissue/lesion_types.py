@@ -1,9 +1,14 @@
 """Lesion types as data: ``models/lesions/*.toml``, each a set of components placed in a host skin phantom.
 
 A **lesion type** is one TOML file with a ``[lesion]`` table (name, description, references, default radius, the
-dermoscopic structures it shows), optional ``[parameters]`` (named scalars with a cited range, e.g. the Breslow
-depth of a melanoma) and one or more ``[[components]]``. A **component** is a slab of changed tissue between two
-depths [mm]:
+dermoscopic structures it shows, ``kind``), optional ``[parameters]`` (named scalars with a cited range, e.g. the
+Breslow depth of a melanoma) and, for ``kind = "layered"`` (the default), one or more ``[[components]]``.
+
+``kind = "slab"`` (e.g. ``vct-derma-slab``, the VCT-Derma Table 2 lesion) has no components: the lesion is the host
+phantom's own ``[lesion]`` tissue (its optics and thickness [mm]), a slab replacing the tissue it occupies with its
+top at the ``depth_mm`` parameter [mm]; it renders through the phantom's lesion path (with the lateral spread).
+
+A **component** is a slab of changed tissue between two depths [mm]:
 
 - **where**: ``anchor`` = an anatomical landmark (:data:`LANDMARKS`: ``"surface"``, ``"granular"``, ``"dej"``,
   ``"papillary_dermis.top"``, ``"reticular_dermis.top"``; they resolve on any phantom) or ``"LAYER.top"`` /
@@ -26,7 +31,8 @@ depths [mm]:
 - **cited ranges**: every numeric field ``X`` may carry ``X_range = [lo, hi]`` with ``X_source`` (the literature
   range); values outside their own cited range are refused.
 
-:func:`compose_lesion` turns (host phantom, lesion type, per-pixel mask and profiles) into an ordinary
+:func:`~skinoptics.tissue.lesion_compose.compose_lesion` (module :mod:`~skinoptics.tissue.lesion_compose`)
+turns (host phantom, lesion type, per-pixel mask and profiles) into an ordinary
 :class:`~skinoptics.tissue.model.SkinModel` whose host layers are split where components sit, plus the per-pixel
 maps (``"SUBLAYER.thickness_mm"``, ``"SUBLAYER.melanin"``, ...). Any solver and the
 :class:`~skinoptics.imaging.dermatoscope.Dermatoscope` render it unchanged; the Table 2 single-slab
@@ -47,12 +53,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Mapping
 
-import torch
-from torch import Tensor
-
 from ..errors import SkinOpticsError, ValidationError
-from .layers import Layer
-from .model import SkinModel
 
 __all__ = [
     "Component",
@@ -64,7 +65,11 @@ __all__ = [
     "compose_lesion",
     "COMPONENT_FIELDS",
     "LANDMARKS",
+    "LESION_KINDS",
 ]
+
+#: Lesion-type kinds (module notes): components changing host tissue, or the host's own ``[lesion]`` slab.
+LESION_KINDS = ("layered", "slab")
 
 #: component field → (lower, upper, unit) for the numeric fields (inclusive bounds).
 COMPONENT_FIELDS: dict[str, tuple[float, float, str]] = {
@@ -134,6 +139,8 @@ class LesionType:
     references : tuple of str
     source : str
         The file it came from.
+    kind : str
+        ``"layered"`` (components) or ``"slab"`` (the host's ``[lesion]`` at the ``depth_mm`` parameter).
     """
 
     name: str
@@ -147,6 +154,7 @@ class LesionType:
     description: str = ""
     references: tuple[str, ...] = ()
     source: str = ""
+    kind: str = "layered"
 
     def with_parameters(self, **values) -> "LesionType":
         """A copy with parameter values changed (checked against their cited range)."""
@@ -195,8 +203,19 @@ def lesion_type_from_dict(data: dict, source: str = "<dict>") -> LesionType:
         lo, hi = _range_pair(spec["range"], f"parameters.{k}.range", source, None)
         v = _check_number(f"parameters.{k}", spec["value"], lo, hi, "(its cited range)", source, None)
         params[k] = (v, (lo, hi), str(spec.get("source", "")))
+    kind = head.get("kind", "layered")
+    if kind not in LESION_KINDS:
+        raise ValidationError("lesion.kind", kind, "one of " + ", ".join(LESION_KINDS), source=source)
     raw = data.get("components")
-    if not isinstance(raw, list) or not raw:
+    if kind == "slab":
+        if raw is not None:
+            raise ValidationError("components", "table", "none for kind 'slab' (the host's [lesion])", source=source)
+        if "depth_mm" not in params:
+            raise ValidationError(
+                "parameters.depth_mm", None, "a slab's top depth {value, range, source} [mm]", source=source
+            )
+        raw = []
+    elif not isinstance(raw, list) or not raw:
         raise ValidationError("components", raw, "one or more [[components]] tables", source=source)
     comps = []
     for i, rc in enumerate(raw):
@@ -330,6 +349,7 @@ def lesion_type_from_dict(data: dict, source: str = "<dict>") -> LesionType:
         description=head.get("description", ""),
         references=tuple(refs),
         source=source,
+        kind=kind,
     )
 
 
@@ -345,14 +365,17 @@ def _range_pair(v, key, source, comp) -> tuple[float, float]:
     return float(v[0]), float(v[1])
 
 
-def list_lesion_types() -> dict[str, str]:
-    """Built-in lesion types: name → description."""
+def list_lesion_types(kind: str | None = None) -> dict[str, str]:
+    """Built-in lesion types: name → description; ``kind`` (:data:`LESION_KINDS`) keeps that kind only (e.g.
+    ``"layered"``: the types that compose into any phantom; a ``"slab"`` needs a host with a ``[lesion]`` table)."""
     out = {}
     for p in sorted((e for e in _lesions_dir().iterdir() if e.name.endswith(".toml")), key=lambda e: e.name):
         try:
-            out[p.name[:-5]] = tomllib.loads(p.read_text(encoding="utf-8")).get("lesion", {}).get("description", "")
+            head = tomllib.loads(p.read_text(encoding="utf-8")).get("lesion", {})
         except tomllib.TOMLDecodeError:
-            out[p.name[:-5]] = "(unreadable TOML)"
+            head = {"description": "(unreadable TOML)"}
+        if kind is None or head.get("kind", "layered") == kind:
+            out[p.name[:-5]] = head.get("description", "")
     return out
 
 
@@ -381,31 +404,6 @@ def load_lesion_type(name_or_path) -> LesionType:
     return lesion_type_from_dict(data, src)
 
 
-# --------------------------------------------------------------------------------------------------- composition
-@dataclass(frozen=True)
-class ComposedLesion:
-    """A host phantom with a lesion type composed in.
-
-    Attributes
-    ----------
-    model : SkinModel
-        The split stack (no ``lesion`` table): render it with any solver.
-    maps : dict str → Tensor (B, H, W)
-        Per-pixel maps for ``model`` (sub-layer thicknesses [mm], melanin, blood, SO2).
-    mask : Tensor (B, H, W)
-        The lesion mask used.
-    lesion_type : LesionType
-    profiles : dict component → Tensor (B, H, W)
-        The profile map each component used (1 where it had none).
-    """
-
-    model: SkinModel
-    maps: dict
-    mask: Tensor
-    lesion_type: LesionType
-    profiles: dict
-
-
 #: Anatomical landmarks a component may be anchored to, so one lesion type fits phantoms with different layer
 #: names (``vct-derma-model2``: living_epidermis / dermis; physiological phantoms: basal_layer / reticular_dermis).
 LANDMARKS = {
@@ -417,260 +415,5 @@ LANDMARKS = {
 }
 
 
-def _anchor_depth(model: SkinModel, anchor: str, src: str, comp: str) -> float:
-    """Depth [mm] of a landmark (:data:`LANDMARKS`) or of ``LAYER.top`` / ``LAYER.bottom`` in the host."""
-    tops, z = {}, 0.0
-    for l in model.layers:
-        tops[l.name] = (z, z + l.thickness_mm)
-        z += l.thickness_mm
-    names = model.layer_names
-    if anchor == "surface":
-        return 0.0
-    if anchor == "granular":
-        return tops[names[0]][1] if names[0] == "stratum_corneum" else 0.0
-    if anchor == "dej":
-        epi = [l.name for l in model.layers if l.group == "epidermis"]
-        if not epi:
-            raise ValidationError("anchor", anchor, "a host with layers of group 'epidermis'", layer=comp, source=src)
-        return tops[epi[-1]][1]
-    if anchor == "papillary_dermis.top" and "papillary_dermis" not in tops:
-        derm = [l.name for l in model.layers if l.group == "dermis"]
-        if derm:
-            return tops[derm[0]][0]
-    if anchor == "reticular_dermis.top" and "reticular_dermis" not in tops and "dermis" in tops:
-        return tops["dermis"][0]
-    lname, side = anchor.rsplit(".", 1)
-    if lname not in tops:
-        raise ValidationError(
-            "anchor",
-            anchor,
-            "a landmark (" + ", ".join(LANDMARKS) + ") or LAYER.top/bottom of the host: " + ", ".join(names),
-            layer=comp,
-            source=src,
-        )
-    return tops[lname][0] if side == "top" else tops[lname][1]
-
-
-def _scaled_scattering(layer: Layer, scale: float) -> dict:
-    if scale == 1.0:
-        return {}
-    if layer.scattering is not None:
-        s = layer.scattering
-        return {"scattering": replace(s, a_prime_per_mm=s.a_prime_per_mm * scale)}
-    return {"mus_per_mm": layer.mus_per_mm * scale}
-
-
-def compose_lesion(
-    host: SkinModel | str,
-    lesion_type: LesionType | str,
-    mask=None,
-    *,
-    pixel_pitch_mm: float = 0.05,
-    seed: int = 0,
-    profiles: Mapping[str, Tensor] | None = None,
-    dtype=torch.float64,
-    **parameters,
-) -> ComposedLesion:
-    """Compose a lesion type into a host phantom on a pixel grid.
-
-    Parameters
-    ----------
-    host : SkinModel or str
-        The skin phantom (name or model). Its own Table 2 ``[lesion]`` (if any) is not used.
-    lesion_type : LesionType or str
-        The lesion type (name or model).
-    mask : Tensor (B, 1, H, W) or (B, H, W), optional
-        Lesion presence in [0, 1] (scales the component thicknesses). Default: a ``(1, 1, 1)`` core pixel.
-    pixel_pitch_mm : float
-        Pixel pitch [mm/pixel] for the structure generators.
-    seed : int
-        Seed of the structure generators (component ``k`` uses ``seed + k``).
-    profiles : dict, optional
-        Per-component maps ``(B, H, W)`` in [0, 1] that replace the drawn profiles (e.g. all ones for the core).
-    **parameters
-        Values for the lesion type's ``[parameters]`` (e.g. ``breslow_mm=1.0``), range-checked.
-
-    Returns
-    -------
-    ComposedLesion
-    """
-    from ..tissue import load_phantom
-    from .structures import STRUCTURES
-
-    model = load_phantom(host) if isinstance(host, str) else host
-    lt = load_lesion_type(lesion_type) if isinstance(lesion_type, str) else lesion_type
-    if parameters:
-        lt = lt.with_parameters(**parameters)
-    src = lt.source or lt.name
-    if mask is None:
-        mask = torch.ones(1, 1, 1, dtype=dtype)
-    mask = torch.as_tensor(mask, dtype=dtype)
-    if mask.dim() == 4:
-        mask = mask[:, 0]
-    if mask.dim() != 3:
-        raise ValidationError("mask", tuple(mask.shape), "(B, 1, H, W) or (B, H, W)", source="compose_lesion")
-    if bool(((mask < 0) | (mask > 1) | torch.isnan(mask)).any()):
-        raise ValidationError("mask", float(mask.min()), "values in [0, 1]", source="compose_lesion")
-    B, H, W = mask.shape
-
-    # Nominal (maximal) extent of each component [mm], and its per-pixel thickness.
-    z_bot = []
-    z = 0.0
-    for l in model.layers:
-        z += l.thickness_mm
-        z_bot.append(z)
-    z_top = [b - l.thickness_mm for b, l in zip(z_bot, model.layers)]
-    total = z_bot[-1]
-    spans, per_pixel, used = [], {}, {}
-    for k, c in enumerate(lt.components):
-        ref = _anchor_depth(model, c.anchor, src, c.name) + lt.value(c, "offset_mm")
-        if c.bottom_anchor is not None:  # e.g. a tumour from the DEJ down to the Breslow depth
-            end = _anchor_depth(model, c.bottom_anchor, src, c.name) + lt.value(c, "bottom_offset_mm")
-            t = end - ref if c.grow == "down" else ref - end
-            if t < 0:
-                raise ValidationError(
-                    "bottom_offset_mm",
-                    lt.value(c, "bottom_offset_mm"),
-                    f"a bottom below the top ({ref:g} mm)",
-                    layer=c.name,
-                    source=src,
-                )
-        else:
-            t = lt.value(c, "thickness_mm")
-        top, bot = (ref, ref + t) if c.grow == "down" else (ref - t, ref)
-        if top < -1e-12 or bot > total + 1e-12:
-            raise ValidationError(
-                "thickness_mm",
-                t,
-                f"a slab inside the host stack [0, {total:g}] mm (it spans [{top:g}, {bot:g}] mm)",
-                layer=c.name,
-                source=src,
-            )
-        spans.append((max(top, 0.0), min(bot, total), ref))
-        prof = None if profiles is None else profiles.get(c.name)
-        if prof is None and c.profile is not None:
-            args = {k2: v for k2, v in c.profile.items() if k2 not in ("structure", "target", "floor")}
-            gen = torch.Generator().manual_seed(int(seed) + k)
-            prof = STRUCTURES[c.profile["structure"]](
-                (H, W), pixel_pitch_mm, batch_size=B, generator=gen, mask=mask[:, None], dtype=dtype, **args
-            )[:, 0]
-        if prof is not None:
-            prof = torch.as_tensor(prof, dtype=dtype)
-            if prof.dim() == 4:
-                prof = prof[:, 0]
-            floor = float(c.profile.get("floor", 0.0)) if c.profile else 0.0
-            prof = floor + (1.0 - floor) * prof
-        used[c.name] = prof if prof is not None else torch.ones_like(mask)
-        target = c.profile.get("target", "density") if c.profile else "density"
-        thick_scale = mask * (used[c.name] if target == "thickness" else 1.0)
-        dens = used[c.name] if target == "density" and prof is not None else None
-        per_pixel[c.name] = (t * thick_scale, dens)
-    order = sorted(range(len(spans)), key=lambda i: spans[i][0])
-    for a, b in zip(order, order[1:]):
-        if spans[b][0] < spans[a][1] - 1e-12:
-            raise ValidationError(
-                "offset_mm",
-                spans[b][0],
-                f"components that do not overlap ('{lt.components[a].name}' ends at "
-                f"{spans[a][1]:g} mm, '{lt.components[b].name}' starts at {spans[b][0]:g} mm)",
-                layer=lt.components[b].name,
-                source=src,
-            )
-
-    layers, maps, alias_map = [], {}, {}
-    for li, l in enumerate(model.layers):
-        Z0, Z1 = z_top[li], z_bot[li]
-        inside = [i for i in order if spans[i][0] < Z1 - 1e-12 and spans[i][1] > Z0 + 1e-12]
-        if not inside:
-            layers.append(l)
-            alias_map[l.name] = [l.name]
-            continue
-        # Per-pixel piece interval inside this host layer.
-        cursor = torch.full((B, H, W), Z0, dtype=dtype)
-        pieces = []
-        for i in inside:
-            c = lt.components[i]
-            thick, dens = per_pixel[c.name]
-            ref = spans[i][2]
-            top = torch.full_like(thick, ref) if c.grow == "down" else ref - thick
-            bot = top + thick
-            ptop = top.clamp(Z0, Z1)
-            pbot = bot.clamp(Z0, Z1)
-            ptop = torch.maximum(ptop, cursor)
-            pbot = torch.maximum(pbot, ptop)
-            pieces.append((c, ptop - cursor, pbot - ptop, dens))
-            cursor = pbot
-        names = [l.name]
-        gaps = [pieces[0][1]]
-        sub_layers = [l.replace(name=l.name)]
-        for k, (c, gap_before, thick, dens) in enumerate(pieces):
-            if k > 0:
-                gaps.append(gap_before)
-                gname = f"{l.name}~{k}"
-                sub_layers.append(l.replace(name=gname))
-                names.append(gname)
-            pname = f"{l.name}+{c.name}"
-            mel_add, blood_add = lt.value(c, "melanin"), lt.value(c, "blood")
-            keep = 1.0 - mel_add - blood_add
-            mel = l.melanin * keep + mel_add
-            blood = l.blood * keep + blood_add
-            ratio = (
-                ((l.melanin * keep * l.eumelanin_ratio + mel_add * c.eumelanin_ratio) / mel)
-                if mel > 0
-                else l.eumelanin_ratio
-            )
-            so2 = ((l.blood * keep * l.so2 + blood_add * c.so2) / blood) if blood > 0 else l.so2
-            changes = dict(
-                name=pname,
-                melanin=mel,
-                blood=blood,
-                eumelanin_ratio=ratio,
-                so2=so2,
-                water=l.water * keep,
-                fat=l.fat * keep,
-                **_scaled_scattering(l, c.scattering_scale),
-            )
-            try:
-                sub_layers.append(l.replace(**changes).validate(src))
-            except ValidationError as exc:
-                raise ValidationError(
-                    "melanin+blood",
-                    mel + blood,
-                    f"a component that fits host layer '{l.name}' ({exc})",
-                    layer=c.name,
-                    source=src,
-                ) from None
-            names.append(pname)
-            maps[f"{pname}.thickness_mm"] = thick
-            if dens is not None:
-                maps[f"{pname}.melanin"] = l.melanin * (1 - (mel_add + blood_add) * dens) + mel_add * dens
-                if blood_add > 0:
-                    maps[f"{pname}.blood"] = l.blood * (1 - (mel_add + blood_add) * dens) + blood_add * dens
-        below = torch.full_like(cursor, Z1) - cursor
-        gaps.append(below)
-        tail = f"{l.name}~{len(pieces)}"
-        sub_layers.append(l.replace(name=tail))
-        names.append(tail)
-        layers.extend(sub_layers)  # [host, piece 1, host~1, piece 2, ..., host~k]
-        gap_names = [n for n in names if "+" not in n]
-        for gname, gthk in zip(gap_names, gaps):
-            maps[f"{gname}.thickness_mm"] = gthk.clamp_min(0.0)
-        alias_map[l.name] = gap_names
-    aliases = {}
-    for alias, targets in model.map_aliases.items():
-        new = []
-        for t in targets:
-            lname, fld = t.split(".", 1)
-            new += [f"{n}.{fld}" for n in alias_map.get(lname, [lname])]
-        aliases[alias] = tuple(new)
-    composed = SkinModel(
-        name=f"{model.name}+{lt.name}",
-        layers=tuple(layers),
-        lesion=None,
-        n_above=model.n_above,
-        n_below=model.n_below,
-        map_aliases=aliases,
-        description=f"{model.description} with lesion type {lt.name}",
-        source=model.source,
-    )
-    return ComposedLesion(composed, maps, mask, lt, used)
+# The composition (:mod:`.lesion_compose`) is re-exported here, where callers have always found it.
+from .lesion_compose import ComposedLesion, compose_lesion  # noqa: E402

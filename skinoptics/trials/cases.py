@@ -53,36 +53,11 @@ def make_dermatoscope(device_json: str, imaging_json: str):
     Cached per process: building the camera (colour-science resampling, colour-correction fit) is done once per
     worker and device.
     """
-    import torch
-
-    from ..imaging import Camera, CameraGeometry, ContactPlate
     from ..imaging.dermatoscope import Dermatoscope
 
     d, im = json.loads(device_json), json.loads(imaging_json)
-    lo, hi, n = im["wavelengths_nm"]
-    wl = torch.linspace(lo, hi, int(n), dtype=torch.float64)
-    noise = d["noise"] if isinstance(d["noise"], dict) else None
-    cam = Camera(
-        wl,
-        illuminant=d["illuminant"],
-        sensitivities=d["camera"],
-        response=d["response"],
-        gamma=d["gamma"],
-        exposure=d["exposure"],
-        blur_sigma_mm=d["blur_sigma_mm"] or None,
-        colour_correction=d["colour_correction"],
-        geometry=CameraGeometry(im["field_of_view_mm"], (im["pixels"], im["pixels"]), im["working_distance_mm"]),
-        noise=noise is not None,
-        **(noise or {}),
-    )
-    plate = ContactPlate(**d["contact_plate"]) if isinstance(d["contact_plate"], dict) else None
-    return Dermatoscope(
-        cam,
-        method=im["method"],
-        polarised=d["polarised"],
-        contact_plate=plate,
-        lateral=im["lateral"],
-        extinction_ratio=d["extinction_ratio"],
+    return Dermatoscope.from_device(
+        d, wavelengths=im["wavelengths_nm"], geometry=im, method=im["method"], lateral=im["lateral"]
     )
 
 
@@ -136,32 +111,33 @@ def _measure(linear, core_m, skin_m, crop, metrics: dict) -> dict:
     return out, les_lab, skin_lab
 
 
+#: The lesion of a patient without a library type: the phantom's own Table 2 ``[lesion]`` slab at the patient's
+#: ``lesion_depth_mm`` (``models/lesions/vct-derma-slab.toml``).
+PHANTOM_LESION_TYPE = "vct-derma-slab"
+
+
 @lru_cache(maxsize=8)
 def _composed(pkey: str, pixels: int, pitch: float, core: float, skin: float):
-    """The lesion-library type composed into the patient (cached per worker: shared by the reference and devices)."""
-    from ..tissue.lesion_types import compose_lesion
+    """The patient's lesion composed into the patient (cached per worker: shared by the reference and devices): a
+    library type, or the phantom's own slab at ``lesion_depth_mm``."""
+    from ..tissue.lesion_compose import compose_lesion
     from .population import build_patient
 
     row = json.loads(pkey)
     mask = _geometry(pkey, pixels, pitch, core, skin)[0]
     model = build_patient(row["phantom"], row["overrides"])
+    if not row.get("lesion_library"):
+        return compose_lesion(model, PHANTOM_LESION_TYPE, mask, depth_mm=row["lesion_depth_mm"])
     return compose_lesion(
         model, row["lesion_library"], mask, pixel_pitch_mm=pitch, seed=int(row["lesion_shape_seed"]) % (2**31)
     )
 
 
 def _render(scope, row: dict, pkey: str, pixels: int, metrics: dict, generator=None):
-    """Render a patient: the phantom's own lesion at ``lesion_depth_mm``, or a library type composed in."""
-    from .population import build_patient
-
+    """Render a patient through its composed lesion (:func:`_composed`)."""
     pitch = scope.camera.pixel_pitch_mm
-    geo = (pkey, pixels, pitch, metrics["core_factor"], metrics["skin_factor"])
-    if row.get("lesion_library"):
-        comp = _composed(*geo)
-        return scope.render(comp.model, comp.maps, generator=generator)
-    mask = _geometry(*geo)[0]
-    model = build_patient(row["phantom"], row["overrides"])
-    return scope.render(model, {"lesion_mask": mask}, lesion_depth_mm=row["lesion_depth_mm"], generator=generator)
+    comp = _composed(pkey, pixels, pitch, metrics["core_factor"], metrics["skin_factor"])
+    return scope.render(comp.model, comp.maps, lesion_depth_mm=comp.lesion_depth_mm, generator=generator)
 
 
 @lru_cache(maxsize=8)

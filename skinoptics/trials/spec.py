@@ -324,13 +324,10 @@ def _device(source, prefix, raw, defaults, fov_mm):
 
 def _check_camera_names(source, prefix, d, wl):
     """Build the camera once so a bad illuminant/camera name fails at validation, naming the key."""
-    import torch
+    from ..imaging.dermatoscope import camera_from_device
 
-    from ..imaging import Camera
-
-    grid = torch.linspace(float(wl[0]), float(wl[1]), int(wl[2]), dtype=torch.float64)
     try:
-        Camera(grid, illuminant=d["illuminant"], sensitivities=d["camera"], colour_correction=d["colour_correction"])
+        camera_from_device({k: d[k] for k in ("illuminant", "camera", "colour_correction")}, wavelengths=wl)
     except (SkinOpticsError, KeyError, ValueError) as exc:
         raise _err(
             source,

@@ -14,6 +14,8 @@ __all__ = [
     "grid_nodes",
     "skip_setting",
     "bench_camera",
+    "BENCH_DEVICE",
+    "MC_DEVICE",
     "error_configs",
     "progress_bar",
     "progress_write",
@@ -41,6 +43,12 @@ REF_DEPTHS_MM = (0.0258, 0.0858, 0.1458, 0.2858)
 #: shipped converged reference is made by ``benchmarks/mc_image_reference.py``).
 REF_PHOTONS = 200_000
 SPECTRAL_RANGE_NM = (400.0, 700.0)
+#: The bench's device (:meth:`skinoptics.imaging.Dermatoscope.from_device`): the default light and camera with
+#: colour correction to linear sRGB, linear response (the error and timing scenes).
+BENCH_DEVICE = {"response": "linear", "colour_correction": True}
+#: The device compared with a Monte Carlo reference image: the bench device, cross-polarised with an ideal analyser
+#: (the MC image holds the diffuse light only).
+MC_DEVICE = {**BENCH_DEVICE, "polarised": True, "extinction_ratio": 0.0}
 #: The converged spectral grid (1 nm) of the self-reference render.
 CONVERGED_GRID = "u301"
 #: Grids of the default run.
@@ -76,24 +84,14 @@ class BenchConfig:
 
 
 def grid_nodes(grid: str, dtype=None):
-    """``(wavelengths [nm] (L,), quadrature, spectral_range_nm or None)`` of a grid name ``u<n>``, ``p<n>``, ``c<n>``."""
-    import torch
+    """``(wavelengths [nm] (L,), quadrature, spectral_range_nm or None)`` of a grid name ``u<n>``, ``p<n>``, ``c<n>``
+    (the named grids of :func:`skinoptics.imaging.camera.grid.parse_wavelength_grid`)."""
+    from ...imaging.camera.grid import parse_wavelength_grid
 
-    from ...imaging import camera_matched_wavelengths
-
-    dtype = dtype or torch.float64
-    kind, n = grid[:1], grid[1:]
-    if kind not in "upc" or not n.isdigit() or int(n) < (1 if kind == "u" else 2):
+    if not isinstance(grid, str) or grid[:1] not in ("u", "p", "c") or not grid[1:].isdigit():
         raise ValidationError("grid", grid, "u<n> (n >= 1), p<n> or c<n> (n >= 2)", source="skinoptics bench")
-    n = int(n)
-    if kind == "c":
-        return (
-            camera_matched_wavelengths(n, spectral_range_nm=SPECTRAL_RANGE_NM, dtype=dtype),
-            "projected",
-            SPECTRAL_RANGE_NM,
-        )
-    wl = torch.linspace(*SPECTRAL_RANGE_NM, n, dtype=dtype) if n > 1 else torch.tensor([550.0], dtype=dtype)
-    return (wl, "trapezoid", None) if kind == "u" else (wl, "projected", SPECTRAL_RANGE_NM)
+    g = parse_wavelength_grid(grid, dtype=dtype, key="grid", source="skinoptics bench")
+    return g.nodes, g.quadrature, g.spectral_range_nm
 
 
 def skip_setting(skip: str):
@@ -115,16 +113,13 @@ def skip_setting(skip: str):
 
 
 def bench_camera(grid, dtype, fov, n, device):
-    from ...imaging import Camera, CameraGeometry
+    """The bench device's camera (:data:`BENCH_DEVICE`) on a named grid, ``n``² pixels over ``fov`` [mm]."""
+    from ...imaging import CameraGeometry
+    from ...imaging.dermatoscope import camera_from_device
 
-    wl, quad, rng = grid_nodes(grid, dtype)
-    return Camera(
-        wl.to(device),
-        response="linear",
-        colour_correction=True,
-        quadrature=quad,
-        spectral_range_nm=rng,
-        geometry=CameraGeometry(fov, (n, n)),
+    grid_nodes(grid)  # the bench's grid names only
+    return camera_from_device(
+        BENCH_DEVICE, wavelengths=grid, geometry=CameraGeometry(fov, (n, n)), dtype=dtype, torch_device=device
     )
 
 

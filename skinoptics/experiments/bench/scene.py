@@ -13,9 +13,11 @@ import numpy as np
 
 from ...errors import SkinOpticsError
 from .config import (
+    BENCH_DEVICE,
     CONVERGED_GRID,
     DEV_KEYS,
     HET_SIZE,
+    MC_DEVICE,
     REFERENCE_SOLVERS,
     SKIP_RULES,
     SPECTRAL_RANGE_NM,
@@ -27,7 +29,16 @@ from .config import (
     skip_setting,
 )
 
-__all__ = ["ErrorScene", "dev_errors", "error_rows", "het_scene", "het_seconds", "skip_rule_rows", "sync_device"]
+__all__ = [
+    "ReferenceScene",
+    "ErrorScene",
+    "dev_errors",
+    "error_rows",
+    "het_scene",
+    "het_seconds",
+    "skip_rule_rows",
+    "sync_device",
+]
 
 
 def sync_device(device):
@@ -50,46 +61,83 @@ def dev_errors(path: Path) -> dict:
     return out
 
 
-class ErrorScene:
-    """The validation scene at the reference's size, with the MC images in linear sRGB / CIELAB."""
+class ReferenceScene:
+    """A cached Monte Carlo reference (:func:`skinoptics.montecarlo.reference.load_mc_reference`) and the scene it
+    was made on: the phantom, the MC-reading camera, the lesion disk and the regions scored, and the fast path
+    rendered on the same grid. The bench's :class:`ErrorScene` and the reference cases'
+    :class:`~skinoptics.experiments.mc_cases.CaseScene` are this scene.
 
-    def __init__(self, ref_path, depths, device="cpu"):
+    Attributes: ``key``, ``images``, ``provenance`` (the file's), ``model``, ``n`` [px], ``fov`` [mm], ``radius``
+    [mm], ``pitch`` [mm/px], ``mc_cam`` (the :data:`MC_DEVICE` camera on the file's wavelengths), ``mask`` (the
+    lesion disk ``(1, n, n)``) and the region masks ``core`` (r < 0.7 R), ``inside`` (r < R), ``skin`` (r > 1.5 R).
+    """
+
+    def __init__(self, stored: dict, model, device="cpu"):
         import torch
 
-        from ...imaging import Camera, CameraGeometry, disk_mask
-        from ...imaging.colour import delta_e2000_linear_srgb, linear_srgb_to_lab_array
-        from ...tissue import load_phantom
+        from ...imaging import CameraGeometry, disk_mask
+        from ...imaging.dermatoscope import camera_from_device
 
-        stored = torch.load(ref_path)
-        key, images = stored["key"], stored["images"]
-        self.key, self.device = key, device
-        self.model = load_phantom(key["model"])
-        ref_wl = torch.tensor(key["wl"], dtype=torch.float64)
-        n = key["px"]
-        self.n, self.fov, self.radius = n, key["fov"], key["r"]
-        self.mc_cam = Camera(
-            ref_wl,
-            response="linear",
-            colour_correction=True,
-            quadrature="projected",
-            spectral_range_nm=SPECTRAL_RANGE_NM,
+        self.key, self.images = stored["key"], stored["images"]
+        self.provenance = stored.get("provenance", {})
+        self.model, self.device = model, device
+        n = self.key["px"]
+        self.n, self.fov, self.radius = n, self.key["fov"], self.key["r"]
+        self.mc_cam = camera_from_device(
+            dict(MC_DEVICE, quadrature="projected", spectral_range_nm=SPECTRAL_RANGE_NM),
+            wavelengths=torch.tensor(self.key["wl"], dtype=torch.float64),
             geometry=CameraGeometry(self.fov, (n, n)),
         )
         pitch = self.pitch = self.mc_cam.pixel_pitch_mm
         yy, xx = np.mgrid[0:n, 0:n]
         r = np.hypot((xx + 0.5 - n / 2) * pitch, (yy + 0.5 - n / 2) * pitch)
-        self.core, self.inside = r < 0.7 * self.radius, r < self.radius
+        self.core, self.inside, self.skin = r < 0.7 * self.radius, r < self.radius, r > 1.5 * self.radius
         self.mask = disk_mask((n, n), pitch, self.radius)[:, 0]
+        self._cams: dict = {}
+
+    def mc_linear(self, reflectance):
+        """Linear sRGB ``(1, 3, n, n)`` of an MC reflectance image through :attr:`mc_cam` (negatives clipped)."""
+        return self.mc_cam.linear(reflectance.clamp_min(0))
+
+    def camera(self, grid, dtype):
+        """The bench camera on a named grid at the scene's size (cached)."""
+        k = (grid, dtype)
+        if k not in self._cams:
+            self._cams[k] = bench_camera(grid, dtype, self.fov, self.n, self.device)
+        return self._cams[k]
+
+    def scope(self, solver, grid, dtype, skip="all", contact_plate=None, **options):
+        """The :data:`MC_DEVICE` dermatoscope (optionally under a contact plate, a dict of
+        :class:`~skinoptics.imaging.ContactPlate` fields) on a named grid, with a bench skip setting."""
+        from ...imaging.dermatoscope import Dermatoscope
+
+        rules, band = skip_setting(skip)
+        device = dict(MC_DEVICE, contact_plate=contact_plate or False)
+        return Dermatoscope.from_device(
+            device, camera=self.camera(grid, dtype), method=solver, band_tolerance=band, skip=rules, **options
+        )
+
+
+class ErrorScene(ReferenceScene):
+    """The validation scene at the reference's size, with the MC images in linear sRGB / CIELAB."""
+
+    def __init__(self, ref_path, depths, device="cpu"):
+        from ...imaging.colour import delta_e2000_linear_srgb, linear_srgb_to_lab_array
+        from ...montecarlo.reference import load_mc_reference
+        from ...tissue import load_phantom
+
+        stored = load_mc_reference(ref_path)
+        super().__init__(stored, load_phantom(stored["key"]["model"]), device)
+        images = self.images
         self.depths = [d for d in depths if d in images]
         if not self.depths:
             raise SkinOpticsError(f"MC reference {ref_path} holds none of the depths {depths}")
-        self._cams: dict = {}
         self.mc = {}
         for d in self.depths:
             halves = images[d]
-            lin_t = self.mc_cam.linear((0.5 * (halves[0] + halves[1])).clamp_min(0))
+            lin_t = self.mc_linear(0.5 * (halves[0] + halves[1]))
             lin = lin_t[0].permute(1, 2, 0).numpy()
-            hl = [self.mc_cam.linear(h.clamp_min(0))[0].permute(1, 2, 0).numpy() for h in halves]
+            hl = [self.mc_linear(h)[0].permute(1, 2, 0).numpy() for h in halves]
             noise = delta_e2000_linear_srgb(hl[0], hl[1])[self.inside] / math.sqrt(2.0)  # per-pixel MC noise, ΔE00
             noise_core = delta_e2000_linear_srgb(hl[0][self.core].mean(0), hl[1][self.core].mean(0)) / math.sqrt(2.0)
             self.mc[d] = dict(
@@ -102,30 +150,12 @@ class ErrorScene:
         self.converged: dict = {}
         self.labs: dict = {}  # config name -> {depth: CIELAB image}
 
-    def camera(self, grid, dtype):
-        k = (grid, dtype)
-        if k not in self._cams:
-            self._cams[k] = bench_camera(grid, dtype, self.fov, self.n, self.device)
-        return self._cams[k]
-
     def render(self, cfg: BenchConfig, depth):
         """Linear sRGB ``(1, 3, H, W)`` float64 (CPU) of one configuration at one depth, by its own camera."""
         import torch
 
-        from ...imaging import Dermatoscope
-
         dtype = getattr(torch, cfg.dtype)
-        skip, band = skip_setting(cfg.skip)
-        scope = Dermatoscope(
-            self.camera(cfg.grid, dtype),
-            method=cfg.solver,
-            lateral=True,
-            polarised=True,
-            extinction_ratio=0.0,
-            band_tolerance=band,
-            skip=skip,
-            compile=cfg.compiled,
-        )
+        scope = self.scope(cfg.solver, cfg.grid, dtype, cfg.skip, compile=cfg.compiled)
         out = scope.render(
             self.model, {"lesion_mask": self.mask.to(dtype=dtype, device=self.device)}, lesion_depth_mm=depth
         )
@@ -239,11 +269,13 @@ def het_seconds(cfg: BenchConfig, device, repeats: int) -> float:
     dominate there, unlike in the 24² validation scene that the skip rules collapse)."""
     import torch
 
-    from ...imaging import Dermatoscope
+    from ...imaging.dermatoscope import Dermatoscope
 
     model, cam, maps = het_scene(HET_SIZE, cfg.grid, cfg.dtype, device)
     skip, band = skip_setting(cfg.skip)
-    scope = Dermatoscope(cam, method=cfg.solver, band_tolerance=band, skip=skip, compile=cfg.compiled)
+    scope = Dermatoscope.from_device(
+        BENCH_DEVICE, camera=cam, method=cfg.solver, band_tolerance=band, skip=skip, compile=cfg.compiled
+    )
     ts = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -259,17 +291,19 @@ def skip_rule_rows(scene, solver, grid, dtype, n, machine, progress):
     time and the largest ΔE00 against the all-off render."""
     import torch
 
-    from ...imaging import Dermatoscope, disk_mask
+    from ...imaging import disk_mask
     from ...imaging.colour import delta_e2000_array, linear_srgb_to_lab_array
+    from ...imaging.dermatoscope import Dermatoscope
 
     dt = getattr(torch, dtype)
     cam = bench_camera(grid, dt, scene.fov, n, scene.device)
     mask = disk_mask((n, n), cam.pixel_pitch_mm, scene.radius)[:, 0].to(dtype=dt, device=scene.device)
     out, ref = [], None
-    Dermatoscope(cam, method=solver).render(scene.model, {"lesion_mask": mask}, lesion_depth_mm=scene.depths[-1])
+    warm = Dermatoscope.from_device(BENCH_DEVICE, camera=cam, method=solver)
+    warm.render(scene.model, {"lesion_mask": mask}, lesion_depth_mm=scene.depths[-1])
     for skip in ("none", "all") + tuple(f"no-{r}" for r in SKIP_RULES):
         rules, band = skip_setting(skip)
-        scope = Dermatoscope(cam, method=solver, extinction_ratio=0.0, band_tolerance=band, skip=rules)
+        scope = Dermatoscope.from_device(MC_DEVICE, camera=cam, method=solver, band_tolerance=band, skip=rules)
         ts = []
         while not ts or (len(ts) < 2 and ts[0] < 1.0):  # fast rows: the better of two
             t0 = time.perf_counter()

@@ -11,7 +11,7 @@ import subprocess
 import sys
 import time
 
-from .config import progress_write
+from .config import BENCH_DEVICE, progress_write
 from .scene import het_scene, sync_device
 
 __all__ = ["machine_info", "peak_mb", "timing_child", "compile_child", "run_child", "timing_rows", "mc_timing"]
@@ -80,7 +80,7 @@ def timing_child(cfg: dict) -> list[dict]:
             )
             continue
         model, cam, maps = het_scene(n, cfg["grid"], cfg["dtype"], device)
-        scope = Dermatoscope(cam, method=cfg["solver"])
+        scope = Dermatoscope.from_device(BENCH_DEVICE, camera=cam, method=cfg["solver"])
         if str(device).startswith("cuda"):
             torch.cuda.reset_peak_memory_stats()
         times = []
@@ -113,7 +113,7 @@ def compile_child(cfg: dict) -> list[dict]:
         model, cam, maps = het_scene(n, cfg["grid"], cfg["dtype"], device)
         res = {}
         for label, comp in (("eager", False), ("first", True), ("compiled", True)):
-            scope = Dermatoscope(cam, method=cfg["solver"], compile=comp)
+            scope = Dermatoscope.from_device(BENCH_DEVICE, camera=cam, method=cfg["solver"], compile=comp)
             reps = 1 if label == "first" else cfg["repeats"]
             ts = []
             for _ in range(reps):
@@ -192,21 +192,14 @@ def mc_timing(scene, photons):
     """Fresh short MC run of the scene at the deepest reference depth; returns its time per photon."""
     import torch
 
-    from ...montecarlo import Cylinder, ImageGrid, simulate
+    from ...montecarlo import ImageGrid, simulate
+    from ...montecarlo.inclusion import lesion_cylinder
+    from ..sweep import SWEEP_LESION_TYPE
 
     d = scene.depths[-1]
     wl = torch.tensor(scene.key["wl"], dtype=torch.float64)
     bg = scene.model.optical_properties(wl)
-    les = scene.model.lesion_properties(wl)
-    cyl = Cylinder(
-        radius_mm=scene.radius,
-        top_mm=d,
-        thickness_mm=scene.model.lesion.thickness_mm,
-        mua=les.mua[:, 0],
-        mus=les.mus[:, 0],
-        g=les.g[:, 0],
-        n=les.n[:, 0],
-    )
+    cyl = lesion_cylinder(scene.model, SWEEP_LESION_TYPE, wl, scene.radius, depth_mm=d)
     kw = dict(
         source="wide",
         inclusion=cyl,

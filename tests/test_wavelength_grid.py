@@ -70,3 +70,31 @@ def test_bad_spellings_name_the_field(bad):
     with pytest.raises(ValidationError) as e:
         parse_wavelength_grid(bad, key="imaging.wavelengths_nm", source="spec.toml")
     assert e.value.field == "imaging.wavelengths_nm" and e.value.source == "spec.toml"
+
+
+def test_trial_spec_takes_the_camera_matched_form():
+    """``[imaging] wavelengths_nm = {camera = N}``: each device gets N nodes matched to its own light and camera."""
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from trial_helpers import tiny_raw
+
+    from skinoptics.imaging.camera import camera_matched_wavelengths
+    from skinoptics.trials.cases import make_dermatoscope
+    from skinoptics.trials.spec import SpecError, spec_from_dict
+
+    raw = tiny_raw()
+    raw["imaging"]["wavelengths_nm"] = {"camera": 6}
+    spec = spec_from_dict(raw, "tiny.toml")
+    im = json.dumps(spec.data["imaging"], sort_keys=True)
+    for dev in (spec.data["devices"][0], spec.data["reference"]):
+        cam = make_dermatoscope(json.dumps(dev, sort_keys=True), im).camera
+        want = camera_matched_wavelengths(6, illuminant=dev["illuminant"], sensitivities=dev["camera"])
+        torch.testing.assert_close(cam.wavelengths, want, rtol=0, atol=0)
+        assert cam.quadrature == "projected"
+    raw["imaging"]["wavelengths_nm"] = {"camera": 1}
+    with pytest.raises(SpecError) as e:
+        spec_from_dict(raw, "tiny.toml")
+    assert e.value.field == "imaging.wavelengths_nm" and "tiny.toml" in str(e.value)

@@ -17,7 +17,8 @@ Schema (see ``models/trials/demo.toml``)::
                                 radius_mm, melanin_scale, aspect (ellipse: minor/major), irregularity (irregular),
                                 thickness_mm, structures (list; none available yet); a number or a [lo, hi] range
     [[population.cases]]        sampling = "table": one row per patient (phantom, lesion, depth_mm, radius_mm, …)
-    [imaging]        pixels, field_of_view_mm, working_distance_mm, wavelengths_nm = [lo, hi, n], method, lateral
+    [imaging]        pixels, field_of_view_mm, working_distance_mm, wavelengths_nm = [lo, hi, n] or {camera = N}
+                     (N nodes matched to each device's light and camera, projected quadrature), method, lateral
     [reference]      the ground-truth device (device keys; default: CIE 1931 observer, D65, cross-polarised,
                      no blur, no noise)
     [[devices]]      name, illuminant, camera, colour_correction, polarised, contact_plate (false or
@@ -381,7 +382,17 @@ def spec_from_dict(
         source, "imaging.working_distance_mm", imaging["working_distance_mm"], 0.0, 1000.0, "(0, 1000] mm", lo_open=True
     )
     wl = imaging["wavelengths_nm"]
-    if (
+    grid_text = "[lo, hi, n] with 360 ≤ lo < hi ≤ 830 nm, 2 ≤ n ≤ 401, or {camera = N} / 'camera:N' (2 ≤ N ≤ 401)"
+    if isinstance(wl, (dict, str)):  # a camera-matched (or named) grid of the one grid parser, matched per device
+        from ..imaging.camera.grid import parse_wavelength_grid
+
+        try:
+            n_wl = parse_wavelength_grid(wl, key="imaging.wavelengths_nm", source=source).nodes.numel()
+        except SkinOpticsError as exc:
+            raise _err(source, "imaging.wavelengths_nm", wl, grid_text, hint=str(exc)[:200]) from exc
+        if not 2 <= n_wl <= 401:
+            raise _err(source, "imaging.wavelengths_nm", wl, grid_text)
+    elif (
         not isinstance(wl, list)
         or len(wl) != 3
         or not all(isinstance(x, (int, float)) for x in wl)
@@ -389,8 +400,9 @@ def spec_from_dict(
         or not (360 <= wl[0] < wl[1] <= 830)
         or not (2 <= wl[2] <= 401)
     ):
-        raise _err(source, "imaging.wavelengths_nm", wl, "[lo, hi, n] with 360 ≤ lo < hi ≤ 830 nm, 2 ≤ n ≤ 401")
-    imaging["wavelengths_nm"] = [float(wl[0]), float(wl[1]), int(wl[2])]
+        raise _err(source, "imaging.wavelengths_nm", wl, grid_text)
+    else:
+        imaging["wavelengths_nm"] = [float(wl[0]), float(wl[1]), int(wl[2])]
     _choice(source, "imaging.method", imaging["method"], METHODS)
     _bool(source, "imaging.lateral", imaging["lateral"])
     fov = float(imaging["field_of_view_mm"])

@@ -1,7 +1,10 @@
-"""The README's Python examples run as written, and its test command is exactly what .ci/run runs."""
+"""The Python examples of the README and of the results pages (docs/results/*.md) run as written, and the README's
+test command is exactly what .ci/run runs."""
 
 import re
 from pathlib import Path
+
+import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 README = (REPO / "README.md").read_text()
@@ -12,6 +15,12 @@ def test_python_examples_run():
     assert blocks
     for code in blocks:
         exec(compile(code, "README.md", "exec"), {})
+
+
+@pytest.mark.parametrize("page", sorted((REPO / "docs" / "results").glob("*.md")), ids=lambda p: p.name)
+def test_results_pages_python_examples_run(page):
+    for code in re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S):
+        exec(compile(code, str(page.relative_to(REPO)), "exec"), {})
 
 
 def test_ci_runs_the_readme_test_command():

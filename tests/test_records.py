@@ -119,11 +119,20 @@ def test_bad_markers_name_the_line(tmp_path, ref, msg):
     assert "README.md:2" in str(e.value)
 
 
-def test_readme_numbers_match_their_records():
-    bad = [(ref, old, new) for ref, old, new in regen.readme_values((REPO / "README.md").read_text()) if old != new]
-    assert not bad, "README numbers differ from their records (python tools/regenerate.py --readme):\n" + "\n".join(
-        f"  {ref}: README {old!r}, record {new!r}" for ref, old, new in bad
+@pytest.mark.parametrize("page", regen.marked_pages(), ids=lambda p: p.relative_to(REPO).as_posix())
+def test_readme_numbers_match_their_records(page):
+    name = page.relative_to(REPO).as_posix()
+    values = regen.readme_values(page.read_text(), name=name)
+    bad = [(ref, old, new) for ref, old, new in values if old != new]
+    assert not bad, f"{name} numbers differ from their records (python tools/regenerate.py --readme):\n" + "\n".join(
+        f"  {ref}: page {old!r}, record {new!r}" for ref, old, new in bad
     )
+
+
+def test_moved_results_keep_their_markers():
+    # the README's results moved to docs/results/: the numbers held to records there are still checked
+    pages = [p for p in regen.marked_pages() if p.parent.name == "results"]
+    assert pages and sum(len(regen.readme_values(p.read_text())) for p in pages) >= 39
 
 
 def test_stamped_outputs_unchanged_since_regeneration():

@@ -7,8 +7,8 @@ outputs, approximate minutes, optional ``needs``). Usage, from the repository ro
     python tools/regenerate.py --only bench sweep     # regenerate some (in the order given)
     python tools/regenerate.py                        # regenerate every record (hours on a 2-core machine)
     python tools/regenerate.py --dry-run              # print what would run
-    python tools/regenerate.py --readme               # refill README text between <!-- record: ... --> markers
-    python tools/regenerate.py --check-readme         # exit 1 if the README differs from the records
+    python tools/regenerate.py --readme               # refill README and docs/ text between <!-- record: ... --> markers
+    python tools/regenerate.py --check-readme         # exit 1 if the README or a docs/ page differs from the records
 
 After a command succeeds, every output is stamped with where it came from: a ``.json`` output whose top level is an
 object gets a ``"provenance"`` key, a ``.md`` output an HTML comment as its last line (replaced on the next run),
@@ -17,6 +17,7 @@ and ``records/NAME.json`` lists the command, code version (``git describe --alwa
 
 README markers
 --------------
+In ``README.md`` and in every Markdown page under ``docs/`` (:func:`marked_pages`):
 ``<!-- record: PATH#POINTER | FORMAT -->TEXT<!-- /record -->``. PATH is a ``.json`` or ``.csv`` file of the
 repository (a CSV reads as a list of row objects), POINTER a JSON pointer (RFC 6901: ``/key/0/key``, ``~1`` for a
 ``/`` inside a key) whose segments may also select a list element by fields, ``[field=value,field=value]`` (a ``/``
@@ -43,6 +44,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 RECORDS = REPO / "records.toml"
 README = REPO / "README.md"
+DOCS = REPO / "docs"
 PROVENANCE_DIR = REPO / "records"
 MD_STAMP = re.compile(r"\n?<!-- provenance: .*? -->\n?\Z", re.S)
 MARKER = re.compile(r"<!-- record: (?P<ref>[^|>]+?)(?:\s*\|\s*(?P<fmt>.*?))?\s*-->(?P<text>.*?)<!-- /record -->", re.S)
@@ -300,6 +302,13 @@ def readme_values(text: str, root: Path = REPO, name: str = "README.md") -> list
     return out
 
 
+def marked_pages(root: Path = REPO) -> list[Path]:
+    """The Markdown files whose record markers are checked: ``README.md`` and every page under ``docs/`` (not the
+    Sphinx build)."""
+    docs = sorted(p for p in (root / "docs").rglob("*.md") if "_build" not in p.relative_to(root).parts)
+    return [root / "README.md", *docs]
+
+
 def fill_readme(text: str, root: Path = REPO, name: str = "README.md") -> str:
     """``text`` with every marker's text replaced by the value its record gives."""
     values = iter(readme_values(text, root, name))
@@ -335,18 +344,25 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{len(records)} records, about {sum(r['minutes'] for r in records):g} min in all")
             return 0
         if args.readme or args.check_readme:
-            text = README.read_text()
-            if args.check_readme:
-                bad = [(ref, old, new) for ref, old, new in readme_values(text) if old != new]
-                for ref, old, new in bad:
-                    print(f"README.md: {ref}: README says {old!r}, the record gives {new!r}")
-                print(f"{len(readme_values(text)) - len(bad)} README numbers match their records, {len(bad)} differ")
-                return 1 if bad else 0
-            new = fill_readme(text)
-            if new != text:
-                _write_atomic(README, new)
-            print(f"README.md: {len(readme_values(new))} marked numbers filled from the records")
-            return 0
+            n_bad = 0
+            for page in marked_pages():
+                name = page.relative_to(REPO).as_posix()
+                text = page.read_text()
+                values = readme_values(text, name=name)
+                if not values:
+                    continue
+                if args.check_readme:
+                    bad = [(ref, old, new) for ref, old, new in values if old != new]
+                    for ref, old, new in bad:
+                        print(f"{name}: {ref}: the page says {old!r}, the record gives {new!r}")
+                    print(f"{name}: {len(values) - len(bad)} numbers match their records, {len(bad)} differ")
+                    n_bad += len(bad)
+                    continue
+                new = fill_readme(text, name=name)
+                if new != text:
+                    _write_atomic(page, new)
+                print(f"{name}: {len(values)} marked numbers filled from the records")
+            return 1 if n_bad else 0
         by_name = {r["name"]: r for r in records}
         chosen = records
         if args.only:

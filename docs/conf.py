@@ -1,6 +1,7 @@
-"""Sphinx configuration of the skinoptics API reference (built from the numpydoc docstrings).
+"""Sphinx configuration of the skinoptics documentation: the results pages (``docs/results/*.md``, Markdown through
+myst-parser) and the API reference (``docs/api``, built from the numpydoc docstrings).
 
-Build: ``sphinx-build -W -b html docs/api docs/api/_build/html`` (``pip install -e ".[docs]"``);
+Build: ``sphinx-build -W -b html docs docs/_build/html`` (``pip install -e ".[docs]"``);
 ``tests/test_docs.py`` runs the same build with warnings as errors.
 """
 
@@ -8,8 +9,8 @@ import os
 import sys
 from pathlib import Path
 
-# the source tree (tests/test_docs.py builds a copy of docs/api elsewhere and names the tree in SKINOPTICS_ROOT)
-ROOT = Path(os.environ.get("SKINOPTICS_ROOT", Path(__file__).resolve().parents[2]))
+# the source tree (tests/test_docs.py builds a copy of docs/ elsewhere and names the tree in SKINOPTICS_ROOT)
+ROOT = Path(os.environ.get("SKINOPTICS_ROOT", Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(ROOT))
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -26,9 +27,17 @@ extensions = [
     "sphinx.ext.napoleon",
     "sphinx.ext.mathjax",
     "sphinx.ext.viewcode",
+    "myst_parser",
 ]
-templates_path = ["_templates"]
-exclude_patterns = ["_build", "generated/*.rst.bak"]
+templates_path = ["api/_templates"]
+# only these are documentation sources: the folders beside them hold recorded outputs (reports, tables, figures)
+# that the results pages link to or show
+include_patterns = ["index.rst", "api/**", "results/**", "notebooks/**"]
+exclude_patterns = ["_build", "api/generated/*.rst.bak"]
+source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
+# the results pages are read on GitHub as well: their links to recorded outputs outside docs/ (benchmarks/,
+# fitting/) are plain relative links, which Sphinx cannot resolve as documents
+myst_heading_anchors = 3
 
 # numpydoc-style docstrings (Parameters / Returns / References sections) through napoleon
 napoleon_google_docstring = False
@@ -52,7 +61,7 @@ nitpicky = False
 
 html_theme = "alabaster"
 html_static_path: list[str] = []
-html_title = f"skinoptics {release} API"
+html_title = f"skinoptics {release}"
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -107,7 +116,7 @@ def _process_docstring(app, what, name, obj, options, lines):
 
 
 def _notebook_pages(app):
-    """docs/api/notebooks/<name>.rst for each notebooks/*.py (jupytext percent script): its text and code, with a
+    """docs/notebooks/<name>.rst for each notebooks/*.py (jupytext percent script): its text and code, with a
     pointer to run it; written at build time so that a new notebook needs no docs edit."""
     out = Path(app.srcdir) / "notebooks"
     out.mkdir(exist_ok=True)
@@ -126,6 +135,30 @@ def _notebook_pages(app):
     )
 
 
+# A results page links the recorded reports it summarises (docs/sweep/summary.md, benchmarks/*.md, fitting/*.md):
+# plain relative links that GitHub follows. They are not Sphinx documents (only index, api/, results/ and
+# notebooks/ are), so in the HTML build they become download links to the file itself.
+_REPORT_LINK = re.compile(r"(?<!!)\[([^\]\n]+)\]\(((?:\.\./)+[^)#\s]+\.md)(#[^)\s]*)?\)")
+
+
+def _report_links(app, docname, source):
+    if not docname.startswith("results/"):
+        return
+    here = Path(app.srcdir) / docname
+
+    def sub(m):
+        target = os.path.normpath(here.parent / m.group(2))
+        if os.path.commonpath([target, os.path.normpath(Path(app.srcdir) / "results")]) == os.path.normpath(
+            Path(app.srcdir) / "results"
+        ):
+            return m.group(0)  # another results page: a document link
+        text = m.group(1).replace("`", "")
+        return f"{{download}}`{text} <{m.group(2)}>`"
+
+    source[0] = _REPORT_LINK.sub(sub, source[0])
+
+
 def setup(app):
     app.connect("builder-inited", _notebook_pages)
+    app.connect("source-read", _report_links)
     app.connect("autodoc-process-docstring", _process_docstring, priority=600)

@@ -347,16 +347,15 @@ def test_wide_field_image_shows_the_lesion():
 
 def test_segment_add_matches_index_add():
     # the deterministic tally used off-CPU (checked here on CPU against index_add_)
-    import importlib
+    from skinoptics.montecarlo.transport import segment_add
 
-    sim = importlib.import_module("skinoptics.montecarlo.simulate")
     g = torch.Generator().manual_seed(0)
     idx = torch.randint(0, 7, (1000,), generator=g)
     val = torch.rand(1000, generator=g, dtype=torch.float64)
     a = torch.zeros(7, dtype=torch.float64)
     b = torch.zeros(7, dtype=torch.float64)
     a.index_add_(0, idx, val)
-    sim._segment_add(b, idx, val)
+    segment_add(b, idx, val)
     assert torch.allclose(a, b, rtol=1e-12, atol=1e-12)
 
 

@@ -8,6 +8,7 @@ other devices and as its independent check.
 """
 
 from .inclusion import Cylinder
-from .simulate import BACKENDS, SOURCES, ImageGrid, MCResult, resolve_backend, simulate
+from .result import ImageGrid, MCResult
+from .simulate import BACKENDS, SOURCES, resolve_backend, simulate
 
 __all__ = ["simulate", "MCResult", "Cylinder", "ImageGrid", "SOURCES", "BACKENDS", "resolve_backend"]

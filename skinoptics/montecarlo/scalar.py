@@ -1,6 +1,6 @@
 """Packet-serial Monte Carlo transport compiled with numba — the default CPU path of :func:`simulate`.
 
-Same physics and the same conventions as the vectorised torch kernel in ``_kernel.py`` / ``simulate._step``
+Same physics and the same conventions as the vectorised torch kernel in ``_kernel.py`` / ``transport.py``
 (MCML, Wang, Jacques & Zheng 1995, Comput. Methods Programs Biomed. 47:131-146; section numbers refer to the
 MCML manual, Wang & Jacques 1992):
 

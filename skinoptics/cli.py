@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "skinoptics.experiments.bench",
     "skinoptics.experiments.gallery",
     "skinoptics.trials.cli",
+    "skinoptics.design.cli",
 )
 
 

@@ -95,7 +95,7 @@ def optimise_sensor(spec, sensor: str, ps, checkpoint: Path, *, state: dict | No
         terms = objective_terms(spec, dv, ps)
         terms["total"].backward()
         opt.step()
-        history.append({k: float(v) for k, v in terms.items()})
+        history.append({k: float(v.detach()) for k, v in terms.items()})
         it += 1
         if bar is not None:
             bar.update(1)

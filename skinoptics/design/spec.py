@@ -32,11 +32,12 @@ import json
 import math
 import tomllib
 from dataclasses import dataclass
+from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 
 from ..errors import SkinOpticsError
-from ..trials.spec import METRIC_NAMES, SpecError, TrialSpec, load_spec
+from ..trials.spec import SpecError, TrialSpec, load_spec
 from .basis import basis_names
 
 __all__ = ["DesignSpec", "load_design", "design_from_dict", "list_designs", "ILLUMINATIONS", "OBJECTIVES"]
@@ -152,9 +153,15 @@ def _trial(source, key, name, base_dir: Path) -> TrialSpec:
     p = Path(name)
     target = str(p if p.is_absolute() or not name.endswith(".toml") else (base_dir / p).resolve())
     try:
-        return load_spec(target)
+        return _load_trial(target, Path(target).stat().st_mtime_ns if Path(target).is_file() else 0)
     except SkinOpticsError as exc:
         raise _err(source, key, name, "a valid trial spec", hint=str(exc)[:300]) from exc
+
+
+@lru_cache(maxsize=8)
+def _load_trial(target: str, mtime_ns: int) -> TrialSpec:
+    """:func:`load_spec`, cached per file version (validating a trial spec builds its cameras)."""
+    return load_spec(target)
 
 
 def _sensors(source, key, v, trial: TrialSpec, start: dict):
@@ -230,7 +237,6 @@ def design_from_dict(raw: dict, source: str = "<dict>", *, base_dir: Path | None
         raise _err(source, "objective", obj, "at least one weight > 0")
     if obj["metric"] not in ("de00_lesion", "de00_skin", "contrast"):
         raise _err(source, "objective.metric", obj["metric"], "one of de00_lesion, de00_skin, contrast")
-    assert obj["metric"] in METRIC_NAMES
 
     con = d["constraints"]
     con["power"] = _number(source, "constraints.power", con["power"], 0.0, 100.0, "(0, 100]", lo_open=True)

@@ -1,0 +1,95 @@
+"""Check of the Cramér-Rao bound against the inversion: the empirical spread of :func:`fit_image` over noisy renders.
+
+A uniform skin patch of a phantom is imaged by a device (its camera with shot + read noise, no blur: the pixel-wise
+fit does not model blur) many times over; every pixel is inverted for (epidermal melanin, blood, SO2) with the
+other parameters at their true values. The image model's Fisher information is ``J = ∂μ/∂θᵀ Σ⁻¹ ∂μ/∂θ`` with
+``μ(θ) = camera.linear(R(θ))`` — the device's own colour-corrected linear values, whose noise
+(:func:`~skinoptics.imaging.camera.sensor.add_sensor_noise`) has variance ``(N_fw μ + σ_r²) / N_fw²`` — and
+``∂μ/∂θ`` is taken by :func:`torch.func.jacrev` through the image solver. The response curve is a per-channel
+invertible map, so the bound in linear values is the bound for the encoded image too.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ..imaging import Camera
+from ..imaging.camera.optics import specular_fraction
+from ..inversion import fit_image
+from ..solvers import DEFAULT_IMAGE_SOLVER, reflectance
+
+__all__ = ["crb_vs_inversion", "CHECK_PARAMETERS"]
+
+CHECK_PARAMETERS = ("epidermal_melanin", "blood", "so2")
+
+
+def crb_vs_inversion(
+    model,
+    *,
+    illuminant: str = "LED-B3",
+    sensor: str = "Nikon 5100 (NPL)",
+    colour_correction: bool = True,
+    full_well_electrons: float = 20000.0,
+    read_noise_electrons: float = 5.0,
+    pixels: int = 20,
+    seed: int = 0,
+    wavelengths=None,
+    method: str = DEFAULT_IMAGE_SOLVER,
+    max_iter: int = 40,
+) -> dict:
+    """Empirical std of the per-pixel inversion over ``pixels²`` noisy pixels vs the CRB.
+
+    Parameters
+    ----------
+    model : SkinModel
+        The skin (its map values are the truth).
+    illuminant, sensor, colour_correction, full_well_electrons, read_noise_electrons
+        The device (the defaults: the demo trial's device A without blur).
+    pixels : int
+        Side of the noisy patch (``pixels²`` independent noise draws).
+    wavelengths : Tensor (L,), optional
+        Grid [nm] (default 400-700 nm, 31 nodes).
+
+    Returns
+    -------
+    dict
+        ``truth``, ``crb``, ``empirical_std``, ``ratio`` (empirical / CRB) and ``mean_bias`` per parameter
+        (units of the parameter), and ``converged`` (fraction of pixels).
+    """
+    from .data import _alias_value
+
+    wl = wavelengths if wavelengths is not None else torch.linspace(400.0, 700.0, 31, dtype=torch.float64)
+    kw = dict(illuminant=illuminant, sensitivities=sensor, colour_correction=colour_correction)
+    cam = Camera(
+        wl, noise=True, full_well_electrons=full_well_electrons, read_noise_electrons=read_noise_electrons, **kw
+    )
+    cam_fit = Camera(wl, **kw)
+    w_spec = specular_fraction(polarised=True)
+    theta0 = torch.tensor([_alias_value(model, k) for k in CHECK_PARAMETERS], dtype=wl.dtype)
+
+    def apparent(theta):
+        maps = {k: theta[i].reshape(1, 1, 1) for i, k in enumerate(CHECK_PARAMETERS)}
+        res = reflectance(model.optical_properties(wl, maps), method, "collimated")
+        return (res.diffuse + w_spec * res.specular).reshape(-1)
+
+    def mu(theta):
+        return cam_fit.linear(apparent(theta).reshape(1, -1, 1, 1)).reshape(-1)
+
+    m0, G = mu(theta0).detach(), torch.func.jacrev(mu)(theta0).detach()  # (3,), (3, 3)
+    var = (full_well_electrons * m0 + read_noise_electrons**2) / full_well_electrons**2
+    J = G.T @ (G / var[:, None])
+    bound = torch.linalg.inv(J).diagonal().sqrt()
+    R = apparent(theta0).detach().reshape(1, -1, 1, 1).expand(1, wl.numel(), pixels, pixels).contiguous()
+    image = cam.capture(R, torch.Generator().manual_seed(seed)).image
+    fit = fit_image(image, model, camera=cam_fit, free=CHECK_PARAMETERS, method=method, max_iter=max_iter)
+    out = dict(truth={}, crb={}, empirical_std={}, ratio={}, mean_bias={})
+    for i, k in enumerate(CHECK_PARAMETERS):
+        est = fit.params[k].reshape(-1)
+        out["truth"][k] = float(theta0[i])
+        out["crb"][k] = float(bound[i])
+        out["empirical_std"][k] = float(est.std())
+        out["ratio"][k] = float(est.std() / bound[i])
+        out["mean_bias"][k] = float(est.mean() - theta0[i])
+    out["converged"] = float(fit.converged.double().mean())
+    out["pixels"] = pixels * pixels
+    return out

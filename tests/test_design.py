@@ -308,3 +308,25 @@ def test_crb_predicts_the_spread_of_the_image_inversion(phantom):
     r = crb_vs_inversion(load_phantom(phantom), pixels=16, seed=1)
     for k, v in r["ratio"].items():
         assert 1 / 1.5 < v < 1.5, (k, r)
+
+
+# ----------------------------------------------------------------------------------------------------- FitOptions
+def test_fit_options_replace_the_solver_keywords_and_are_validated():
+    """inversion/core.py split: FitOptions(...) gives the same fit as the keyword arguments it replaces."""
+    from skinoptics.errors import ValidationError
+    from skinoptics.inversion import FitOptions, fit_spectra
+    from skinoptics.tissue import load_phantom
+
+    model = load_phantom("fitzpatrick-iii")
+    wl = torch.linspace(450.0, 650.0, 9, dtype=torch.float64)
+    g = torch.Generator().manual_seed(2)
+    y = (0.2 + 0.3 * torch.rand(3, 1, generator=g, dtype=torch.float64)) * torch.linspace(0.8, 1.2, 9)
+    kw = dict(optimizer="lm", max_iter=7, n_starts=2, lut_size=27)
+    a = fit_spectra(y, wl, model, ("epidermal_melanin", "blood"), method="km-calibrated", **kw)
+    b = fit_spectra(y, wl, model, ("epidermal_melanin", "blood"), method="km-calibrated", options=FitOptions(**kw))
+    for k in a.names:
+        assert torch.equal(a.params[k], b.params[k]) and torch.equal(a.std[k], b.std[k])
+    with pytest.raises(ValidationError, match="optimizer"):
+        FitOptions(optimizer="newton")
+    with pytest.raises(ValidationError, match="max_iter"):
+        FitOptions(max_iter=0)

@@ -6,6 +6,8 @@ Public API
     Fit reflectance spectra ``(N, L)``.
 :func:`fit_image`
     Fit an RGB image (with its camera) or a multispectral image ``(B, L, H, W)`` pixel by pixel, optional TV.
+:class:`FitOptions`
+    Solver settings (optimiser, iterations, starts, uncertainty thresholds) as one validated object.
 :class:`FitResult`
     Maps, Gauss-Newton std and correlation, identifiability flags, fitted values, residual, RMSE.
 :data:`PARAMETERS`
@@ -15,7 +17,7 @@ Public API
 """
 
 from .baseline import TsumuraUnmixing, tsumura_unmix
-from .core import OPTIMIZERS, FitResult, fit_image, fit_observations, fit_spectra
+from .core import OPTIMIZERS, FitOptions, FitResult, fit_image, fit_observations, fit_spectra
 from .forward import ForwardModel, camera_observation, specular_weight
 from .parameters import PARAMETERS, Bound, registry_bound
 
@@ -24,6 +26,7 @@ __all__ = [
     "fit_image",
     "fit_observations",
     "FitResult",
+    "FitOptions",
     "ForwardModel",
     "PARAMETERS",
     "Bound",

@@ -37,7 +37,6 @@ References
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
 from typing import Mapping
 
 import torch
@@ -47,65 +46,12 @@ from ..errors import ShapeError, ValidationError
 from ..tissue import SkinModel
 from .forward import ForwardModel, camera_observation, check_wavelengths
 from .optimisers import OPTIMIZERS, gradient_fit, levenberg_marquardt, lookup_starts, weighted_residual
+from .options import FitOptions, FitResult
 from .uncertainty import gauss_newton_uncertainty
 
-__all__ = ["FitResult", "fit_spectra", "fit_image", "fit_observations", "OPTIMIZERS"]
+__all__ = ["FitResult", "FitOptions", "fit_spectra", "fit_image", "fit_observations", "OPTIMIZERS"]
 
 _SRC = "inversion"
-
-
-@dataclass
-class FitResult:
-    """Output of :func:`fit_spectra` / :func:`fit_image`.
-
-    Shapes: ``(N,)`` per spectrum (or ``(B, H, W)`` per pixel for images); ``C`` observed values per sample.
-
-    Attributes
-    ----------
-    params : dict of Tensor
-        Recovered parameters by name (units of :data:`PARAMETERS`).
-    std : dict of Tensor
-        Gauss-Newton standard deviation of each parameter (``inf`` where the data do not constrain it).
-    identifiable : dict of Tensor (bool)
-        False where the parameter is flagged not identifiable.
-    correlation : Tensor ``(*shape, P, P)``
-        Posterior correlation matrix.
-    fitted : Tensor ``(*shape, C)``
-        Model observation at the solution; ``residual`` = data − fitted.
-    spectra : Tensor ``(*shape, L)``
-        Model apparent reflectance at the solution.
-    rmse : Tensor ``(*shape,)``
-        Root-mean-square residual per sample.
-    converged : Tensor ``(*shape,)`` bool
-        Whether the stopping test was met before ``max_iter``.
-    names : tuple of str
-        Free parameter names (order of ``correlation``).
-    info : dict
-        Iterations, optimiser, noise level used, timings.
-    """
-
-    params: dict
-    std: dict
-    identifiable: dict
-    correlation: Tensor
-    fitted: Tensor
-    residual: Tensor
-    spectra: Tensor
-    rmse: Tensor
-    converged: Tensor
-    names: tuple
-    info: dict = field(default_factory=dict)
-
-    def summary(self) -> dict:
-        """Per parameter: median value, median std and the fraction of samples flagged identifiable."""
-        return {
-            k: dict(
-                median=float(self.params[k].median()),
-                median_std=float(self.std[k].median()),
-                identifiable_fraction=float(self.identifiable[k].double().mean()),
-            )
-            for k in self.names
-        }
 
 
 def _check_observations(y: Tensor, C: int, name: str) -> Tensor:
@@ -137,28 +83,40 @@ def fit_observations(
     image_shape=None,
     init: Mapping[str, Tensor] | None = None,
     jacobian: str = "fd",
+    options: FitOptions | None = None,
 ) -> FitResult:
     """Fit observations ``y`` ``(N, C)`` with a :class:`ForwardModel` (the engine of the public functions).
 
-    Parameters are those of :func:`fit_spectra`; ``image_shape = (B, H, W)`` enables ``tv_weight``.
+    Parameters are those of :func:`fit_spectra`; ``image_shape = (B, H, W)`` enables ``tv_weight``; ``options``
+    (a :class:`FitOptions`), when given, replaces the solver keyword arguments.
     """
     import time
 
     from tqdm.auto import tqdm
 
-    if optimizer not in OPTIMIZERS:
-        raise ValidationError("optimizer", optimizer, f"one of {OPTIMIZERS}", source=_SRC)
-    if jacobian not in ("fd", "ad"):
-        raise ValidationError("jacobian", jacobian, "'fd' or 'ad'", source=_SRC)
-    for nm, v, lo in (
-        ("max_iter", max_iter, 1),
-        ("n_starts", n_starts, 1),
-        ("lut_size", lut_size, 1),
-        ("chunk_size", chunk_size, 1),
-    ):
-        if int(v) != v or v < lo:
-            raise ValidationError(nm, v, f"an integer ≥ {lo}", source=_SRC)
-    if tv_weight < 0 or (tv_weight > 0 and image_shape is None):
+    if options is None:
+        options = FitOptions(
+            optimizer=optimizer,
+            max_iter=max_iter,
+            tol=tol,
+            n_starts=n_starts,
+            lut_size=lut_size,
+            chunk_size=chunk_size,
+            progress=progress,
+            lr=lr,
+            max_relative_std=max_relative_std,
+            max_correlation=max_correlation,
+            tv_weight=tv_weight,
+            tv_iter=tv_iter,
+            jacobian=jacobian,
+        )
+    o = options
+    optimizer, max_iter, tol, n_starts, lut_size, chunk_size = (
+        o.optimizer, o.max_iter, o.tol, o.n_starts, o.lut_size, o.chunk_size
+    )  # fmt: skip
+    progress, lr, max_relative_std, max_correlation = o.progress, o.lr, o.max_relative_std, o.max_correlation
+    tv_weight, tv_iter, jacobian = o.tv_weight, o.tv_iter, o.jacobian
+    if tv_weight > 0 and image_shape is None:
         raise ValidationError("tv_weight", tv_weight, "≥ 0, and > 0 only for images", source=_SRC)
     t0 = time.perf_counter()
     N, C = y.shape
@@ -320,6 +278,7 @@ def fit_spectra(
     jacobian: str = "fd",
     forward: str = "exact",
     table_levels: int = 64,
+    options: FitOptions | None = None,
 ) -> FitResult:
     """Fit reflectance spectra ``(N, L)`` with the layered skin model.
 
@@ -371,6 +330,8 @@ def fit_spectra(
         throughput with P ≤ 4 parameters; its interpolation error is ``result.info["table_max_error"]``.
     table_levels : int
         Grid points per parameter of the table.
+    options : FitOptions, optional
+        Solver settings as one validated object; when given it replaces ``optimizer`` … ``jacobian``.
 
     Returns
     -------
@@ -413,6 +374,7 @@ def fit_spectra(
         max_correlation=max_correlation,
         init=init,
         jacobian=jacobian,
+        options=options,
     )
 
 
@@ -444,6 +406,7 @@ def fit_image(
     jacobian: str = "fd",
     forward: str = "exact",
     table_levels: int = 64,
+    options: FitOptions | None = None,
 ) -> FitResult:
     """Fit an RGB image (with the camera that took it) or a multispectral image ``(B, L, H, W)`` pixel by pixel.
 
@@ -480,6 +443,8 @@ chunk_size, progress, lr, max_relative_std, max_correlation, jacobian, forward, 
         Per-pixel maps ``(B, H, W)``; ``fitted``/``residual`` ``(B, H, W, C)``, ``spectra`` ``(B, H, W, L)``.
     """
     model = _model(model)
+    if options is not None:
+        tv_weight = options.tv_weight
     img = torch.as_tensor(image)
     if not img.is_floating_point():
         img = img.to(torch.get_default_dtype())
@@ -553,6 +518,7 @@ chunk_size, progress, lr, max_relative_std, max_correlation, jacobian, forward, 
         tv_iter=tv_iter,
         image_shape=(B, H, W),
         jacobian=jacobian,
+        options=options,
     )
     if inverse is not None:
         g = lambda t: t[inverse]  # noqa: E731

@@ -18,7 +18,7 @@ _LIT = (
 
 
 def _fmt(m, ci):
-    return f"{m:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]"
+    return f"{m:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]"
 
 
 def _figures(meta, held, out: Path) -> list[str]:
@@ -118,17 +118,18 @@ def write_report(run_dir, spec, out: Path | None = None) -> dict:
         f"{meta['exposure']:.3f}; extinction ratio {meta['extinction_ratio']:.2e}. Run time "
         f"{meta['timings']['total_s']:.0f} s.",
         "",
-        "## Held-out trial (mean, 95 % bootstrap interval over patients)",
+        "## Held-out trial (mean; for the ranking metric with its 95 % bootstrap interval over patients)",
         "",
         "| device | " + " | ".join(["ΔE00 lesion", "ΔE00 skin", "contrast"]) + " |",
         "|---|---|---|---|",
     ]
     cols = held["cases"]
+    ci = rows[0]["ci"] if rows else {}
     for name in dict.fromkeys(cols["device"]):
         cells = []
         for m in ("de00_lesion", "de00_skin", "contrast"):
             v = np.array([x for x, d in zip(cols[m], cols["device"]) if d == name])
-            cells.append(f"{v.mean():.3f}")
+            cells.append(_fmt(v.mean(), ci[name]) if m == metric and name in ci else f"{v.mean():.3f}")
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", f"Ranking by {metric}: " + ", ".join(f"{r['best']} best (p_best {r['p_best']:.2f})" for r in rows)]
     lines += ["", f"Paired gain of the optimised design over the best stock device ({held['best_stock']}):", ""]

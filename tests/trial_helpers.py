@@ -75,3 +75,45 @@ def deterministic(table):
     from skinoptics.trials.engine import PROVENANCE_COLUMNS
 
     return table.drop_columns(list(PROVENANCE_COLUMNS))
+
+
+CLI = "import sys; from skinoptics.cli import main; sys.exit(main(sys.argv[1:]))"
+
+
+def start_cli(*args: str, **popen):
+    """Start ``skinoptics ARGS…`` as a subprocess (one torch thread; stdout dropped, stderr piped)."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    popen = dict(dict(stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env), **popen)
+    return subprocess.Popen([sys.executable, "-c", CLI, "--threads", "1", *map(str, args)], **popen)
+
+
+def wait_for(predicate, timeout: float = 60.0, proc=None, step: float = 0.01) -> bool:
+    """Poll ``predicate()`` until true (True), ``timeout`` seconds pass or ``proc`` exits (False)."""
+    import time
+
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if predicate():
+            return True
+        if proc is not None and proc.poll() is not None:
+            return bool(predicate())
+        time.sleep(step)
+    return False
+
+
+def alive(pids) -> list[int]:
+    """The processes of ``pids`` still running (a zombie, dead but not yet reaped, counts as gone)."""
+    import psutil
+
+    out = []
+    for pid in pids:
+        try:
+            if psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
+                out.append(pid)
+        except psutil.NoSuchProcess:
+            pass
+    return out

@@ -14,9 +14,10 @@ Public API
     Markdown summary, plots, contact sheet, best device per subgroup with bootstrap intervals.
 """
 
-from .engine import make_executor, read_results, run_trial, trial_status
+from .engine import make_executor, run_trial
 from .manifest import plan_trial
 from .report import write_report
+from .results import read_results, trial_status
 from .spec import TrialSpec, load_spec, spec_from_dict
 
 __all__ = [

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import argparse
 import json
+import math
+import re
 from pathlib import Path
 
-__all__ = ["add_parser"]
+from ..errors import SkinOpticsError
+
+__all__ = ["add_parser", "parse_resources", "worker_count"]
 
 DEFAULT_SPEC = "demo"
 
@@ -24,6 +29,40 @@ def _security(args):
     )
 
 
+def worker_count(text: str) -> int:
+    """``--workers``: an integer in [1, MAX_WORKERS] (an argparse ``type``)."""
+    from .engine import MAX_WORKERS
+
+    try:
+        n = int(text)
+    except ValueError:
+        n = None
+    if n is None or not 1 <= n <= MAX_WORKERS:
+        raise argparse.ArgumentTypeError(f"value {text!r} is not allowed (allowed: an integer in [1, {MAX_WORKERS}])")
+    return n
+
+
+_RESOURCE = re.compile(r"\s*([A-Za-z_][\w.-]*)\s*=\s*([^,=\s]+)\s*")
+
+
+def parse_resources(text: str) -> dict[str, float]:
+    """``--resources NAME=AMOUNT[,NAME=AMOUNT…]`` (e.g. ``GPU=1``) → ``{name: amount}`` (an argparse ``type``)."""
+    out = {}
+    for item in text.split(","):
+        m = _RESOURCE.fullmatch(item)
+        try:
+            amount = float(m.group(2)) if m else math.nan
+        except ValueError:
+            amount = math.nan
+        if not m or not math.isfinite(amount) or amount <= 0:
+            raise argparse.ArgumentTypeError(
+                f"{item.strip()!r} in {text!r} is not allowed (allowed: NAME=AMOUNT[,NAME=AMOUNT…] with AMOUNT a "
+                "number > 0, e.g. GPU=1)"
+            )
+        out[m.group(1)] = amount
+    return out
+
+
 def _plan(args) -> int:
     from . import load_spec, plan_trial
 
@@ -39,25 +78,36 @@ def _plan(args) -> int:
 
 def _run(args) -> int:
     from . import load_spec, plan_trial, run_trial
-    from .manifest import META
+    from .manifest import META, read_meta
 
     spec = args.spec or DEFAULT_SPEC
     run = args.run or _default_run(spec)
-    if args.spec or not (Path(run) / META).is_file():
-        plan_trial(load_spec(spec), run)  # a folder planned from another spec is refused, never mixed
-    resources = dict(kv.split("=", 1) for kv in args.resources.split(",")) if args.resources else None
-    if resources:
-        resources = {k: float(v) for k, v in resources.items()}
+    planned = (Path(run) / META).is_file()
+    if args.spec or not planned:
+        spec = load_spec(spec)
+        if planned and read_meta(run)["spec_hash"] != spec.hash:  # refused, never mixed (`run` has no --force)
+            raise SkinOpticsError(
+                f"{Path(run).resolve()}: planned from another spec (hash {read_meta(run)['spec_hash'][:12]} ≠ "
+                f"{spec.hash[:12]}); resume it with `skinoptics trial run --run {run}` (no spec), run this spec in "
+                f"another folder (--run), or replan it with `skinoptics trial plan {args.spec} --run {run} --force`"
+            )
+        if not planned and Path(run).is_dir() and any(Path(run).iterdir()):
+            raise SkinOpticsError(
+                f"{Path(run).resolve()}: exists and is not a trial run folder; choose another folder with --run"
+            )
+        plan_trial(spec, run)
     rec = run_trial(
         run,
         engine=args.engine,
         workers=args.workers,
         address=args.address,
         security=_security(args),
-        resources=resources,
+        resources=args.resources,
         progress=not args.quiet,
         limit_shards=args.limit_shards,
     )
+    for q in rec["quarantined"]:
+        print(f"{run}: a damaged result part was moved to {q} and its shard computed again")
     print(
         f"{run}: {rec['cases_done']} / {rec['cases']} cases done ({rec['cases_run']} now, {rec['errors']} errors) "
         f"in {rec['wall_s']:.1f} s on {args.engine} × {rec['workers']}; engine overhead "
@@ -77,6 +127,8 @@ def _status(args) -> int:
             f"{args.run}: {s['name']}: {s['cases_done']} / {s['cases']} cases, {s['shards_done']} / {s['shards']} "
             f"shards, {s['errors']} case errors{' (complete)' if s['complete'] else ''}"
         )
+        for shard, why in s["damaged"].items():
+            print(f"{args.run}: shard {shard} is not done: {why}; `skinoptics trial run --run {args.run}` redoes it")
     return 0
 
 
@@ -117,12 +169,14 @@ def add_parser(subparsers) -> None:
         default="process",
         help="process pool (default), Dask (local 127.0.0.1 cluster or --address) or serial",
     )
-    r.add_argument("--workers", type=int, default=2, help="worker processes, 1 torch thread each (default 2)")
+    r.add_argument("--workers", type=worker_count, default=2, help="worker processes, 1 torch thread each (default 2)")
     r.add_argument("--address", default=None, help="Dask scheduler address (tcp://host:8786 or tls://…)")
     r.add_argument("--tls-ca", default=None, help="TLS CA file for a tls:// scheduler")
     r.add_argument("--tls-cert", default=None, help="TLS client certificate file")
     r.add_argument("--tls-key", default=None, help="TLS client key file")
-    r.add_argument("--resources", default=None, help="Dask resources per shard, e.g. GPU=1")
+    r.add_argument(
+        "--resources", type=parse_resources, default=None, help="Dask resources per shard, NAME=AMOUNT,… (e.g. GPU=1)"
+    )
     r.add_argument("--limit-shards", type=int, default=None, help="stop after N shards (resume later)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_run)

@@ -31,8 +31,20 @@ import uuid
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
 from pathlib import Path
 
-from ..errors import SkinOpticsError
+from ..errors import SkinOpticsError, ValidationError
+from .files import run_lock
+from .lifeline import DRIVER_ENV, die_with_parent, sigterm_raises
 from .manifest import MANIFEST, read_meta, software_versions
+from .results import (
+    PROVENANCE_COLUMNS,
+    done_shards,
+    output_folders,
+    part_problems,
+    quarantine_parts,
+    read_results,
+    result_schema,
+    trial_status,
+)
 
 __all__ = [
     "run_trial",
@@ -47,12 +59,17 @@ __all__ = [
     "read_results",
     "done_shards",
     "ENGINES",
+    "MAX_WORKERS",
+    "check_count",
 ]
 
 ENGINES = ("process", "dask", "serial")
+#: Most worker processes one driver starts (each holds a few hundred MB).
+MAX_WORKERS = 256
 RUNS_LOG = "runs.jsonl"
 #: Modules a process-pool worker needs, imported once in the forkserver (colour-science alone takes seconds).
 WORKER_PRELOAD = [
+    "skinoptics.trials.lifeline",  # first: the forkserver dies with the driver (see lifeline.py)
     "torch",
     "colour",
     "skimage.color",
@@ -80,10 +97,11 @@ def start_forkserver(ctx, preload) -> None:
     import skinoptics
 
     root = str(Path(skinoptics.__file__).resolve().parents[1])
-    saved = {k: os.environ.get(k) for k in ("PYTHONPATH", "PYTHONSAFEPATH")}
+    saved = {k: os.environ.get(k) for k in ("PYTHONPATH", "PYTHONSAFEPATH", DRIVER_ENV)}
     rest = [p for p in (saved["PYTHONPATH"] or "").split(os.pathsep) if p and p != root]
     os.environ["PYTHONPATH"] = os.pathsep.join([root, *rest])
     os.environ["PYTHONSAFEPATH"] = "1"
+    os.environ[DRIVER_ENV] = str(os.getpid())  # the server dies with this process (lifeline.py)
     try:
         ctx.set_forkserver_preload(list(preload))
         fs.ensure_running()
@@ -108,41 +126,16 @@ class InlineExecutor(Executor):
         return f
 
 
-def init_worker() -> None:
-    """One torch (and BLAS/OpenMP) thread per worker process."""
+def init_worker(driver_pid: int | None = None) -> None:
+    """One torch (and BLAS/OpenMP) thread per worker process; with ``driver_pid``, die with the driver."""
+    if driver_pid is not None:
+        die_with_parent(driver_pid)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.environ.setdefault("MKL_NUM_THREADS", "1")
     import torch
 
     if torch.get_num_threads() != 1:
         torch.set_num_threads(1)
-
-
-def result_schema():
-    import pyarrow as pa
-
-    from .cases import METRIC_COLUMNS, STRING_COLUMNS
-
-    return pa.schema(
-        [("case_index", pa.int64()), ("case_id", pa.string()), ("status", pa.string())]
-        + [(k, pa.float64()) for k in METRIC_COLUMNS]
-        + [(k, pa.string()) for k in STRING_COLUMNS]
-        + [("image", pa.string()), ("compute_s", pa.float64()), ("cpu_s", pa.float64()), ("worker", pa.string())]
-    )
-
-
-#: Result columns that depend on where/when a case ran (excluded from determinism checks).
-PROVENANCE_COLUMNS = ("compute_s", "cpu_s", "worker")
-
-
-def output_folders(run: Path, spec: dict) -> tuple[Path, Path]:
-    """The run's parts and images folders (resolved; refused when outside the run folder)."""
-    out = spec["outputs"]
-    parts, images = (run / out["parts"]).resolve(), (run / out["images_dir"]).resolve()
-    for p in (parts, images):
-        if run not in p.parents:
-            raise SkinOpticsError(f"{p}: output folder outside the run folder {run}")
-    return parts, images
 
 
 def _write_png(path: Path, image) -> None:
@@ -185,49 +178,54 @@ def run_shard(run_dir: str, shard: int) -> dict:
     final_img = images / f"shard-{shard:05d}"
     worker = f"{socket.gethostname()}:{os.getpid()}"
     out_rows, compute, cpu, errors = [], 0.0, 0.0, 0
-    if save:
-        tmp_img.mkdir(parents=True, exist_ok=True)
-    for case in rows:
-        case = dict(case, overrides=json.loads(case["overrides_json"]))
-        t0, c0 = time.perf_counter(), time.process_time()
-        try:
-            metrics, image, ref = render_case(case, ctx)
-            status = "ok"
-        except Exception as exc:  # noqa: BLE001 - a per-case error is data, never a dead shard
-            metrics, image, ref = {}, None, None
-            status = f"error: {type(exc).__name__}: {str(exc)[:300]}"
-            errors += 1
-        dt, dc = time.perf_counter() - t0, time.process_time() - c0
-        compute += dt
-        cpu += dc
-        rel = ""
-        if save and image is not None:
-            _write_png(tmp_img / f"{case['case_id']}.png", image)
-            rel = f"{spec['outputs']['images_dir']}/shard-{shard:05d}/{case['case_id']}.png"
-            if ref is not None and not (tmp_img / f"reference-{case['patient_id']}.png").exists():
-                _write_png(tmp_img / f"reference-{case['patient_id']}.png", ref)
-        full = dict(empty_metrics(), **metrics)
-        out_rows.append(
-            dict(
-                case_index=case["case_index"],
-                case_id=case["case_id"],
-                status=status,
-                **{k: float(full[k]) for k in METRIC_COLUMNS},
-                **{k: str(full[k]) for k in STRING_COLUMNS},
-                image=rel,
-                compute_s=dt,
-                cpu_s=dc,
-                worker=worker,
-            )
-        )
-    parts.mkdir(parents=True, exist_ok=True)
     tmp_part = parts / f".tmp-part-{shard:05d}-{tag}.parquet"
-    pq.write_table(pa.Table.from_pylist(out_rows, schema=result_schema()), tmp_part, compression="zstd")
-    if save:
-        if final_img.exists():  # a previous attempt got this far, then died before its part: same content
-            shutil.rmtree(final_img, ignore_errors=True)
-        os.replace(tmp_img, final_img)
-    os.replace(tmp_part, parts / f"part-{shard:05d}.parquet")  # the commit
+    try:
+        if save:
+            tmp_img.mkdir(parents=True, exist_ok=True)
+        for case in rows:
+            case = dict(case, overrides=json.loads(case["overrides_json"]))
+            t0, c0 = time.perf_counter(), time.process_time()
+            try:
+                metrics, image, ref = render_case(case, ctx)
+                status = "ok"
+            except Exception as exc:  # noqa: BLE001 - a per-case error is data, never a dead shard
+                metrics, image, ref = {}, None, None
+                status = f"error: {type(exc).__name__}: {str(exc)[:300]}"
+                errors += 1
+            dt, dc = time.perf_counter() - t0, time.process_time() - c0
+            compute += dt
+            cpu += dc
+            rel = ""
+            if save and image is not None:
+                _write_png(tmp_img / f"{case['case_id']}.png", image)
+                rel = f"{spec['outputs']['images_dir']}/shard-{shard:05d}/{case['case_id']}.png"
+                if ref is not None and not (tmp_img / f"reference-{case['patient_id']}.png").exists():
+                    _write_png(tmp_img / f"reference-{case['patient_id']}.png", ref)
+            full = dict(empty_metrics(), **metrics)
+            out_rows.append(
+                dict(
+                    case_index=case["case_index"],
+                    case_id=case["case_id"],
+                    status=status,
+                    **{k: float(full[k]) for k in METRIC_COLUMNS},
+                    **{k: str(full[k]) for k in STRING_COLUMNS},
+                    image=rel,
+                    compute_s=dt,
+                    cpu_s=dc,
+                    worker=worker,
+                )
+            )
+        parts.mkdir(parents=True, exist_ok=True)
+        pq.write_table(pa.Table.from_pylist(out_rows, schema=result_schema()), tmp_part, compression="zstd")
+        if save:
+            if final_img.exists():  # a previous attempt got this far, then died before its part: same content
+                shutil.rmtree(final_img, ignore_errors=True)
+            os.replace(tmp_img, final_img)
+        os.replace(tmp_part, parts / f"part-{shard:05d}.parquet")  # the commit
+    except BaseException:  # a full disk, a failed write: leave no temporary behind (the shard is redone)
+        shutil.rmtree(tmp_img, ignore_errors=True)
+        tmp_part.unlink(missing_ok=True)
+        raise
     return dict(
         shard=shard,
         cases=len(rows),
@@ -237,15 +235,6 @@ def run_shard(run_dir: str, shard: int) -> dict:
         wall_s=time.perf_counter() - t_start,
         worker=worker,
     )
-
-
-def done_shards(run_dir) -> set[int]:
-    """Shards whose part file exists (committed)."""
-    run = Path(run_dir).resolve()
-    parts, _ = output_folders(run, read_meta(run)["spec"])
-    if not parts.is_dir():
-        return set()
-    return {int(p.name[5:10]) for p in parts.glob("part-*.parquet")}
 
 
 def make_executor(
@@ -272,7 +261,7 @@ def make_executor(
     """
     if engine == "serial":
         init_worker()
-        return InlineExecutor(), lambda: None
+        return InlineExecutor(), lambda abort=False: None
     if engine == "process":
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
@@ -281,8 +270,18 @@ def make_executor(
         # the case code once; workers fork from it, so starting (or rebuilding after a lost worker) is cheap.
         ctx = mp.get_context("forkserver")
         start_forkserver(ctx, WORKER_PRELOAD)
-        ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_worker)
-        return ex, lambda: ex.shutdown(wait=True, cancel_futures=True)
+        ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_worker, initargs=(os.getpid(),))
+
+        def close(abort: bool = False):
+            if abort:  # interrupted or terminated: do not wait for the shards in progress
+                if hasattr(ex, "kill_workers"):  # Python ≥ 3.14
+                    ex.kill_workers()
+                else:
+                    for proc in list((getattr(ex, "_processes", None) or {}).values()):
+                        proc.kill()
+            ex.shutdown(wait=not abort, cancel_futures=True)
+
+        return ex, close
     if engine == "dask":
         try:
             from distributed import Client, LocalCluster
@@ -322,7 +321,7 @@ def make_executor(
             client = Client(cluster, set_as_default=False)
         ex = client.get_executor(pure=False, **({"resources": resources} if resources else {}))
 
-        def close():
+        def close(abort: bool = False):
             client.close()
             if cluster is not None:
                 cluster.close()
@@ -394,12 +393,44 @@ def run_trial(
         ``cases_done``, ``cases_run``, ``errors``, ``failed_shards``, ``wall_s``, ``compute_s``,
         ``overhead_per_case_s`` and ``overhead_fraction`` (engine time per case over compute time per case).
     """
+    check_count("workers", workers, MAX_WORKERS)
+    for name, v in (("max_in_flight", max_in_flight), ("limit_shards", limit_shards)):
+        if v is not None:
+            check_count(name, v, 10**9, lo=1 if name == "max_in_flight" else 0)
+    run = Path(run_dir).resolve()
+    meta = read_meta(run)
+    with run_lock(run), sigterm_raises():  # one driver per folder; SIGTERM cleans up as Ctrl-C does
+        return _drive(
+            run,
+            meta,
+            engine=engine,
+            workers=workers,
+            address=address,
+            security=security,
+            resources=resources,
+            cap=max_in_flight,
+            max_retries=max_retries,
+            progress=progress,
+            executor=executor,
+            limit_shards=limit_shards,
+        )
+
+
+def check_count(name: str, value, hi: int, *, lo: int = 1, source: str = "run_trial") -> int:
+    """``value`` as an int in [lo, hi], else a :class:`ValidationError` naming ``name`` and the range."""
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise ValidationError(name, value, f"an integer in [{lo}, {hi}]", source=source)
+    return value
+
+
+def _drive(
+    run, meta, *, engine, workers, address, security, resources, cap, max_retries, progress, executor, limit_shards
+):
+    """The body of :func:`run_trial`, under the run lock."""
     from concurrent.futures.process import BrokenProcessPool
 
     from tqdm.auto import tqdm
 
-    run = Path(run_dir).resolve()
-    meta = read_meta(run)
     spec = meta["spec"]
     now = software_versions()
     if meta["versions"] != now:
@@ -407,6 +438,7 @@ def run_trial(
 
         warnings.warn(f"{run}: planned with {meta['versions']}, running with {now}", stacklevel=2)
     _clean_temporaries(run, spec)
+    quarantined = quarantine_parts(run, part_problems(run))  # damaged parts are set aside and recomputed
     done = done_shards(run)
     shard_size = meta["shard_size"]
     sizes = {s: min(shard_size, meta["cases"] - s * shard_size) for s in range(meta["shards"])}
@@ -418,9 +450,9 @@ def run_trial(
     if own and todo:
         executor, close = make_executor(engine, workers, address=address, security=security, resources=resources)
     else:
-        close = lambda: None  # noqa: E731
+        close = lambda abort=False: None  # noqa: E731
     n_workers = workers if engine != "serial" else 1
-    cap = max_in_flight or 2 * n_workers
+    cap = cap or 2 * n_workers
     bar = tqdm(
         total=meta["cases"],
         initial=sum(sizes[s] for s in done),
@@ -476,9 +508,12 @@ def run_trial(
                     pending.remove(s)
                     bar.update(sizes[s])
                 executor, close = make_executor(engine, workers)
-    finally:
+    except BaseException:  # interrupted, terminated or given up: kill the workers, do not wait for their shards
         bar.close()
-        close()
+        close(abort=True)
+        raise
+    bar.close()
+    close()
     wall = time.perf_counter() - t0
     if not failed:
         _clean_temporaries(run, spec)  # left by a worker killed mid-shard (its shard was redone)
@@ -500,11 +535,17 @@ def run_trial(
         first_shard_s=first_shard_s,
         cases_after_first=cases_run - (cases_first or 0),
         failed_shards=failed,
+        quarantined=quarantined,
         load_avg=os.getloadavg(),
         time=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     )
-    with open(run / RUNS_LOG, "a") as fh:
-        fh.write(json.dumps(rec) + "\n")
+    try:
+        with open(run / RUNS_LOG, "a") as fh:
+            fh.write(json.dumps(rec) + "\n")
+    except OSError as exc:  # e.g. a full disk: the results are committed, only the log line is lost
+        import warnings
+
+        warnings.warn(f"{run / RUNS_LOG}: run not logged ({exc})", stacklevel=2)
     status = trial_status(run)
     rec.update(cases_done=status["cases_done"], cases=status["cases"])
     if failed:
@@ -513,48 +554,3 @@ def run_trial(
             f"(first: shard {failed[0][0]}: {failed[0][1]}); run again to resume"
         )
     return rec
-
-
-def read_results(run_dir, *, with_manifest: bool = True):
-    """All committed result rows (a :class:`pyarrow.Table`), joined with the manifest's columns."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    run = Path(run_dir).resolve()
-    parts, _ = output_folders(run, read_meta(run)["spec"])
-    files = sorted(parts.glob("part-*.parquet")) if parts.is_dir() else []
-    if not files:
-        table = result_schema().empty_table()
-    else:
-        table = pa.concat_tables([pq.read_table(f, schema=result_schema()) for f in files])
-    table = table.sort_by("case_index")
-    if with_manifest:
-        man = pq.read_table(run / MANIFEST).drop_columns(["case_id"])
-        table = table.join(man, "case_index", join_type="left outer").sort_by("case_index")
-    return table
-
-
-def trial_status(run_dir) -> dict:
-    """Counts of a run folder: cases and shards planned/done, case errors."""
-    import pyarrow.compute as pc
-    import pyarrow.parquet as pq
-
-    run = Path(run_dir).resolve()
-    meta = read_meta(run)
-    parts, _ = output_folders(run, meta["spec"])
-    done = done_shards(run)
-    n_done = errs = 0
-    for s in done:
-        t = pq.read_table(parts / f"part-{s:05d}.parquet", columns=["status"])
-        n_done += t.num_rows
-        errs += int(pc.sum(pc.not_equal(t["status"], "ok")).as_py() or 0)
-    return dict(
-        name=meta["name"],
-        spec_hash=meta["spec_hash"],
-        cases=meta["cases"],
-        cases_done=n_done,
-        shards=meta["shards"],
-        shards_done=len(done),
-        errors=errs,
-        complete=n_done == meta["cases"],
-    )

@@ -1,28 +1,98 @@
-"""Atomic folder writes for the trial layer: a folder is built under a temporary name beside its destination and
-renamed into place only when complete, so a crash never leaves a half-written manifest or report."""
+"""Files of a run folder: atomic folder writes and the run lock.
+
+A folder is built under a temporary name beside its destination and renamed into place only when complete, so a
+crash (or a SIGTERM) never leaves a half-written manifest or report. The temporary folder gets the permissions a
+plain ``mkdir`` would give under the current umask (``tempfile.mkdtemp`` makes it 0700).
+
+One ``trial run`` at a time per run folder: :func:`run_lock` holds an exclusive ``flock`` on ``RUN/run.lock``, which
+the kernel releases when the holder exits, however it dies (a stale lock never blocks).
+"""
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
+import socket
 import tempfile
+import time
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["staged_folder"]
+from ..errors import SkinOpticsError
+from .lifeline import sigterm_raises
+
+__all__ = ["staged_folder", "run_lock", "RunLockedError", "LOCK", "umask"]
+
+LOCK = "run.lock"
+
+
+def umask() -> int:
+    """The process umask (read without changing it for longer than two system calls)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 @contextmanager
 def staged_folder(dst, *, prefix: str = ".staged-"):
     """Yield a fresh temporary folder beside ``dst``; on normal exit it replaces ``dst`` (an existing ``dst`` is
-    removed first), on any exception it is deleted and ``dst`` is left as it was."""
+    removed first), on any exception or SIGTERM it is deleted and ``dst`` is left as it was."""
     dst = Path(dst)
-    tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=dst.parent))
+    with sigterm_raises():
+        tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=dst.parent))
+        try:
+            os.chmod(tmp, 0o777 & ~umask())
+            yield tmp
+            if dst.exists():
+                shutil.rmtree(dst)
+            os.replace(tmp, dst)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+
+
+class RunLockedError(SkinOpticsError):
+    """Another process holds the run folder's lock."""
+
+
+@contextmanager
+def run_lock(run: Path):
+    """Hold the exclusive lock of the run folder ``run`` for the block; refuse when another process holds it.
+
+    Raises
+    ------
+    RunLockedError
+        Naming the folder and the holder (pid, host, start time) as it recorded itself in the lock file.
+    """
+    import fcntl
+
+    path = Path(run) / LOCK
     try:
-        yield tmp
-        if dst.exists():
-            shutil.rmtree(dst)
-        os.replace(tmp, dst)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError as exc:
+        raise SkinOpticsError(f"{path}: cannot create the run lock ({exc})") from exc
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            try:
+                holder = json.loads(os.pread(fd, 4096, 0) or b"{}")
+            except ValueError:
+                holder = {}
+            who = ", ".join(f"{k} {holder[k]}" for k in ("pid", "host", "since") if k in holder) or "unknown"
+            raise RunLockedError(
+                f"{run}: another `skinoptics trial run` is running on this folder ({who}); wait for it to finish "
+                "(its cases are not computed twice), or stop it and run again to resume"
+            ) from None
+        info = dict(
+            pid=os.getpid(), host=socket.gethostname(), since=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+        )
+        try:  # who holds it, for the refusal message of another driver (best effort: a full disk has no room)
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, json.dumps(info).encode(), 0)
+        except OSError:
+            pass
+        yield
+    finally:
+        os.close(fd)  # releases the lock

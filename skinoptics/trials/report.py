@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SkinOpticsError
-from .engine import output_folders, read_results, trial_status
 from .files import staged_folder
 from .manifest import read_meta
 from .population import derive_seed
+from .results import output_folders, read_results, trial_status
 
 __all__ = ["write_report", "best_device_table", "HIGHER_IS_BETTER"]
 
@@ -170,7 +170,7 @@ def write_report(run_dir, *, out: str | None = None) -> dict:
     spec = meta["spec"]
     status = trial_status(run)
     if status["cases_done"] == 0:
-        raise SkinOpticsError(f"{run}: no finished cases yet; run `skinoptics trial run {run_dir}` first")
+        raise SkinOpticsError(f"{run}: no finished cases yet; run `skinoptics trial run --run {run_dir}` first")
     rep = (run / (out or spec["outputs"]["report"])).resolve()
     if run not in rep.parents:
         raise SkinOpticsError(f"{rep}: report folder outside the run folder {run}")

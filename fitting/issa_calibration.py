@@ -8,7 +8,8 @@ prints a skip message and exits 0. Writes ``fitting/issa_calibration.md``, ``.js
 Model: ``models/skin-physiological.toml`` (Meglinski & Matcher 2002 layers + basal layer + hypodermis), every free
 parameter inside its cited range (:func:`skinoptics.inversion.registry_bound`, ranges in
 :data:`skinoptics.spectra.CHROMOPHORES` and :data:`skinoptics.spectra.SCATTERING_RANGES`), solved with the default
-render solver ``km-calibrated`` (so the phantoms render as calibrated).
+render solver (:data:`skinoptics.defaults.DEFAULT_IMAGE_SOLVER`, ``km-calibrated``; so the phantoms render as
+calibrated).
 
 Measurement model (ISSA: d/8 integrating sphere, specular component included): by Helmholtz reciprocity a d/8
 reading equals an 8°/d one — near-normal collimated illumination with every reflected ray collected — so it is the
@@ -38,11 +39,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from skinoptics.defaults import DEFAULT_IMAGE_SOLVER
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import HERE, delta_e00, environment, lab_d65, md_table, stats, write_json  # noqa: E402
 
 BASE = "skin-physiological"
-METHOD = "km-calibrated"
+METHOD = DEFAULT_IMAGE_SOLVER  # the phantoms render as calibrated through the default solver
 FREE = (
     "epidermal_melanin",
     "eumelanin_ratio",
@@ -387,7 +390,7 @@ def main(argv=None) -> int:
         )
         comment = comment_head + [
             "",
-            f"Target (CIELAB D65/2°, ISSA measurement model: km-calibrated Rd + {w:g}·Fresnel): "
+            f"Target (CIELAB D65/2°, ISSA measurement model: {METHOD} Rd + {w:g}·Fresnel): "
             f"L* {target[0]:.1f}, a* {target[1]:.1f}, b* {target[2]:.1f}.",
             f"Start: the median of the per-spectrum inversions of those spectra, colour "
             f"{lab_start[0]:.1f}/{lab_start[1]:.1f}/{lab_start[2]:.1f} (ΔE00 {float(delta_e00(lab_start, target)):.2f});",
@@ -415,7 +418,7 @@ def main(argv=None) -> int:
         target = np.median(lab_meas[m], 0)
         lab, dE = make(
             f"skin-{pname}",
-            f"{GROUP_LABEL[g]} skin calibrated on the ISSA {g} median colour (physiological model, km-calibrated)",
+            f"{GROUP_LABEL[g]} skin calibrated on the ISSA {g} median colour (physiological model, {METHOD})",
             m,
             target,
             [

@@ -93,7 +93,14 @@ def test_camera_rgb_against_colour_training_data():
     rgb, rgb_w = colour.characterisation.training_data_sds_to_RGB(training, sens, ill)
     white = (sens.values * ill.values[:, None]).sum(0) * rgb_w  # the white diffuser under the same multipliers
     ref = rgb / white
-    cam = Camera(WL5, illuminant="D65", sensitivities="Nikon 5100 (NPL)", response="linear", quadrature="riemann")
+    cam = Camera(
+        WL5,
+        illuminant="D65",
+        sensitivities="Nikon 5100 (NPL)",
+        response="linear",
+        quadrature="riemann",
+        colour_correction=False,  # raw white-balanced camera RGB, as colour's training data
+    )
     R = as_image(np.stack([sd.values for sd in sds]))
     ours = cam.capture(R).linear[0, :, 0, :].T.numpy()
     np.testing.assert_allclose(ours, ref, rtol=1e-10)
@@ -518,7 +525,7 @@ def test_colour_correction_keeps_white_and_reduces_delta_e():
     R = as_image(np.stack([sd.values for sd in checker_sds(24)]))
     for ill in ("D65", "LED-B3"):
         ref = Camera(WL5, illuminant=ill, sensitivities="cie1931", exposure=0.9)(R)
-        plain = Camera(WL5, illuminant=ill, exposure=0.9)
+        plain = Camera(WL5, illuminant=ill, exposure=0.9, colour_correction=False)
         cc = Camera(WL5, illuminant=ill, exposure=0.9, colour_correction=True)
         torch.testing.assert_close(cc.white_image(), plain.white_image(), rtol=0, atol=1e-12)
         de_plain = float(delta_e2000(srgb_to_lab(plain(R)), srgb_to_lab(ref)).mean())

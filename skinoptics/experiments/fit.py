@@ -79,8 +79,9 @@ def add_parser(subparsers):
     p.add_argument(
         "--solver",
         choices=solvers.image_solvers(),
-        default="km",
-        help="analytic solver (default km): " + solvers.describe_solvers(solvers.image_solvers()),
+        default=solvers.DEFAULT_IMAGE_SOLVER,
+        help=f"analytic solver (default {solvers.DEFAULT_IMAGE_SOLVER}): "
+        + solvers.describe_solvers(solvers.image_solvers()),
     )
     p.add_argument("--illumination", choices=("collimated", "diffuse"), default="collimated")
     p.add_argument(

@@ -14,7 +14,7 @@ One command writes everything (``skinoptics gallery --out docs/gallery [--phanto
 - ``summary.json``: the targets of issue 12 and what was measured.
 
 Render path: the default of ``skinoptics render`` (README): :class:`~skinoptics.imaging.dermatoscope.Dermatoscope`, solver
-``km-calibrated``, 12 camera-matched wavelengths with the projected quadrature, Nikon D5100 + LED-B3, colour
+:data:`~skinoptics.solvers.DEFAULT_IMAGE_SOLVER`, 12 camera-matched wavelengths with the projected quadrature, Nikon D5100 + LED-B3, colour
 correction to sRGB, cross-polarised. Lesion types are composed into the phantom by
 :func:`skinoptics.tissue.lesion_types.compose_lesion`; nothing is painted: every colour is rendered physics.
 
@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SkinOpticsError, ValidationError
+from ..solvers import DEFAULT_IMAGE_SOLVER
 
 __all__ = [
     "default_camera",
@@ -78,13 +79,12 @@ def default_camera(pixels=(2, 1), field_of_view_mm: float = 1.0, wavelengths: in
         sensitivities=DEFAULT_SENSITIVITIES,
         response="srgb",
         geometry=geo,
-        colour_correction=True,
         quadrature="projected",
         spectral_range_nm=CAMERA_GRID_RANGE_NM,
     )
 
 
-def _scope(camera, method="km-calibrated"):
+def _scope(camera, method=DEFAULT_IMAGE_SOLVER):
     from ..imaging.dermatoscope import Dermatoscope
 
     return Dermatoscope(camera, method=method, polarised=True, lateral=False)
@@ -102,7 +102,7 @@ def _hue(lab) -> float:
 
 
 def core_colour(
-    phantom, lesion_type, *, camera=None, method: str = "km-calibrated", components=None, **parameters
+    phantom, lesion_type, *, camera=None, method: str = DEFAULT_IMAGE_SOLVER, components=None, **parameters
 ) -> dict:
     """Lesion-core and skin colour of a lesion type on a phantom, and the reader's name of the core.
 
@@ -175,7 +175,7 @@ def render_lesion_type(
     field_of_view_mm: float = 6.0,
     seed: int = 0,
     camera=None,
-    method: str = "km-calibrated",
+    method: str = DEFAULT_IMAGE_SOLVER,
     min_fraction: float = 0.05,
     **parameters,
 ) -> dict:
@@ -256,7 +256,7 @@ def _short(names) -> str:
 
 
 def realistic_sweep(
-    phantom: str = "fitzpatrick-ii", *, depths_mm=None, camera=None, lesion=None, method: str = "km-calibrated"
+    phantom: str = "fitzpatrick-ii", *, depths_mm=None, camera=None, lesion=None, method: str = DEFAULT_IMAGE_SOLVER
 ) -> list[dict]:
     """The VCT-Derma depth sweep with a realistic patient and lesion (1-D core columns, default render path).
 
@@ -421,7 +421,7 @@ def run_gallery(
     height_in = 2.45 * nr
     fig.tight_layout(rect=(0, 0, 1, 1 - 0.9 / height_in))  # 0.9 inch on top for the two-line title
     fig.suptitle(
-        f"lesion library on {field_of_view_mm:g} mm fields, km-calibrated, camera:12, polarised\nreader: W white, R red, "
+        f"lesion library on {field_of_view_mm:g} mm fields, {DEFAULT_IMAGE_SOLVER}, camera:12, polarised\nreader: W white, R red, "
         "LB light brown, DB dark brown, BG blue-grey, K black; C = colour count",
         fontsize=7,
         y=1 - 0.2 / height_in,
@@ -638,7 +638,7 @@ def add_parser(subparsers) -> None:
         "gallery",
         help="render the lesion library on skin phantoms, read its colours, and the realistic sweep",
         description="Render every lesion type (models/lesions/*.toml) on each skin phantom with the default render "
-        "path (Dermatoscope, km-calibrated, camera:12), name the colours with the ABCD reader (white "
+        f"path (Dermatoscope, {DEFAULT_IMAGE_SOLVER}, camera:12), name the colours with the ABCD reader (white "
         "against the surrounding skin), and run the realistic VCT-Derma depth sweep. Writes gallery.png, "
         "core_colours.csv/.md, realistic_sweep.png/.csv and summary.json into --out.",
     )

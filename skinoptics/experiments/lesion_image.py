@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import solvers
+from ..defaults import DEFAULT_COLOUR_CORRECTION
 from ..errors import SkinOpticsError, ValidationError
 from .options import wavelength_grid
 
@@ -79,7 +80,7 @@ def render_lesion_image(
     method: str = solvers.DEFAULT_IMAGE_SOLVER,
     sensitivities: str | None = None,
     illuminant: str | None = None,
-    colour_correction: bool = True,
+    colour_correction: bool = DEFAULT_COLOUR_CORRECTION,
     polarised: bool = True,
     contact_plate: bool = False,
     exposure: float = 1.0,
@@ -118,12 +119,12 @@ def render_lesion_image(
         Lens-to-skin distance [mm].
     method : str
         Analytic solver, one of :func:`skinoptics.solvers.image_solvers` (default
-        :data:`~skinoptics.solvers.DEFAULT_IMAGE_SOLVER`, ``km-calibrated``, the most accurate against Monte Carlo
-        in ``skinoptics bench``).
+        :data:`~skinoptics.solvers.DEFAULT_IMAGE_SOLVER`).
     sensitivities, illuminant : str, optional
         Camera curves and light (names from colour-science; default ``Nikon 5100 (NPL)`` and ``LED-B3``).
     colour_correction : bool
-        ColorChecker colour correction to sRGB (camera sensitivities only).
+        ColorChecker colour correction to sRGB (camera sensitivities only; default
+        :data:`~skinoptics.defaults.DEFAULT_COLOUR_CORRECTION`).
     polarised, contact_plate : bool
         Cross-polarised (specular removed) or not; contact plate with immersion fluid.
     exposure, blur_sigma_mm, response, noise, noise_seed :

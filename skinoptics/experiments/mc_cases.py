@@ -47,6 +47,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ..defaults import DEFAULT_IMAGE_SOLVER
 from ..errors import ValidationError
 from .bench.config import REF_DEPTHS_MM, SPECTRAL_RANGE_NM
 
@@ -187,9 +188,9 @@ CASES: dict[str, MCCase] = {
     )
 }
 
-#: The fast path scored against every case: the bench's recommendation (``skinoptics bench``): km-calibrated on
+#: The fast path scored against every case: the default solver (:data:`~skinoptics.defaults.DEFAULT_IMAGE_SOLVER`) on
 #: 12 camera-matched wavelengths, float32, every skip rule on, with the lateral spread.
-FAST_PATH = ("km-calibrated", "c12", "float32", "all")
+FAST_PATH = (DEFAULT_IMAGE_SOLVER, "c12", "float32", "all")
 
 
 def get_case(name: str) -> MCCase:
@@ -395,7 +396,7 @@ class CaseScene:
     def _lin(self, refl):
         return self.mc_cam.linear(refl.clamp_min(0))[0].permute(1, 2, 0).numpy()
 
-    def render(self, solver="km-calibrated", grid="c12", dtype="float32", skip="all", depth=None):
+    def render(self, solver=FAST_PATH[0], grid="c12", dtype="float32", skip="all", depth=None):
         """Linear sRGB ``(H, W, 3)`` float64 of the fast path at one lesion depth [mm]."""
         from ..imaging import ContactPlate, Dermatoscope
         from .bench.config import bench_camera, skip_setting
@@ -426,7 +427,7 @@ class CaseScene:
         out = scope.render(model, {"lesion_mask": self.mask.to(dtype=dt)}, lesion_depth_mm=depth)
         return out.linear.to(torch.float64)[0].permute(1, 2, 0).numpy()
 
-    def render_composed(self, solver="km-calibrated", grid="c12", dtype="float32", skip="all"):
+    def render_composed(self, solver=FAST_PATH[0], grid="c12", dtype="float32", skip="all"):
         """Linear sRGB ``(H, W, 3)`` of a library case through :func:`~skinoptics.tissue.lesion_types.compose_lesion`
         (the lesion library's own path: per-pixel sub-layer maps, uniform profiles). The Dermatoscope applies its
         lateral spread only to a phantom's ``[lesion]``, so this path has none (``render`` has it)."""
@@ -455,7 +456,7 @@ class CaseScene:
         out = scope.render(comp.model, {k: v.to(dt) for k, v in comp.maps.items()})
         return out.linear.to(torch.float64)[0].permute(1, 2, 0).numpy()
 
-    def errors(self, solver="km-calibrated", grid="c12", dtype="float32", skip="all", composed=False) -> dict:
+    def errors(self, solver=FAST_PATH[0], grid="c12", dtype="float32", skip="all", composed=False) -> dict:
         """Per depth: ``core`` and ``skin`` (ΔE00 of the region's mean colour), ``pixel_p95`` (ΔE00 over the lesion
         pixels, p95) and ``pixel_median``, the MC's stated noise (``noise``). ``composed``: the library path
         (:meth:`render_composed`) instead of the fast path with its lateral spread."""

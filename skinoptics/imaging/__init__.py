@@ -6,6 +6,7 @@ point-spread model live in :mod:`skinoptics.imaging.scene`, :mod:`skinoptics.ima
 """
 
 from .camera import (
+    DEFAULT_COLOUR_CORRECTION,
     DEFAULT_ILLUMINANT,
     DEFAULT_SENSITIVITIES,
     FFT_MIN_KERNEL_GAUSSIAN,
@@ -18,6 +19,7 @@ from .camera import (
     apply_response,
     camera_matched_wavelengths,
     colour_correction_matrix,
+    default_colour_correction,
     dermoscopy_reflectance,
     gamma_encode,
     gaussian_psf_blur,
@@ -63,6 +65,8 @@ __all__ = [
     "ContactPlate",
     "DEFAULT_ILLUMINANT",
     "DEFAULT_SENSITIVITIES",
+    "DEFAULT_COLOUR_CORRECTION",
+    "default_colour_correction",
     "FFT_MIN_KERNEL_GAUSSIAN",
     "FFT_MIN_KERNEL_PSF",
     "add_sensor_noise",

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
+from ..solvers import DEFAULT_IMAGE_SOLVER
 from ..tissue import SkinModel
 from .camera import DEFAULT_EXTINCTION_RATIO, Camera, ContactPlate, dermoscopy_reflectance
 from .lateral import apply_lateral_spread
@@ -81,7 +82,8 @@ class Dermatoscope:
     camera : Camera
         Wavelength grid, illuminant, sensitivities, response, geometry (pixel pitch [mm/pixel]).
     method : str
-        Solver (``"km"`` or ``"diffusion"``).
+        Solver, a name of :func:`skinoptics.solvers.image_solvers` (default
+        :data:`~skinoptics.solvers.DEFAULT_IMAGE_SOLVER`).
     polarised : bool
         Cross-polarised (specular removed) or non-polarised (specular added) dermoscopy.
     contact_plate : ContactPlate or None
@@ -111,7 +113,7 @@ class Dermatoscope:
     """
 
     camera: Camera
-    method: str = "km"
+    method: str = DEFAULT_IMAGE_SOLVER
     polarised: bool = True
     contact_plate: ContactPlate | None = None
     lateral: bool = True

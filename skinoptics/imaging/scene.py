@@ -155,7 +155,7 @@ def reflectance_image(
     maps=None,
     *,
     map_names=None,
-    method: str = "km",
+    method: str = solvers.DEFAULT_IMAGE_SOLVER,
     illumination: str = "collimated",
     skip: SkipRules = SkipRules(),
     chunk_columns: int | None = None,

@@ -46,6 +46,7 @@ import torch.autograd.forward_ad as fwAD
 from torch import Tensor
 
 from ..errors import ShapeError, ValidationError
+from ..solvers import DEFAULT_IMAGE_SOLVER
 from ..tissue import SkinModel
 from .forward import ForwardModel, camera_observation, check_wavelengths
 from .parameters import U_MAX
@@ -516,7 +517,7 @@ def fit_spectra(
     *,
     fixed=None,
     bounds=None,
-    method: str = "km",
+    method: str = DEFAULT_IMAGE_SOLVER,
     illumination: str = "collimated",
     specular="excluded",
     noise_sigma=None,
@@ -553,7 +554,8 @@ def fit_spectra(
     bounds : dict, optional
         ``name → (lo, hi[, scale])`` overriding the documented ranges.
     method, illumination : str
-        Solver (``"km"``, ``"diffusion"``) and illumination (``"collimated"``, ``"diffuse"``).
+        Solver (default :data:`~skinoptics.solvers.DEFAULT_IMAGE_SOLVER`, collimated light only; ``"km"`` or
+        ``"diffusion"`` also take ``"diffuse"``) and illumination (``"collimated"``, ``"diffuse"``).
     specular : {"excluded", "included", "polarised"} or float
         How much of the solver's specular reflectance the data contain (1 for specular-included spectra such as
         ISSA's). Free ``"specular_offset"`` adds a flat term on top.
@@ -639,7 +641,7 @@ def fit_image(
     free=("epidermal_melanin", "blood"),
     fixed=None,
     bounds=None,
-    method: str = "km",
+    method: str = DEFAULT_IMAGE_SOLVER,
     illumination: str = "collimated",
     specular="polarised",
     noise_sigma=None,

@@ -27,7 +27,7 @@ import torch
 from torch import Tensor
 
 from ..errors import ShapeError, ValidationError
-from ..solvers import reflectance
+from ..solvers import DEFAULT_IMAGE_SOLVER, reflectance
 from ..solvers.table import interpolate_dense
 from ..tissue import OpticalProperties, SkinModel
 from .parameters import EXTRA_PARAMETERS, Bound, resolve_bounds
@@ -130,7 +130,7 @@ class ForwardModel:
         *,
         fixed: Mapping | None = None,
         bounds=None,
-        method: str = "km",
+        method: str = DEFAULT_IMAGE_SOLVER,
         illumination: str = "collimated",
         specular="excluded",
         observe: Callable[[Tensor], Tensor] | None = None,

@@ -23,6 +23,7 @@ import importlib
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Callable
 
+from ..defaults import DEFAULT_IMAGE_SOLVER
 from ..errors import ValidationError
 
 if TYPE_CHECKING:
@@ -181,12 +182,6 @@ SOLVERS: dict[str, Solver] = {
 }
 #: Every method name (kept for callers of the former tuple).
 METHODS = tuple(SOLVERS)
-#: The solver images use by default (``skinoptics sweep``/``render``, trial specs, the image validation's first
-#: column). ``km-calibrated`` (2.6 %/7.8 % on the MCML dev set) rather than the more accurate ``adding-table``
-#: (0.6 %/2.8 %, which ``skinoptics bench`` recommends on its phantom scene): textured patients cost 16–28× more per
-#: column with ``adding-table``, and the virtual patients' skin calibration (``fitting/issa_calibration.py``) was
-#: fitted through ``km-calibrated``. Pass ``method="adding-table"`` where colour accuracy matters more than time.
-DEFAULT_IMAGE_SOLVER = "km-calibrated"
 
 
 def get_solver(method: str) -> Solver:
@@ -223,7 +218,12 @@ def describe_solvers(names=None) -> str:
 
 
 def reflectance(
-    props, method: str = "km", illumination: str = "collimated", *, chunk_elements: int | None = None, **options
+    props,
+    method: str = DEFAULT_IMAGE_SOLVER,
+    illumination: str = "collimated",
+    *,
+    chunk_elements: int | None = None,
+    **options,
 ) -> "ReflectanceResult":
     """Reflectance, transmittance and absorption of a layered slab stack.
 
@@ -233,7 +233,7 @@ def reflectance(
         ``(*batch, L, N)`` optical properties: mua, mus [1/mm], g, n, thickness [mm] (``inf`` allowed for the
         last layer), with n_above, n_below ``(*batch, L)``. A zero-thickness layer is a no-op.
     method : str
-        A name of :data:`SOLVERS`: ``"km"``: Kubelka-Munk two-flux with collimated first pass and Fresnel interface
+        A name of :data:`SOLVERS` (default :data:`DEFAULT_IMAGE_SOLVER`, collimated light only): ``"km"``: Kubelka-Munk two-flux with collimated first pass and Fresnel interface
         terms (:mod:`skinoptics.solvers.kubelka_munk`). ``"km-calibrated"``: the same with the K, S mapping fitted to
         adding-doubling on self-generated stacks (collimated light only). ``"adding-table"``: six-stream adding with
         layer operators tabulated from the project's doubling (:mod:`skinoptics.solvers.adding_table`): close to

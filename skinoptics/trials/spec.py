@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path, PurePosixPath
 
+from ..defaults import DEFAULT_COLOUR_CORRECTION, DEFAULT_IMAGE_SOLVER
 from ..errors import SkinOpticsError, ValidationError
 from ..solvers import image_solvers
 
@@ -72,7 +73,7 @@ METRIC_NAMES = ("de00_lesion", "de00_skin", "abcd_agree", "contrast")
 DEVICE_DEFAULTS = dict(
     illuminant="LED-B3",
     camera="Nikon 5100 (NPL)",
-    colour_correction=True,
+    colour_correction=DEFAULT_COLOUR_CORRECTION,
     polarised=True,
     contact_plate=False,
     blur_sigma_mm=0.0,
@@ -97,7 +98,7 @@ IMAGING_DEFAULTS = dict(
     field_of_view_mm=10.0,
     working_distance_mm=6.0,
     wavelengths_nm=[400.0, 700.0, 31],
-    method="km-calibrated",
+    method=DEFAULT_IMAGE_SOLVER,
     lateral=True,
 )
 METRIC_DEFAULTS = dict(

@@ -6,14 +6,14 @@ is also given as a multiple of T_ref and rows from different machines or loads c
 
 Rows (each in a fresh subprocess with one torch thread; peak memory = the process's VmHWM after the row):
 
-- ``column``: ``solvers.reflectance(props, "km-calibrated").diffuse`` on S stacks × 12 wavelengths × 7 layers,
+- ``column``: ``solvers.reflectance(props, DEFAULT_IMAGE_SOLVER).diffuse`` on S stacks × 12 wavelengths × 7 layers,
   float32 (random skin-like μa 0.01–3 /mm, μs 5–35 /mm, per-stack thicknesses, shared g and n), forward and
   forward+backward (gradients to μa, μs and the thicknesses). The levers one at a time: Rd-only sweep against
   ``full=True``, the solver's chunk size (``chunk_elements``), and the numeric core through ``torch.compile``
   (static chunk shape; compile time, steady time and the float32 error against float64 recorded).
 - ``patient``: a textured virtual patient — smooth random ``epidermal_melanin`` (0.01–0.06) and ``blood``
   (0.01–0.05) fields (bicubic from a 16² random grid, so every pixel is its own column) and a 1.5 mm disk lesion at
-  0.1 mm on Model 2 — through ``Dermatoscope(cam, method="km-calibrated")`` on the 12 camera-matched wavelengths
+  0.1 mm on Model 2 — through ``Dermatoscope(cam)`` (the default solver) on the 12 camera-matched wavelengths
   (``c12``, the render default), 10 mm field of view; forward and forward+backward (gradients to both maps);
   the seconds spent in the lateral spread are reported beside the total. Modes: the exact default, and the
   opt-in ``table_levels`` mode.
@@ -79,7 +79,7 @@ def patient(n):
     from skinoptics.tissue import load_phantom
     dt = torch.float32
     wl = camera_matched_wavelengths(12, spectral_range_nm=(400.0, 700.0), dtype=dt)
-    cam = Camera(wl, response="linear", colour_correction=True, quadrature="projected",
+    cam = Camera(wl, response="linear", colour_correction=task.get("colour_correction", True), quadrature="projected",
                  spectral_range_nm=(400.0, 700.0), geometry=CameraGeometry(10.0, (n, n)))
     g = torch.Generator().manual_seed(0)
     def smooth(lo, hi):
@@ -97,10 +97,11 @@ if kind == "column":
     grad = task["mode"] == "fwd+bwd"
     props, leaves = column_props(task["stacks"], grad)
     kw = task.get("options", {})
-    solvers.reflectance(column_props(64)[0], "km-calibrated", **kw).diffuse  # warm-up (allocator, lazy imports)
+    method = task.get("method", "km-calibrated")  # a baseline checkout's default
+    solvers.reflectance(column_props(64)[0], method, **kw).diffuse  # warm-up (allocator, lazy imports)
     t = time.perf_counter()
     with torch.set_grad_enabled(grad):
-        rd = solvers.reflectance(props, "km-calibrated", **kw).diffuse
+        rd = solvers.reflectance(props, method, **kw).diffuse
         if grad:
             rd.square().sum().backward()
     out["seconds"] = time.perf_counter() - t
@@ -142,7 +143,7 @@ elif kind == "patient":
     def timed_spread(*a, **k):
         t0 = time.perf_counter(); r = spread(*a, **k); lateral[0] += time.perf_counter() - t0; return r
     render_mod.apply_lateral_spread = timed_spread
-    scope = Dermatoscope(cam, method="km-calibrated", **task.get("options", {}))
+    scope = Dermatoscope(cam, method=task.get("method", "km-calibrated"), **task.get("options", {}))
     grad = task["mode"] == "fwd+bwd"
     small = patient(64)
     with torch.no_grad():
@@ -205,11 +206,14 @@ def _plan(quick: bool, baseline: str | None):
     big, small = (2**14, 2**12) if quick else (2**20, 2**18)
     px, px_small = (128, 64) if quick else (1024, 512)
     rows = []
-    col = lambda name, S, mode, opts=None, base=False: rows.append(  # noqa: E731
-        (name, dict(kind="column", stacks=S, mode=mode, options=opts or {}), base, 2**20 / S)
+    from ...defaults import DEFAULT_COLOUR_CORRECTION, DEFAULT_IMAGE_SOLVER
+
+    at = dict(method=DEFAULT_IMAGE_SOLVER, colour_correction=DEFAULT_COLOUR_CORRECTION)
+    col = lambda name, S, mode, opts=None, base=False, m=at: rows.append(  # noqa: E731
+        (name, dict(kind="column", stacks=S, mode=mode, options=opts or {}, **m), base, 2**20 / S)
     )
-    pat = lambda name, n, mode, opts=None, base=False, save=None: rows.append(  # noqa: E731
-        (name, dict(kind="patient", size=n, mode=mode, options=opts or {}, save=save), base, (1024 / n) ** 2)
+    pat = lambda name, n, mode, opts=None, base=False, save=None, m=at: rows.append(  # noqa: E731
+        (name, dict(kind="patient", size=n, mode=mode, options=opts or {}, save=save, **m), base, (1024 / n) ** 2)
     )
     if baseline:
         col("column/baseline", small, "fwd", base=True)

@@ -39,9 +39,11 @@ from .blur import FFT_MIN_KERNEL_GAUSSIAN, FFT_MIN_KERNEL_PSF, LensBlur, gaussia
 from .camera import Camera, CameraGeometry, CameraOutput
 from .colorimetry import colour_correction_matrix, spectral_to_raw, white_balance_gains
 from .data import (
+    DEFAULT_COLOUR_CORRECTION,
     DEFAULT_ILLUMINANT,
     DEFAULT_SENSITIVITIES,
     camera_matched_wavelengths,
+    default_colour_correction,
     load_illuminant,
     load_sensitivities,
 )
@@ -62,6 +64,8 @@ __all__ = [
     "ContactPlate",
     "DEFAULT_ILLUMINANT",
     "DEFAULT_SENSITIVITIES",
+    "DEFAULT_COLOUR_CORRECTION",
+    "default_colour_correction",
     "DEFAULT_PROJECTED_RANGE_NM",
     "PROJECTED_STEP_NM",
     "FFT_MIN_KERNEL_PSF",

@@ -23,7 +23,14 @@ from ...errors import ShapeError, ValidationError
 from .blur import lens_blur
 from .checks import check_image, check_positive, check_spectral_range, check_wavelengths, finite_range
 from .colorimetry import colour_correction_matrix, white_balance_gains
-from .data import DEFAULT_ILLUMINANT, DEFAULT_SENSITIVITIES, load_illuminant, load_sensitivities, observer_name
+from .data import (
+    DEFAULT_ILLUMINANT,
+    DEFAULT_SENSITIVITIES,
+    default_colour_correction,
+    load_illuminant,
+    load_sensitivities,
+    observer_name,
+)
 from .quadrature import DEFAULT_PROJECTED_RANGE_NM, fine_grid, projected_kernel, quadrature_weights
 from .sensor import add_sensor_noise, apply_response
 
@@ -142,9 +149,12 @@ class Camera(nn.Module):
         Integration range [nm] of ``"projected"``: default 400-700 nm, widened to the first and last node where
         they lie outside it; the reflectance is held constant beyond the outer nodes. Every node must lie inside
         the range. Only for ``"projected"``.
-    colour_correction : bool
+    colour_correction : bool, optional
         Map white-balanced camera RGB to linear sRGB with a 3x3 matrix fitted on the ColorChecker
-        (:func:`colour_correction_matrix`); folded into :attr:`sensitivities`. Camera sensitivities only.
+        (:func:`colour_correction_matrix`); folded into :attr:`sensitivities`. Camera sensitivities only. Default
+        (None): :func:`~skinoptics.imaging.camera.data.default_colour_correction`, i.e.
+        :data:`~skinoptics.imaging.camera.data.DEFAULT_COLOUR_CORRECTION` (on) for camera sensitivities with white
+        balance, off for a CIE observer or without white balance.
 
     Notes
     -----
@@ -176,11 +186,13 @@ class Camera(nn.Module):
         full_well_electrons: float = 10000.0,
         read_noise_electrons: float = 5.0,
         quadrature: str = "trapezoid",
-        colour_correction: bool = False,
+        colour_correction: bool | None = None,
         spectral_range_nm: tuple[float, float] | None = None,
     ):
         super().__init__()
         wl = check_wavelengths(wavelengths)
+        if colour_correction is None:
+            colour_correction = default_colour_correction(sensitivities, white_balance)
         _check_options(
             wl,
             illuminant=illuminant,

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ...defaults import DEFAULT_COLOUR_CORRECTION
 from ...errors import ShapeError, ValidationError, WavelengthRangeError
 from .checks import check_spectral_range, check_wavelengths
 from .quadrature import fine_grid, quadrature_weights
@@ -19,6 +20,8 @@ from .quadrature import fine_grid, quadrature_weights
 __all__ = [
     "DEFAULT_ILLUMINANT",
     "DEFAULT_SENSITIVITIES",
+    "DEFAULT_COLOUR_CORRECTION",
+    "default_colour_correction",
     "load_illuminant",
     "load_sensitivities",
     "observer_name",
@@ -109,6 +112,18 @@ def observer_name(name: str) -> str | None:
 
     key = _OBSERVER_ALIASES.get(name.lower(), name)
     return key if key in colour.MSDS_CMFS else None
+
+
+def default_colour_correction(sensitivities=DEFAULT_SENSITIVITIES, white_balance: bool = True) -> bool:
+    """The default ``colour_correction`` of a camera with these sensitivities.
+
+    :data:`DEFAULT_COLOUR_CORRECTION` for camera sensitivities (a name of ``colour.MSDS_CAMERA_SENSITIVITIES`` or a
+    ``(3, L)`` tensor) with white balance; False for a CIE observer (its output already is sRGB) or without white
+    balance (the correction is fitted on white-balanced values).
+    """
+    if not (DEFAULT_COLOUR_CORRECTION and white_balance):
+        return False
+    return not (isinstance(sensitivities, str) and observer_name(sensitivities) is not None)
 
 
 def load_sensitivities(

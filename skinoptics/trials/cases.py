@@ -150,8 +150,23 @@ def _composed(pkey: str, pixels: int, pitch: float, core: float, skin: float):
     )
 
 
-def _render(scope, row: dict, pkey: str, pixels: int, metrics: dict, generator=None):
-    """Render a patient: the phantom's own lesion at ``lesion_depth_mm``, or a library type composed in."""
+#: The device fields that set the apparent spectral reflectance a camera sees (with the spec's imaging section);
+#: devices that agree on them share one spectral solve of a patient (:func:`_apparent_reflectance`).
+OPTICS_FIELDS = ("polarised", "contact_plate", "extinction_ratio")
+#: Patients × optics whose apparent spectral reflectance a worker keeps (each ``(1, L, H, W)``: 65 MB in float64
+#: at 512² × 31 wavelengths).
+SHARED_SOLVES = 4
+_SHARED: dict = {}
+
+
+def _optics_key(device_json: str) -> str:
+    d = json.loads(device_json)
+    return json.dumps({k: d[k] for k in OPTICS_FIELDS}, sort_keys=True)
+
+
+def _render_scope(scope, row: dict, pkey: str, pixels: int, metrics: dict, generator=None):
+    """``scope.render`` of a patient: the phantom's own lesion at ``lesion_depth_mm``, or a library type composed
+    in."""
     from .population import build_patient
 
     pitch = scope.camera.pixel_pitch_mm
@@ -164,6 +179,42 @@ def _render(scope, row: dict, pkey: str, pixels: int, metrics: dict, generator=N
     return scope.render(model, {"lesion_mask": mask}, lesion_depth_mm=row["lesion_depth_mm"], generator=generator)
 
 
+def _apparent_reflectance(scope, row: dict, pkey: str, pixels: int, metrics: dict, optics: str, imaging_json: str):
+    """The patient's apparent spectral reflectance ``(1, L, H, W)`` under this optics, solved once per worker for
+    every device that shares it (the solve, the lateral spread and the polariser do not depend on the camera).
+
+    Devices share a solve when their cameras also keep the same wavelengths under the dermatoscope's band rule
+    (:func:`~skinoptics.imaging.dermatoscope.camera_band`), so every device gets exactly the reflectance its own
+    ``render`` would have solved."""
+    import torch
+
+    from ..imaging.dermatoscope import camera_band
+
+    keep = camera_band(scope.camera, scope.band_tolerance)[0] if scope.band_tolerance > 0 else None
+    band = None if keep is None else tuple(bool(k) for k in keep.tolist())
+    key = (pkey, optics, band, imaging_json, metrics["core_factor"], metrics["skin_factor"])
+    hit = _SHARED.pop(key, None)
+    if hit is None:
+        with torch.no_grad():
+            hit = _render_scope(scope, row, pkey, pixels, metrics).reflectance
+        while len(_SHARED) >= SHARED_SOLVES:
+            _SHARED.pop(next(iter(_SHARED)))
+    _SHARED[key] = hit  # most recent last
+    return hit
+
+
+def _render(scope, row: dict, pkey: str, pixels: int, metrics: dict, generator=None, device_json=None, imaging=None):
+    """Render a patient through a device: its camera captures the apparent reflectance that it shares with every
+    device of the same optics (:func:`_apparent_reflectance`), or, without ``device_json``, ``scope.render``."""
+    if device_json is None:
+        return _render_scope(scope, row, pkey, pixels, metrics, generator)
+    from ..imaging.dermatoscope import DermoscopyResult
+
+    full = _apparent_reflectance(scope, row, pkey, pixels, metrics, _optics_key(device_json), imaging)
+    out = scope.camera.capture(full, generator)
+    return DermoscopyResult(out.image, out.linear, full, {"shared_optics": _optics_key(device_json)})
+
+
 @lru_cache(maxsize=8)
 def _reference(pkey: str, ref_json: str, imaging_json: str, metrics_json: str):
     """Ground-truth rendering of a patient (cached per worker: every device of a patient shares it)."""
@@ -173,7 +224,7 @@ def _reference(pkey: str, ref_json: str, imaging_json: str, metrics_json: str):
     scope = make_dermatoscope(ref_json, imaging_json)
     pitch = scope.camera.pixel_pitch_mm
     _, core_m, skin_m = _geometry(pkey, im["pixels"], pitch, metrics["core_factor"], metrics["skin_factor"])
-    res = _render(scope, row, pkey, im["pixels"], metrics)
+    res = _render(scope, row, pkey, im["pixels"], metrics, device_json=ref_json, imaging=imaging_json)
     crop = _crop(im["pixels"], pitch, row["lesion_radius_mm"], metrics["crop_factor"])
     meas, les_lab, skin_lab = _measure(res.linear, core_m, skin_m, crop, metrics)
     image = srgb_encode(res.linear.clamp(0, 1))[0].permute(1, 2, 0).numpy()
@@ -207,7 +258,7 @@ def render_case(case: dict, ctx: dict) -> tuple[dict, np.ndarray | None, np.ndar
     pixels = json.loads(ctx["imaging_json"])["pixels"]
     _, core_m, skin_m = _geometry(pkey, pixels, pitch, metrics["core_factor"], metrics["skin_factor"])
     gen = torch.Generator().manual_seed(int(case["seed"]))
-    res = _render(scope, case, pkey, pixels, metrics, generator=gen)
+    res = _render(scope, case, pkey, pixels, metrics, gen, case["device_json"], ctx["imaging_json"])
     crop = _crop(pixels, pitch, case["lesion_radius_mm"], metrics["crop_factor"])
     out, les_lab, skin_lab = _measure(res.linear, core_m, skin_m, crop, metrics)
     ref_image = None

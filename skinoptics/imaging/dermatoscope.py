@@ -27,6 +27,7 @@ import torch
 from torch import Tensor
 
 from ..errors import ValidationError
+from ..solvers import DEFAULT_IMAGE_SOLVER
 from ..tissue import SkinModel
 from .camera import DEFAULT_EXTINCTION_RATIO, Camera, CameraGeometry, ContactPlate, dermoscopy_reflectance
 from .camera.grid import parse_wavelength_grid
@@ -85,7 +86,8 @@ class Dermatoscope:
     camera : Camera
         Wavelength grid, illuminant, sensitivities, response, geometry (pixel pitch [mm/pixel]).
     method : str
-        Solver (``"km"`` or ``"diffusion"``).
+        Solver, a name of :func:`skinoptics.solvers.image_solvers` (default
+        :data:`~skinoptics.solvers.DEFAULT_IMAGE_SOLVER`).
     polarised : bool
         Cross-polarised (specular removed) or non-polarised (specular added) dermoscopy.
     contact_plate : ContactPlate or None
@@ -115,7 +117,7 @@ class Dermatoscope:
     """
 
     camera: Camera
-    method: str = "km"
+    method: str = DEFAULT_IMAGE_SOLVER
     polarised: bool = True
     contact_plate: ContactPlate | None = None
     lateral: bool = True

@@ -54,6 +54,7 @@ from pathlib import Path
 from typing import Mapping
 
 from ..errors import SkinOpticsError, ValidationError
+from ..schema import array, boolean, check, choice, number, table, text
 
 __all__ = [
     "Component",
@@ -70,6 +71,41 @@ __all__ = [
 
 #: Lesion-type kinds (module notes): components changing host tissue, or the host's own ``[lesion]`` slab.
 LESION_KINDS = ("layered", "slab")
+_NAMES = array(text(), description="a list of strings")
+#: The shape of a lesion-type file (:mod:`skinoptics.schema`): its tables, the ``[lesion]`` keys and the
+#: ``[parameters]`` entries; components are checked field by field below (their cited ranges need code).
+LESION_TYPE_SCHEMA = table(
+    {
+        "lesion": table(
+            {
+                "name": text(),
+                "kind": choice(*LESION_KINDS),
+                "description": text(),
+                "radius_mm": number(0.05, 20.0, unit="mm"),
+                "shape": choice("disk", "irregular"),
+                "structures": _NAMES,
+                "expected_colours": _NAMES,
+                "melanin_lesion": boolean(),
+                "references": _NAMES,
+            },
+            description="the [lesion] table",
+        ),
+        "parameters": table(
+            {},
+            extra=True,
+            description="the [parameters] table",
+        )
+        | {
+            "additionalProperties": table(
+                {"value": number(), "range": array(number(), min_items=2, max_items=2), "source": text()},
+                required=("value", "range"),
+                description="a table {value = X, range = [lo, hi], source = '...'}",
+            )
+        },
+        "components": array(table({}, extra=True, description="a [[components]] table")),
+    },
+    description="a lesion-type file ([lesion], [parameters], [[components]])",
+)
 
 #: component field → (lower, upper, unit) for the numeric fields (inclusive bounds).
 COMPONENT_FIELDS: dict[str, tuple[float, float, str]] = {
@@ -188,18 +224,11 @@ def _check_number(fld, value, lo, hi, unit, source, component) -> float:
 
 def lesion_type_from_dict(data: dict, source: str = "<dict>") -> LesionType:
     """Build and validate a :class:`LesionType` from parsed TOML (``source`` names the file in errors)."""
-    known = {"lesion", "parameters", "components"}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise ValidationError(unknown[0], "table", "one of [lesion], [parameters], [[components]]", source=source)
+    check(data, LESION_TYPE_SCHEMA, source=source)
     head = data.get("lesion", {})
     name = head.get("name", Path(source).stem)
     params = {}
     for k, spec in data.get("parameters", {}).items():
-        if not isinstance(spec, Mapping) or "value" not in spec or "range" not in spec:
-            raise ValidationError(
-                f"parameters.{k}", spec, "a table {value = X, range = [lo, hi], source = '...'}", source=source
-            )
         lo, hi = _range_pair(spec["range"], f"parameters.{k}.range", source, None)
         v = _check_number(f"parameters.{k}", spec["value"], lo, hi, "(its cited range)", source, None)
         params[k] = (v, (lo, hi), str(spec.get("source", "")))

@@ -21,6 +21,7 @@ from importlib import resources
 from pathlib import Path
 
 from ..errors import SkinOpticsError, ValidationError
+from ..schema import array, check, number, table, text
 from ..spectra import AnisotropyLaw, ScatteringLaw
 from .layers import Layer, Lesion
 from .model import SkinModel
@@ -29,7 +30,29 @@ __all__ = ["load_phantom", "list_phantoms", "phantom_from_dict"]
 
 _LAYER_KEYS = {f.name for f in fields(Layer)}
 _LESION_KEYS = {f.name for f in fields(Lesion)} - {"name"}
-_PHANTOM_KEYS = {"name", "description", "reference", "n_above", "n_below", "extends"}
+#: The shape of a phantom file (:mod:`skinoptics.schema`): its tables and the ``[phantom]`` keys; the layers' fields
+#: and ranges are checked by :class:`~skinoptics.tissue.layers.Layer` (``check_field``).
+PHANTOM_SCHEMA = table(
+    {
+        "phantom": table(
+            {
+                "name": text(),
+                "description": text(),
+                "reference": text(),
+                "n_above": number(),
+                "n_below": number(),
+                "extends": text("a phantom name or .toml path"),
+            },
+            description="the [phantom] table",
+        ),
+        "layers": array(table({}, extra=True, description="a [[layers]] table"), description="[[layers]] tables"),
+        "lesion": table({}, extra=True, description="the [lesion] table"),
+        "maps": table({}, extra=True, description="the [maps] table"),
+        "overrides": table({}, extra=True, description="[overrides.LAYER] tables"),
+        "calibration": table({}, extra=True, description="a table (the calibration record)"),
+    },
+    description="a phantom file",
+)
 
 
 def _builtin_dir():
@@ -99,18 +122,8 @@ def phantom_from_dict(data: dict, source: str = "<dict>", *, _depth: int = 0) ->
     """Build a :class:`SkinModel` from parsed TOML (``source`` names the file in errors)."""
     if _depth > 8:
         raise SkinOpticsError(f"{source}: 'extends' chain deeper than 8 (a cycle?)")
-    known = {"phantom", "layers", "lesion", "maps", "overrides", "calibration"}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise ValidationError(unknown[0], "table", "one of [" + "], [".join(sorted(known)) + "]", source=source)
+    check(data, PHANTOM_SCHEMA, source=source)
     ph = data.get("phantom", {})
-    bad = sorted(set(ph) - _PHANTOM_KEYS)
-    if bad:
-        raise ValidationError(
-            f"phantom.{bad[0]}", ph[bad[0]], "a key of [phantom]: " + ", ".join(sorted(_PHANTOM_KEYS)), source=source
-        )
-    if not isinstance(data.get("calibration", {}), dict):
-        raise ValidationError("calibration", data["calibration"], "a table (the calibration record)", source=source)
     name = ph.get("name", Path(source).stem)
     if "extends" in ph:
         base = load_phantom(ph["extends"], _depth=_depth + 1)

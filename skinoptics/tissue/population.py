@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SkinOpticsError, ValidationError
+from ..schema import array, check, choice, number, table, text
 from .model import SkinModel
 from .phantoms import load_phantom
 
@@ -38,6 +39,31 @@ _SRC = "tissue.population"
 
 #: ISSA group codes accepted as population names.
 GROUP_CODES = {"CA": "caucasian", "CN": "chinese", "AF": "african"}
+
+
+_MATRIX = array(array(number(), min_items=1), min_items=1, description="a list of rows of numbers")
+#: The shape of a population file (:mod:`skinoptics.schema`); the loader checks bounds and matrix sizes.
+POPULATION_SCHEMA = table(
+    {
+        "name": text(),
+        "base_phantom": text("a phantom name or .toml path"),
+        "parameters": array(
+            table(
+                {"name": text(), "lo": number(), "hi": number(), "scale": choice("linear", "log")},
+                required=("name", "lo", "hi", "scale"),
+                extra=True,
+                description="a table {name, lo, hi, scale}",
+            ),
+            min_items=1,
+        ),
+        "points_u": _MATRIX,
+        "kernel_cholesky_u": _MATRIX,
+        "specular_weight": number(0.0, 1.0),
+    },
+    required=("name", "base_phantom", "parameters", "points_u", "kernel_cholesky_u", "specular_weight"),
+    extra=True,
+    description="a JSON object",
+)
 
 
 def _dir():
@@ -130,9 +156,7 @@ def load_population(name_or_path) -> Population:
         raw = json.loads(text)
     except json.JSONDecodeError as exc:
         raise SkinOpticsError(f"{src}: not valid JSON: {exc}") from exc
-    for key in ("name", "base_phantom", "parameters", "points_u", "kernel_cholesky_u", "specular_weight"):
-        if key not in raw:
-            raise ValidationError(key, None, "a required field", source=src)
+    check(raw, POPULATION_SCHEMA, source=src)
     names = tuple(p["name"] for p in raw["parameters"])
     bounds = tuple((float(p["lo"]), float(p["hi"]), str(p["scale"])) for p in raw["parameters"])
     for (lo, hi, scale), nm in zip(bounds, names):

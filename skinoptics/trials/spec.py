@@ -186,18 +186,13 @@ class TrialSpec:
 
 
 def _check_keys(raw, allowed, source, prefix):
-    if not isinstance(raw, dict):
-        raise _err(source, prefix, raw, "a TOML table")
-    unknown = sorted(set(raw) - set(allowed))
-    if unknown:
-        k = unknown[0]
-        raise _err(
-            source,
-            f"{prefix}.{k}" if prefix else k,
-            raw[k],
-            "a known key: " + ", ".join(sorted(allowed)),
-            hint="unknown key",
-        )
+    """A table with known keys only (the data-file validation layer, :func:`skinoptics.schema.check`)."""
+    from ..schema import check, table
+
+    try:
+        check(raw, table(dict.fromkeys(allowed, {}), description="a TOML table"), source=source, prefix=prefix)
+    except ValidationError as exc:
+        raise _err(source, exc.field, exc.value, exc.allowed, hint="unknown key") from None
 
 
 def _num(source, key, v, lo=None, hi=None, allowed="", *, lo_open=False, integer=False):

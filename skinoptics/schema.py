@@ -1,7 +1,8 @@
 """One validation layer for the data files: phantoms, lesion types, populations and trial specs (TOML / JSON).
 
 The *shape* of a file (its keys, which are required, their types, numeric ranges and choices) is a JSON Schema
-(draft 2020-12) checked by `jsonschema <https://python-jsonschema.readthedocs.io>`_; the loaders keep the checks
+(draft-07 keywords) checked by `fastjsonschema <https://horejsek.github.io/python-fastjsonschema/>`_, which compiles
+each schema once to Python code; the loaders keep the checks
 that need code (cross-field rules, physics, file references). Every failure is one
 :class:`~skinoptics.errors.ValidationError` naming the file (``source``), the dotted key (``layers[2].melanin``),
 the value and the allowed range in words.
@@ -10,10 +11,13 @@ Schemas are written with the builders below so that each carries its own words::
 
     check(raw, table({"n": number(1, 3), "kind": choice("a", "b")}, required=("n",)), source="x.toml")
 
-``jsonschema`` is imported when a file is checked, not when :mod:`skinoptics` is imported.
+``fastjsonschema`` is imported when a file is checked, not when :mod:`skinoptics` is imported (about 80 ms; the
+``jsonschema`` package was measured at 450-700 ms to import, which every command reading a phantom would pay).
 """
 
 from __future__ import annotations
+
+import json
 
 from .errors import ValidationError
 
@@ -86,31 +90,52 @@ def allowed_text(schema: dict) -> str:
     return str(schema.get("type", "any value"))
 
 
-def _dotted(prefix: str, path) -> str:
-    out = prefix
+def _dotted(prefix: str, data, path) -> str:
+    """``prefix`` + the dotted key of ``path`` in ``data`` (list positions as ``[i]``)."""
+    out, node = prefix, data
     for p in path:
-        out = f"{out}[{p}]" if isinstance(p, int) else (f"{out}.{p}" if out else str(p))
+        if isinstance(node, list):
+            out, node = f"{out}[{p}]", node[int(p)]
+        else:
+            out = f"{out}.{p}" if out else str(p)
+            node = node.get(p) if isinstance(node, dict) else None
     return out
 
 
-def check(data, schema: dict, *, source: str, prefix: str = "") -> None:
-    """Check ``data`` against ``schema``; raise a :class:`ValidationError` for the shallowest problem (the first
-    by key among those; ``source``: the file; ``prefix``: the dotted key of ``data`` inside it)."""
-    from jsonschema import Draft202012Validator
+_COMPILED: dict[str, object] = {}
 
-    errors = list(Draft202012Validator(schema).iter_errors(data))
-    if not errors:
-        return
-    e = min(errors, key=lambda err: (len(err.absolute_path), [str(p) for p in err.absolute_path]))
-    key = _dotted(prefix, e.absolute_path)
-    if e.validator == "additionalProperties":
-        known = sorted(e.schema.get("properties", {}))
-        extra = sorted(k for k in e.instance if k not in known)[0]
-        raise ValidationError(
-            _dotted(key, [extra]), e.instance[extra], "a known key: " + ", ".join(known), source=source
-        )
-    if e.validator == "required":
-        missing = next(k for k in e.validator_value if k not in e.instance)
-        sub = e.schema.get("properties", {}).get(missing, {})
-        raise ValidationError(_dotted(key, [missing]), None, allowed_text(sub), source=source, hint="missing key")
-    raise ValidationError(key or "<file>", e.instance, allowed_text(e.schema), source=source)
+
+def _validator(schema: dict):
+    """The compiled validator of a schema (compiled once per distinct schema, keyed by its canonical JSON)."""
+    key = json.dumps(schema, sort_keys=True)
+    if key not in _COMPILED:
+        import fastjsonschema
+
+        _COMPILED[key] = fastjsonschema.compile(schema)
+    return _COMPILED[key]
+
+
+def check(data, schema: dict, *, source: str, prefix: str = "") -> None:
+    """Check ``data`` against ``schema``; raise a :class:`ValidationError` for the first problem found (tables are
+    checked key by key in the schema's order: type, required keys, each key, unknown keys; ``source``: the file;
+    ``prefix``: the dotted key of ``data`` inside it)."""
+    from fastjsonschema import JsonSchemaValueException
+
+    try:
+        _validator(schema)(data)
+    except JsonSchemaValueException as e:
+        key = _dotted(prefix, data, e.path[1:])  # path[0] is "data"
+        sub = e.definition if isinstance(e.definition, dict) else {}
+        if e.rule == "additionalProperties" and isinstance(e.value, dict):
+            known = sorted(sub.get("properties", {}))
+            extra = sorted(k for k in e.value if k not in known)[0]
+            raise ValidationError(
+                _dotted(key, e.value, [extra]), e.value[extra], "a known key: " + ", ".join(known), source=source
+            ) from None
+        if e.rule == "required" and isinstance(e.value, dict):
+            missing = next(k for k in sub.get("required", ()) if k not in e.value)
+            allowed = allowed_text(sub.get("properties", {}).get(missing, {}))
+            raise ValidationError(
+                _dotted(key, e.value, [missing]), None, allowed, source=source, hint="missing key"
+            ) from None
+        raise ValidationError(key or "<file>", e.value, allowed_text(sub), source=source) from None

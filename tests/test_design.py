@@ -330,3 +330,62 @@ def test_fit_options_replace_the_solver_keywords_and_are_validated():
         FitOptions(optimizer="newton")
     with pytest.raises(ValidationError, match="max_iter"):
         FitOptions(max_iter=0)
+
+
+# ----------------------------------------------------------------------------------------------------- lesion maps
+def test_lesion_column_aliases_and_bounds_keep_the_layers_physical():
+    from skinoptics.inversion.lesion import LESION_PARAMETERS, lesion_bounds, lesion_column
+    from skinoptics.tissue import load_phantom
+
+    col = lesion_column(load_phantom("fitzpatrick-iii"), "compound-nevus")
+    free = ("dej_melanin", "dermal_melanin", "lesion_blood")
+    assert all(k in col.map_aliases for k in (*free, "collagen_scattering"))
+    b = lesion_bounds(col, free)
+    top = {k: torch.tensor(b[k].hi * (1 - 1e-9), dtype=torch.float64).reshape(1, 1, 1) for k in free}
+    col.optical_properties(WL, top)  # every freed fraction at its upper bound together: still a valid stack
+    for k in free:
+        assert b[k].hi <= LESION_PARAMETERS[k].hi and b[k].lo == LESION_PARAMETERS[k].lo
+
+
+def test_lesion_parameters_round_trip_on_spectra_of_the_column():
+    """fit_spectra recovers DEJ melanin, dermal melanin, lesion blood and collagen scattering of a compound
+    naevus column from its km-calibrated spectrum (values ×1.2 off the library's, noise-free, 5 % tolerance)."""
+    import warnings
+
+    from skinoptics.inversion import fit_spectra
+    from skinoptics.inversion.lesion import lesion_bounds, lesion_column
+    from skinoptics.solvers import reflectance
+    from skinoptics.tissue import load_phantom
+
+    col = lesion_column(load_phantom("fitzpatrick-iii"), "compound-nevus")
+    free = ("dej_melanin", "dermal_melanin", "lesion_blood", "collagen_scattering")
+    truth = {}
+    for k in free:
+        lname, fld, factor = col.map_targets(k)[0]
+        layer = col.layer(lname)
+        truth[k] = 1.2 * (layer.scattering.a_prime_per_mm if fld == "a_prime_per_mm" else getattr(layer, fld)) / factor
+    maps = {k: torch.tensor(v, dtype=torch.float64).reshape(1, 1, 1) for k, v in truth.items()}
+    R = reflectance(col.optical_properties(WL, maps), "km-calibrated", "collimated").diffuse.reshape(1, -1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        fit = fit_spectra(R, WL, col, free, bounds=lesion_bounds(col, free), method="km-calibrated", n_starts=3)
+    for k in free:
+        assert float(fit.params[k][0]) == pytest.approx(truth[k], rel=0.05), k
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("lesion", ["junctional-nevus-light", "compound-nevus", "blue-nevus", "dermal-nevus"])
+def test_lesion_melanin_round_trip_on_rendered_library_lesions(lesion):
+    """Issue 23 target (measured, see docs/design.md): DEJ and dermal melanin within 10 % from the noisy RGB image
+    of a rendered library lesion (lateral transport on); lesion blood is reported, not asserted (it misses)."""
+    import warnings
+
+    from skinoptics.design.checks import lesion_round_trip
+    from skinoptics.tissue import load_phantom
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        r = lesion_round_trip(load_phantom("fitzpatrick-iii"), lesion, rgb=True, seed=3)
+    for k in ("dej_melanin", "dermal_melanin"):
+        if k in r["relative_error"]:
+            assert abs(r["relative_error"][k]) <= 0.10, r

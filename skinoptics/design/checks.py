@@ -93,3 +93,78 @@ def crb_vs_inversion(
     out["converged"] = float(fit.converged.double().mean())
     out["pixels"] = pixels * pixels
     return out
+
+
+def lesion_round_trip(
+    host,
+    lesion_type,
+    *,
+    pixels: int = 48,
+    field_of_view_mm: float = 8.0,
+    radius_mm: float = 2.5,
+    rgb: bool = False,
+    seed: int = 0,
+):
+    """Round trip of the lesion parameters (:func:`skinoptics.inversion.lesion.lesion_column`) on a rendered
+    library lesion.
+
+    The lesion type is composed into ``host`` under a disk of ``radius_mm`` with every structure profile at 1 and
+    rendered by the :class:`~skinoptics.imaging.Dermatoscope` (image solver, lateral transport on, ε = 0, every
+    wavelength solved); the mean diffuse reflectance of the central 4×4 pixels is fitted by
+    :func:`~skinoptics.inversion.fit_spectra` with every lesion parameter of the column free. ``rgb=True``: the
+    central 8×8 pixels are instead imaged by the demo's device A without blur (LED-B3, Nikon D5100 + ColorChecker
+    matrix, 20000 e⁻ / 5 e⁻ noise, seed ``seed``) and fitted pixel by pixel by
+    :func:`~skinoptics.inversion.fit_image` with the lesion's chromophores free (collagen scattering held at the
+    host's: three RGB values), the estimate being the mean over the 64 pixels.
+
+    Returns
+    -------
+    dict
+        ``truth``, ``fit``, ``std`` and ``relative_error`` per lesion parameter.
+    """
+    from ..imaging import Camera, CameraGeometry, disk_mask
+    from ..imaging.dermatoscope import Dermatoscope
+    from ..inversion import fit_spectra
+    from ..inversion.lesion import LESION_PARAMETERS, lesion_bounds, lesion_column
+    from ..tissue.lesion_types import compose_lesion, load_lesion_type
+
+    wl = torch.linspace(400.0, 700.0, 31, dtype=torch.float64)
+    geom = CameraGeometry(field_of_view_mm, (pixels, pixels))
+    scope = Dermatoscope(Camera(wl, geometry=geom), method=DEFAULT_IMAGE_SOLVER, extinction_ratio=0.0)
+    scope.band_tolerance = 0.0
+    lt = load_lesion_type(lesion_type) if isinstance(lesion_type, str) else lesion_type
+    mask = disk_mask((pixels, pixels), geom.pixel_pitch_mm, radius_mm)[:, 0].double()
+    ones = {c.name: torch.ones(1, pixels, pixels, dtype=torch.float64) for c in lt.components}
+    comp = compose_lesion(host, lt, mask, pixel_pitch_mm=geom.pixel_pitch_mm, profiles=ones)
+    R = scope.render(comp.model, comp.maps).reflectance[0]
+    c = pixels // 2
+    spectrum = R[:, c - 2 : c + 2, c - 2 : c + 2].reshape(wl.numel(), -1).mean(-1)[None]
+    col = lesion_column(host, lt)
+    free = tuple(k for k in LESION_PARAMETERS if k in col.map_aliases and not (rgb and k == "collagen_scattering"))
+    if rgb:
+        kw = dict(illuminant="LED-B3", sensitivities="Nikon 5100 (NPL)", colour_correction=True)
+        cam = Camera(wl, noise=True, full_well_electrons=20000.0, read_noise_electrons=5.0, **kw)
+        crop = R[:, c - 4 : c + 4, c - 4 : c + 4][None].contiguous()
+        image = cam.capture(crop, torch.Generator().manual_seed(seed)).image
+        fit = fit_image(
+            image, col, camera=Camera(wl, **kw), free=free, bounds=lesion_bounds(col, free),
+            method=DEFAULT_IMAGE_SOLVER, specular=0.0, n_starts=3,
+        )  # fmt: skip
+        est = {k: v.reshape(-1).mean() for k, v in fit.params.items()}
+        spread = {k: v.reshape(-1).std() for k, v in fit.params.items()}
+    else:
+        fit = fit_spectra(
+            spectrum, wl, col, free, bounds=lesion_bounds(col, free), method=DEFAULT_IMAGE_SOLVER, n_starts=3
+        )
+        est = {k: v[0] for k, v in fit.params.items()}
+        spread = {k: v[0] for k, v in fit.std.items()}
+    out = dict(truth={}, fit={}, std={}, relative_error={})
+    for k in free:
+        lname, fld, factor = col.map_targets(k)[0]
+        layer = col.layer(lname)
+        truth = (layer.scattering.a_prime_per_mm if fld == "a_prime_per_mm" else getattr(layer, fld)) / factor
+        out["truth"][k] = float(truth)
+        out["fit"][k] = float(est[k])
+        out["std"][k] = float(spread[k])
+        out["relative_error"][k] = float(est[k] / truth - 1.0)
+    return out

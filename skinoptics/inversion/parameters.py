@@ -239,7 +239,7 @@ def resolve_bounds(free, model, bounds=None) -> dict[str, Bound]:
                 + ", or a 'layer.field' map of the phantom (with bounds)",
                 source="inversion",
             )
-        if name.startswith("lesion") and model.lesion is None:
+        if name.startswith("lesion") and model.lesion is None and name not in model.map_aliases:
             raise ValidationError("free", name, "a phantom with a lesion", source="inversion")
         b = bounds.get(name) or PARAMETERS.get(name) or registry_bound(model, name)
         if b is None:

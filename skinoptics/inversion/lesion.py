@@ -20,7 +20,8 @@ Each alias sets the lesion layer with the largest value to the parameter and the
 between its layers are kept). Ranges: epidermal melanosome fractions up to 43 % (Jacques 1998) and more inside
 melanocytic nests; dermal melanin of blue naevi a few % (the library's ``melanin_range``); a' of dermis 2-7 /mm
 (Salomatina 2006; Jacques 2013) widened for scar-like, collagen-rich regression. The depth of the dermal
-melanin is not a free parameter yet (it is the lesion type's geometry).
+melanin is not a free parameter yet (it is the lesion type's geometry). A layer field that a lesion parameter sets
+is removed from the host's aliases (``blood`` then sets the host layers only).
 """
 
 from __future__ import annotations
@@ -134,6 +135,15 @@ def lesion_column(host, lesion_type, **parameters) -> SkinModel:
         a = _alias(layers, fld)
         if a is not None:
             aliases[name] = a
+    # a field set by a lesion parameter is taken out of the host's aliases (one map per field)
+    owned = {t.split("*")[0] for k in LESION_PARAMETERS if k in aliases for t in aliases[k]}
+    for k, targets in list(aliases.items()):
+        if k not in LESION_PARAMETERS:
+            kept = tuple(t for t in targets if t.split("*")[0] not in owned)
+            if kept:
+                aliases[k] = kept
+            else:
+                del aliases[k]
     if not any(k in aliases for k in ("dej_melanin", "dermal_melanin", "lesion_blood")):
         raise ValidationError(
             "lesion_type", lt.name, "a lesion type with melanin or blood in its layers", source="lesion_column"

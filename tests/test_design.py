@@ -389,3 +389,26 @@ def test_lesion_melanin_round_trip_on_rendered_library_lesions(lesion):
     for k in ("dej_melanin", "dermal_melanin"):
         if k in r["relative_error"]:
             assert abs(r["relative_error"][k]) <= 0.10, r
+
+
+def test_cli_fit_png_with_a_lesion_returns_lesion_maps_with_std(tmp_path):
+    """`skinoptics fit IMAGE.png --lesion TYPE` maps the lesion's chromophores with their uncertainty."""
+    from skinoptics.cli import main
+    from skinoptics.imaging.io import write_png
+    from skinoptics.inversion.lesion import lesion_column
+    from skinoptics.solvers import reflectance
+    from skinoptics.tissue import load_phantom
+
+    col = lesion_column(load_phantom("fitzpatrick-iii"), "blue-nevus")
+    res = reflectance(col.optical_properties(WL), "km-calibrated", "collimated")
+    R = (res.diffuse + 2e-3 / 1.001 * res.specular).reshape(1, 31, 1, 1).expand(1, 31, 2, 2)
+    cam = Camera(WL, illuminant="LED-B3", sensitivities="Nikon 5100 (NPL)", colour_correction=True)
+    png, out = tmp_path / "lesion.png", tmp_path / "maps.npz"
+    write_png(png, cam(R.contiguous()))
+    argv = ["fit", str(png), "-o", str(out), "--phantom", "fitzpatrick-iii", "--lesion", "blue-nevus"]
+    assert main(argv + ["--solver", "km-calibrated", "--starts", "3"]) == 0
+    maps = np.load(out)
+    for k in ("dermal_melanin", "lesion_blood"):
+        assert maps[k].shape == (2, 2) and f"std_{k}" in maps.files
+    truth = col.layer(col.map_targets("dermal_melanin")[0][0]).melanin
+    assert float(np.median(maps["dermal_melanin"])) == pytest.approx(truth, rel=0.15)  # 8-bit PNG quantisation

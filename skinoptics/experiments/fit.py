@@ -71,6 +71,12 @@ def add_parser(subparsers):
     p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.add_argument("--phantom", default="vct-derma-model2", help="phantom name or .toml (default vct-derma-model2)")
     p.add_argument(
+        "--lesion",
+        metavar="TYPE",
+        help="compose a library lesion type into the phantom: frees dej_melanin, dermal_melanin, lesion_blood, "
+        "collagen_scattering (skinoptics.inversion.lesion), mapped with their std",
+    )
+    p.add_argument(
         "--free",
         default=None,
         metavar="A,B,...",
@@ -110,6 +116,21 @@ def _free(args, default):
     return name_list(args.free)
 
 
+def _lesion_free(model, args, default):
+    """With ``--lesion``: the lesion parameters of the column (its chromophores) by default."""
+    if not args.lesion:
+        return default
+    return tuple(k for k in ("dej_melanin", "dermal_melanin", "lesion_blood") if k in model.map_aliases)
+
+
+def _lesion_bounds(model, args, default):
+    if not args.lesion:
+        return None
+    from ..inversion.lesion import lesion_bounds
+
+    return lesion_bounds(model, _free(args, _lesion_free(model, args, default)))
+
+
 def _specular(args, default):
     s = args.specular if args.specular is not None else default
     try:
@@ -134,6 +155,10 @@ def run(args) -> int:
         if not out.parent.is_dir():
             raise ValidationError("--output", str(out), "a path in an existing folder", source=_SRC)
         model = load_phantom(args.phantom)
+        if args.lesion:
+            from ..inversion.lesion import lesion_column
+
+            model = lesion_column(model, args.lesion)
         common = dict(
             method=args.solver,
             illumination=args.illumination,
@@ -166,7 +191,8 @@ def run(args) -> int:
                 img,
                 model,
                 camera=cam,
-                free=_free(args, ("epidermal_melanin", "blood")),
+                free=_free(args, _lesion_free(model, args, ("epidermal_melanin", "blood"))),
+                bounds=_lesion_bounds(model, args, ("epidermal_melanin", "blood")),
                 specular=_specular(args, "polarised"),
                 tv_weight=args.tv_weight,
                 **{**common, "noise_sigma": args.noise_sigma or 1.0 / 255.0 / 12**0.5},
@@ -185,7 +211,8 @@ def run(args) -> int:
                 torch.tensor(spectra),
                 torch.tensor(wl),
                 model,
-                _free(args, ("epidermal_melanin", "blood", "so2")),
+                _free(args, _lesion_free(model, args, ("epidermal_melanin", "blood", "so2"))),
+                bounds=_lesion_bounds(model, args, ("epidermal_melanin", "blood", "so2")),
                 specular=_specular(args, "excluded"),
                 **common,
             )

@@ -21,6 +21,15 @@ def _fmt(m, ci):
     return f"{m:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]"
 
 
+def _save(fig, path: Path, files: list) -> None:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    files.append(path.name)
+
+
 def _figures(meta, held, out: Path) -> list[str]:
     import matplotlib
 
@@ -41,10 +50,7 @@ def _figures(meta, held, out: Path) -> list[str]:
     ax.set_ylabel("relative power [1/nm] (unit total power)")
     ax.legend(fontsize=8)
     ax.set_title(f"optimised spectrum, sensor {meta['sensor']}")
-    fig.tight_layout()
-    fig.savefig(out / "spectrum.png", dpi=110)
-    plt.close(fig)
-    files.append("spectrum.png")
+    _save(fig, out / "spectrum.png", files)
 
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     for sensor, hist in meta["history"].items():
@@ -53,10 +59,7 @@ def _figures(meta, held, out: Path) -> list[str]:
     ax.set_xlabel("iteration")
     ax.set_ylabel("training objective")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "objective.png", dpi=110)
-    plt.close(fig)
-    files.append("objective.png")
+    _save(fig, out / "objective.png", files)
 
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     ks = [int(k) for k in held["bands"]]
@@ -70,10 +73,7 @@ def _figures(meta, held, out: Path) -> list[str]:
     ax.set_xlabel("number of bands (sequential frames, panchromatic sensor)")
     ax.set_ylabel("median relative CRB per pixel")
     ax.legend(fontsize=6)
-    fig.tight_layout()
-    fig.savefig(out / "crb_bands.png", dpi=110)
-    plt.close(fig)
-    files.append("crb_bands.png")
+    _save(fig, out / "crb_bands.png", files)
 
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     cols = held["cases"]
@@ -83,10 +83,7 @@ def _figures(meta, held, out: Path) -> list[str]:
     ax.set_xticks(range(1, len(names) + 1), names, fontsize=7)
     ax.set_ylabel(held["metric"])
     ax.set_title("held-out patients")
-    fig.tight_layout()
-    fig.savefig(out / "heldout.png", dpi=110)
-    plt.close(fig)
-    files.append("heldout.png")
+    _save(fig, out / "heldout.png", files)
     return files
 
 

@@ -94,22 +94,9 @@ def fit_observations(
 
     from tqdm.auto import tqdm
 
-    if options is None:
-        options = FitOptions(
-            optimizer=optimizer,
-            max_iter=max_iter,
-            tol=tol,
-            n_starts=n_starts,
-            lut_size=lut_size,
-            chunk_size=chunk_size,
-            progress=progress,
-            lr=lr,
-            max_relative_std=max_relative_std,
-            max_correlation=max_correlation,
-            tv_weight=tv_weight,
-            tv_iter=tv_iter,
-            jacobian=jacobian,
-        )
+    if options is None:  # the keyword arguments, validated as one FitOptions
+        given = locals()
+        options = FitOptions(**{k: given[k] for k in FitOptions.__dataclass_fields__})
     o = options
     optimizer, max_iter, tol, n_starts, lut_size, chunk_size = (
         o.optimizer, o.max_iter, o.tol, o.n_starts, o.lut_size, o.chunk_size

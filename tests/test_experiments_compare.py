@@ -135,6 +135,23 @@ def test_raise_exception_missing_file(tmp_path):
         compare_images(tmp_path / "a.png", tmp_path / "nope.png")
 
 
+@pytest.mark.parametrize("keep", [0, 8, 20, 40, 200])
+def test_raise_exception_truncated_png(tmp_path, keep, capsys):
+    """Issue 25 item 10: a truncated PNG gets an error naming the image and the file, never a raw traceback."""
+    from skinoptics.experiments.compare import run
+
+    img = uniform([0.5, 0.4, 0.3])
+    write_png(tmp_path / "a.png", img)
+    data = (tmp_path / "a.png").read_bytes()
+    (tmp_path / "b.png").write_bytes(data[: min(keep, len(data) // 2)])
+    with pytest.raises(ValidationError, match=r"field 'image B'.*b\.png.*a complete, readable image file"):
+        compare_images(tmp_path / "a.png", tmp_path / "b.png")
+    args = argparse.Namespace(
+        image_a=str(tmp_path / "a.png"), image_b=str(tmp_path / "b.png"), roi=None, roi_a=None, roi_b=None, json=False
+    )
+    assert run(args) == 2 and "b.png" in capsys.readouterr().err
+
+
 def test_raise_exception_bad_images():
     good = uniform([0.5, 0.5, 0.5])
     with pytest.raises(ShapeError, match="image B"):

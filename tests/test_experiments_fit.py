@@ -97,3 +97,32 @@ def test_table_forward_matches_exact_and_fits(model):
         TableForward(
             ForwardModel(model, BANDS, ("epidermal_melanin", "blood", "so2", "carotene", "eumelanin_ratio")), 4
         )
+
+
+@pytest.mark.parametrize(
+    "body, field, value, allowed",
+    [
+        ("0.2,0.3\n0.4,1.2\n", "row 2 (line 4), column 'R500'", "1.2", "[0, 1]"),
+        ("0.2,-0.01\n", "row 1 (line 3), column 'R500'", "-0.01", "[0, 1]"),
+        ("0.2,nan\n", "row 1 (line 3), column 'R500'", "nan", "[0, 1]"),
+        ("0.2,0.3\n0.4\n", "row 2 (line 4)", "1 columns", "2 columns"),
+        ("0.2,abc\n", "row 1 (line 3), column 'R500'", "'abc'", "a number"),
+    ],
+)
+def test_read_spectra_csv_names_row_column_value_and_range(tmp_path, body, field, value, allowed):
+    """Issue 25 item 9/10: reflectance outside [0, 1], a short row or text in a value is refused by file, row, column."""
+    p = tmp_path / "spectra.csv"
+    p.write_text("# comment\nR400,R500\n" + body)
+    with pytest.raises(ValidationError) as exc:
+        fit_cli.read_spectra_csv(p)
+    msg = str(exc.value)
+    assert str(p) in msg and f"field '{field}'" in msg and value in msg and allowed in msg
+
+
+def test_cli_fit_refuses_reflectance_above_one(tmp_path, capsys):
+    p = tmp_path / "spectra.csv"
+    p.write_text("R450,R550,R650\n0.2,0.3,1.5\n")
+    assert fit_cli.run(_parse([str(p), "-o", str(tmp_path / "out.csv")])) == 2
+    err = capsys.readouterr().err
+    assert "column 'R650'" in err and "1.5" in err and "[0, 1]" in err
+    assert not (tmp_path / "out.csv").exists()

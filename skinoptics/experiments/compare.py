@@ -96,7 +96,12 @@ def _load(image, name: str) -> tuple[np.ndarray, str]:
         path = Path(image)
         if not path.is_file():
             raise FileNotFoundError(f"image {name}: file not found: {path}")
-        arr = read_png(path, dtype=torch.float64)
+        try:
+            arr = read_png(path, dtype=torch.float64)
+        except (OSError, ValueError, SyntaxError, EOFError) as exc:  # PIL: truncated or broken files
+            raise ValidationError(
+                f"image {name}", str(path), "a complete, readable image file", source="compare", hint=str(exc)[:120]
+            ) from None
         label = str(path)
     else:
         arr = image

@@ -26,12 +26,19 @@ _SRC = "skinoptics fit"
 
 
 def read_spectra_csv(path) -> tuple[np.ndarray, np.ndarray]:
-    """Read ``(wavelengths (L,), spectra (N, L))`` from a CSV with ``R<nm>``/``<nm>`` columns (``#`` comments)."""
+    """Read ``(wavelengths (L,) [nm], spectra (N, L))`` from a CSV with ``R<nm>``/``<nm>`` columns (``#`` comments).
+
+    Reflectance is a fraction in [0, 1] (not percent). Raises :class:`ValidationError` naming the file, the row
+    (data row and file line), the column, the value and the allowed range for a short row, a value that is not a
+    number, or a value outside [0, 1].
+    """
+    src = f"{_SRC}: {path}"
     with open(path, newline="") as fh:
-        rows = list(csv.reader(line for line in fh if not line.lstrip().startswith("#")))
+        kept = [(n, line) for n, line in enumerate(fh, 1) if not line.lstrip().startswith("#")]
+    rows = [(n, r) for (n, _), r in zip(kept, csv.reader(line for _, line in kept)) if any(c.strip() for c in r)]
     if len(rows) < 2:
-        raise ValidationError("csv", str(path), "a header row and at least one spectrum", source=_SRC)
-    head = rows[0]
+        raise ValidationError("csv", str(path), "a header row and at least one spectrum", source=src)
+    head = rows[0][1]
     cols, wl = [], []
     for i, h in enumerate(head):
         name = h.strip()
@@ -43,11 +50,21 @@ def read_spectra_csv(path) -> tuple[np.ndarray, np.ndarray]:
         cols.append(i)
         wl.append(v)
     if not cols:
-        raise ValidationError("csv header", ",".join(head[:5]), "columns named R<nm> or <nm>", source=_SRC)
-    try:
-        data = np.array([[float(r[i]) for i in cols] for r in rows[1:] if any(c.strip() for c in r)])
-    except (ValueError, IndexError) as exc:
-        raise ValidationError("csv values", str(exc), "numbers in every reflectance column", source=_SRC) from None
+        raise ValidationError("csv header", ",".join(head[:5]), "columns named R<nm> or <nm>", source=src)
+    data = np.empty((len(rows) - 1, len(cols)))
+    for k, (line, r) in enumerate(rows[1:]):
+        where = f"row {k + 1} (line {line})"
+        if len(r) <= cols[-1]:
+            raise ValidationError(where, f"{len(r)} columns", f"{len(head)} columns, as the header", source=src)
+        for j, i in enumerate(cols):
+            field = f"{where}, column {head[i].strip()!r}"
+            try:
+                v = float(r[i])
+            except ValueError:
+                raise ValidationError(field, r[i], "a number: reflectance in [0, 1]", source=src) from None
+            if not 0.0 <= v <= 1.0:  # NaN fails too
+                raise ValidationError(field, v, "[0, 1] (reflectance as a fraction, not percent)", source=src)
+            data[k, j] = v
     return np.array(wl), data
 
 

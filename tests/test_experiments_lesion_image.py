@@ -205,3 +205,12 @@ def test_default_render_is_calibrated_skin_with_a_library_lesion(tmp_path):
     core, skin = lab[mask.reshape(-1) > 0.99].mean(0), lab[mask.reshape(-1) < 0.01].mean(0)
     hue = np.degrees(np.arctan2(core[2], core[1]))
     assert 20.0 <= hue <= 80.0 and core[0] < skin[0] - 10.0, (core, skin)
+
+
+@pytest.mark.parametrize("size", [["100000"], ["1", "100000000"], ["0"]])
+def test_cli_refuses_a_size_beyond_memory_before_allocating(tmp_path, capsys, size):
+    """Issue 25 item 8: `render --size 100000` tried to allocate 80 GB; it is refused by name, with the range."""
+    assert cli(["-o", str(tmp_path / "a.png"), "--size", *size]) == 2
+    err = capsys.readouterr().err
+    assert "field '--size'" in err and "allowed: " in err and "pixels" in err
+    assert not (tmp_path / "a.png").exists()

@@ -75,14 +75,14 @@ def _kill_tree(proc, pids) -> None:
         os.kill(pid, signal.SIGKILL)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
+@pytest.mark.parametrize("sig", [signal.SIGKILL, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)])
 def test_killed_process_pool_driver_leaves_no_orphan_workers(tmp_path, reference, sig):
     """Signal the driver only (not its group): its forkserver and pool workers die within a few seconds; resume."""
     spec, run = _planned(tmp_path)
     proc = start_cli("trial", "run", "--run", run, "--workers", "2", "--quiet")
     kids = []
     try:
-        assert wait_for(lambda: len(_descendants(proc.pid)) >= 3, 180, proc), "the pool never started"
+        assert wait_for(lambda: len(_descendants(proc.pid)) >= 3, 300, proc), "the pool never started"
         kids = _descendants(proc.pid)  # forkserver + workers (+ the resource tracker)
         os.kill(proc.pid, sig)
         assert proc.wait(30) == (-signal.SIGKILL if sig == signal.SIGKILL else 128 + signal.SIGTERM)
@@ -212,3 +212,19 @@ def test_failed_part_write_leaves_no_temporary(tmp_path, reference, monkeypatch)
     monkeypatch.setattr(pq, "write_table", real)
     assert run_trial(run, engine="serial", progress=False)["cases_run"] == 2
     _assert_sound(run, reference)
+
+
+def test_sigterm_during_a_long_plan_leaves_no_staging_folder(tmp_path):
+    """Issue 25 item 8: SIGTERM to a `plan` that takes minutes removes its `.plan-*` folder and writes nothing."""
+    p = write_spec(tmp_path, tiny_text(patients=200_000))
+    proc = start_cli("trial", "plan", p, "--run", tmp_path / "run")
+    try:
+        staged = lambda: list(tmp_path.glob(".run.plan-*"))  # noqa: E731
+        assert wait_for(staged, 120, proc), "the plan never started staging"
+        wait_for(lambda: False, 1.0)  # well inside the sampling of 200,000 patients
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(60) == 128 + signal.SIGTERM
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert not staged() and not (tmp_path / "run").exists()

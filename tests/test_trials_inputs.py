@@ -19,7 +19,7 @@ from skinoptics.trials import load_spec, plan_trial, read_results, run_trial, tr
 from skinoptics.trials.files import run_lock  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
-from trial_helpers import deterministic, tiny_text, write_spec  # noqa: E402
+from trial_helpers import deterministic, tiny_raw, tiny_text, write_spec  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -125,3 +125,38 @@ def test_output_folders_follow_the_umask(tmp_path, mask):
         assert stat.S_IMODE((run / "manifest.parquet").stat().st_mode) == 0o666 & ~mask
     finally:
         os.umask(old)
+
+
+@pytest.mark.parametrize(
+    "change, key, allowed",
+    [
+        (dict(patients=100_000_000), "population.patients", "an integer in [1, 262144]"),
+        (dict(sampling="grid", grid_levels=dict(depth_mm=1000, radius_mm=1000)), "population.grid_levels", "262144"),
+    ],
+)
+def test_population_limits_are_checked_at_validation(change, key, allowed):
+    """Issue 25 item 8: 1e8 patients (a raw MemoryError in `plan`) and a 1000 × 1000 grid (minutes of planning)
+    are refused by the validator, naming the key, the range and the memory estimate."""
+    from skinoptics.trials import spec_from_dict
+    from skinoptics.trials.spec import SpecError
+
+    raw = tiny_raw()
+    raw["population"].update(change)
+    if change.get("sampling") == "grid":
+        del raw["population"]["patients"]
+    with pytest.raises(SpecError) as exc:
+        spec_from_dict(raw, "big.toml")
+    msg = str(exc.value)
+    assert "big.toml" in msg and f"field '{key}'" in msg and allowed in msg and "GiB" in msg
+
+
+def test_grid_size_counts_without_enumerating():
+    from skinoptics.trials import spec_from_dict
+    from skinoptics.trials.population import sample_patients
+
+    raw = tiny_raw()
+    raw["population"].update(sampling="grid", grid_levels=dict(depth_mm=3, radius_mm=2))
+    del raw["population"]["patients"]
+    spec = spec_from_dict(raw)
+    # 2 phantoms × (junctional: 3 depths × 2 radii + dermal: 3 × 2 × 3 irregularities) = 2 × 24
+    assert spec.population["patients"] == 48 == len(sample_patients(spec.population, 48, 0))

@@ -14,6 +14,7 @@ leaves nothing behind.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import uuid
@@ -442,6 +443,34 @@ def add_parser(subparsers):
     return p
 
 
+#: Peak memory of ``skinoptics render`` per pixel and wavelength [bytes]: max RSS at 256² minus 64², camera:12
+#: wavelengths (10.2 kB per pixel), on the 2-core reference machine.
+RENDER_BYTES_PER_SAMPLE = 850
+
+
+def _check_render_memory(size, wavelengths: str) -> None:
+    """Refuse ``--size`` (naming it) when the render's memory estimate exceeds this machine's memory."""
+    h, w = size
+    if min(size) < 1:
+        raise ValidationError("--size", list(size), "N or H W, each ≥ 1 [pixels]", source=_SRC)
+    tail = wavelengths.rsplit(":", 1)[-1]
+    n_wl = max(int(tail) if tail.isdigit() else 12, 12)
+    try:
+        memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        memory = 16 * 1024**3
+    per_pixel = RENDER_BYTES_PER_SAMPLE * n_wl
+    if h * w * per_pixel > memory:
+        raise ValidationError(
+            "--size",
+            list(size),
+            f"H × W ≤ {memory // per_pixel} pixels here (e.g. {math.isqrt(memory // per_pixel)} square)",
+            source=_SRC,
+            hint=f"the render needs about {per_pixel / 1e3:.3g} kB per pixel at {n_wl} wavelengths: "
+            f"{h * w * per_pixel / 1e9:.3g} GB, over this machine's {memory / 1e9:.3g} GB of memory",
+        )
+
+
 def run(args) -> int:
     """Run ``skinoptics render``; returns the exit status (0 ok, 2 bad input)."""
     paths = {
@@ -453,6 +482,7 @@ def run(args) -> int:
         if len(args.size) not in (1, 2):
             raise ValidationError("--size", args.size, "N or H W [pixels]", source=_SRC)
         size = tuple(args.size) if len(args.size) == 2 else (args.size[0], args.size[0])
+        _check_render_memory(size, args.wavelengths)
         _check_outputs(paths, args.force)
         result, maps = render_lesion_image(
             args.phantom,

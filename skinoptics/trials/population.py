@@ -27,6 +27,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
 from functools import lru_cache
 from pathlib import Path
 
@@ -94,8 +95,15 @@ def _grid_points(pop: dict):
 
 
 def grid_size(pop: dict) -> int:
-    """Number of patients of a grid population (phantoms × lesion types × levels of every range)."""
-    return sum(1 for _ in _grid_points(pop))
+    """Number of patients of a grid population (phantoms × lesion types × levels of every range), counted without
+    enumerating the grid (a spec may ask for far too many)."""
+    jit = pop["jitter"]
+    per_phantom = 0
+    for les in pop["lesions"].values():
+        keys = [k for k in _RANGE_KEYS if les.get(k) is not None]
+        sizes = [len(_levels(pop, k, les[k], False)) for k in keys] + [len(_levels(pop, k, jit[k], True)) for k in jit]
+        per_phantom += math.prod(sizes)
+    return per_phantom * len(pop["mix"])
 
 
 def _uniform(pop: dict, n: int, seed: int) -> np.ndarray:

@@ -1,0 +1,100 @@
+"""The checks every trial-spec key goes through: each names the file and the dotted key, the value and what is allowed.
+
+Shared by :mod:`skinoptics.trials.spec` (trial, imaging, devices, metrics, outputs) and
+:mod:`skinoptics.trials.spec_population` (the population).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import PurePosixPath
+
+from ..errors import ValidationError
+
+__all__ = ["SpecError", "err", "check_keys", "num", "flag", "choice", "value_range", "sub_path"]
+
+
+class SpecError(ValidationError):
+    """A bad trial spec: names the file and the dotted key."""
+
+
+def err(source, key, value, allowed, hint=None):
+    """A :class:`SpecError` for ``key`` of the spec file ``source``."""
+    return SpecError(key, value, allowed, source=source, hint=hint)
+
+
+def check_keys(raw, allowed, source, prefix):
+    """``raw`` is a table whose keys are all in ``allowed`` (``prefix``: its dotted key)."""
+    if not isinstance(raw, dict):
+        raise err(source, prefix, raw, "a TOML table")
+    unknown = sorted(set(raw) - set(allowed))
+    if unknown:
+        k = unknown[0]
+        raise err(
+            source,
+            f"{prefix}.{k}" if prefix else k,
+            raw[k],
+            "a known key: " + ", ".join(sorted(allowed)),
+            hint="unknown key",
+        )
+
+
+def num(source, key, v, lo=None, hi=None, allowed="", *, lo_open=False, integer=False):
+    """A finite number (an int with ``integer``) in [lo, hi] (``(lo, hi]`` with ``lo_open``); returns it."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or (integer and not isinstance(v, int)):
+        raise err(source, key, v, allowed or ("an integer" if integer else "a number"))
+    if not math.isfinite(v) or (lo is not None and (v <= lo if lo_open else v < lo)) or (hi is not None and v > hi):
+        raise err(source, key, v, allowed)
+    return v
+
+
+def flag(source, key, v):
+    """``true`` or ``false``."""
+    if not isinstance(v, bool):
+        raise err(source, key, v, "true or false")
+    return v
+
+
+def choice(source, key, v, options):
+    """One of ``options``."""
+    if v not in options:
+        raise err(source, key, v, "one of " + ", ".join(repr(o) for o in options))
+    return v
+
+
+def value_range(source, key, v, lo, hi, allowed):
+    """A number or a [lo, hi] range → [lo, hi] (lo ≤ hi, both inside the limits)."""
+    vals = v if isinstance(v, list) else [v, v]
+    if len(vals) != 2:
+        raise err(source, key, v, f"a number or a [lo, hi] range in {allowed}")
+    for x in vals:
+        num(
+            source,
+            key,
+            x,
+            lo,
+            hi,
+            allowed,
+            lo_open=lo is not None
+            and lo == 0.0
+            and key.endswith(("radius_mm", "melanin_scale", "aspect", "thickness_mm")),
+        )
+    if vals[0] > vals[1]:
+        raise err(source, key, v, "lo ≤ hi", hint="impossible range")
+    return [float(vals[0]), float(vals[1])]
+
+
+def sub_path(source, key, v):
+    """A relative folder inside the run folder (no ``..``, no absolute path) → its POSIX form."""
+    if not isinstance(v, str) or not v:
+        raise err(source, key, v, "a relative folder name inside the run folder")
+    p = PurePosixPath(v.replace("\\", "/"))
+    if p.is_absolute() or ".." in p.parts or v.startswith("~") or ":" in v:
+        raise err(
+            source,
+            key,
+            v,
+            "a relative folder inside the run folder (no '..', no absolute path)",
+            hint="path escapes the run folder",
+        )
+    return str(p)

@@ -6,7 +6,7 @@ the value itself and the allowed range, so a user can fix the input without read
 
 from __future__ import annotations
 
-__all__ = ["SkinOpticsError", "ValidationError", "ShapeError", "WavelengthRangeError"]
+__all__ = ["SkinOpticsError", "ValidationError", "ShapeError", "WavelengthRangeError", "SolverError"]
 
 
 class SkinOpticsError(Exception):
@@ -59,3 +59,21 @@ class ShapeError(SkinOpticsError, ValueError):
 
 class WavelengthRangeError(ValidationError):
     """Wavelengths lie outside the tabulated range of a spectrum and extrapolation was not requested."""
+
+
+class SolverError(SkinOpticsError, ValueError):
+    """A solver cannot handle some stacks of a batch: names them (indices into the batch) and says why.
+
+    Parameters
+    ----------
+    source:
+        The solver (API entry point).
+    stacks:
+        The offending batch indices (the first few).
+    reason:
+        Why they cannot be solved, and the count.
+    """
+
+    def __init__(self, source: str, stacks, reason: str):
+        self.source, self.stacks, self.reason = source, stacks, reason
+        super().__init__(f"{source}: cannot solve the stacks at indices {stacks}: {reason}")

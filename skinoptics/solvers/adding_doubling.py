@@ -19,7 +19,15 @@ beam's Fresnel reflection at internal index steps is re-emitted into the most no
 
 Limits: collimated illumination only; the refractive indices must be the same for every stack and wavelength
 of a call (they define the direction grid); cost grows with the cube of the number of bins. Energy is
-conserved to rounding. Use float64.
+conserved to rounding.
+
+Precision: float64 throughout. Other input dtypes (float32) are solved in float64 and the results returned in the
+input dtype, gradients flowing through the casts. Doubling from a thin start amplifies rounding by the number of
+doublings, 2^n ≈ τ/δ, which float32 cannot carry (a plain 1 mm slab gave Rd = 18.1 and singular systems); the
+reference is slow anyway, so float64 costs little against refusing float32. Each layer is doubled from its own start
+δ = min(max(thin, √(τ eps/μ_min)), 1e-7) μ_min (balancing the O(δ) start error against the 2^n
+rounding, at most the table generator's 1e-7), not from one start
+set by the thickest layer of the batch (which put Rd outside [0, 1] on extreme stacks).
 
 References
 ----------
@@ -38,11 +46,18 @@ import torch
 from torch import Tensor
 
 from .. import fresnel
-from ..errors import ValidationError
+from ..errors import SolverError, ValidationError
 from ..numerics import gauss_legendre
-from ._common import BIG_THICKNESS_MM, ReflectanceResult, check_props, stack_indices
+from ._common import BIG_THICKNESS_MM, ReflectanceResult, check_props, compact, stack_indices
 
-__all__ = ["adding_doubling_reflectance", "doubled_layer", "double_once", "add_elements", "legendre_polynomials"]
+__all__ = [
+    "adding_doubling_reflectance",
+    "doubled_layer",
+    "double_once",
+    "add_elements",
+    "flux_solve",
+    "legendre_polynomials",
+]
 
 
 def _grid(breaks: list[float], per_segment: int):
@@ -59,6 +74,31 @@ def _grid(breaks: list[float], per_segment: int):
         top.append(np.full(per_segment, b))
         lo = b
     return (np.concatenate(s_all), np.concatenate(t_all), np.concatenate(tw_all), np.concatenate(top))
+
+
+def flux_solve(A: Tensor, B: Tensor, source: str = "adding_doubling") -> Tensor:
+    """X = A⁻¹ B for a batch of multiple-reflection matrices A = I − M ``(*shape, K, K)`` of the adding and doubling
+    steps (M a product of flux operators: non-negative, columns summing to ≤ 1), B ``(*shape, K, P)``.
+
+    A direction bin that keeps all of its flux (M_kk = 1, so its column of M is e_k: a clear layer between two total
+    internal reflections) is closed: nothing scatters into it either (reciprocity), its row of B is 0 and its flux
+    is 0. Its pivot A_kk = 0 (to rounding, ≤ 64 eps) is set to 1, which gives exactly that solution and keeps the
+    system regular. A batch element that is singular all the same is refused with :class:`SolverError` naming its
+    indices in ``shape`` (stack, …, wavelength), never a raw LinAlgError for the whole batch.
+    """
+    pivots = A.diagonal(dim1=-2, dim2=-1)
+    closed = pivots.abs() <= 64 * torch.finfo(A.dtype).eps
+    A = A + torch.diag_embed(closed.to(A.dtype))
+    X, info = torch.linalg.solve_ex(A, B)
+    bad = info != 0
+    if bool(bad.any()):
+        raise SolverError(
+            source,
+            [tuple(int(i) for i in row) for row in bad.nonzero()[:5]],
+            f"{int(bad.sum())} of {bad.numel()} (stack, …, wavelength) elements of shape {tuple(bad.shape)} have a "
+            "singular multiple-reflection matrix",
+        )
+    return X
 
 
 def legendre_polynomials(mu: Tensor, L: int) -> Tensor:
@@ -121,11 +161,17 @@ def doubled_layer(mu: Tensor, W: Tensor, ex: Tensor, a: Tensor, tau: Tensor, g: 
     normc = torch.where(normc > 0, normc, torch.ones_like(normc))
     hc_same, hc_opp = hc_same / normc, hc_opp / normc
     mask = (ex.unsqueeze(-1) & ex.unsqueeze(-2)).to(dt)
-    # doubling count: start at optical depth ≤ thin · μ_min
+    # doubling count, per layer: start at optical depth ≤ thin · μ_min. (One count for the batch, set by its thickest
+    # layer, doubled a thin layer from a needlessly thin start and amplified its rounding by 2^n: Rd outside [0, 1].)
     mu_min = float(mu[ex].min()) if bool(ex.any()) else 1.0
-    tau_max = float(tau.max()) if tau.numel() else 0.0
-    n_d = max(0, int(math.ceil(math.log2(max(tau_max, 1e-300) / (thin * mu_min))))) if tau_max > 0 else 0
-    delta = tau / 2.0**n_d
+    with torch.no_grad():
+        pos = tau > 0
+        tau_ = torch.where(pos, tau, torch.ones_like(tau))
+        start = torch.clamp(torch.sqrt(tau_ * torch.finfo(tau.dtype).eps / mu_min), min=thin, max=max(thin, 1e-7))
+        start = start * mu_min
+        ratio = tau_ / start
+        n_d = torch.where(pos, torch.ceil(torch.log2(ratio)).clamp_min(0), torch.zeros_like(tau)).to(torch.long)
+    delta = tau * torch.ldexp(torch.ones_like(tau), -n_d)
     dl = delta.unsqueeze(-1).unsqueeze(-1)
     as_ = a_s.unsqueeze(-1).unsqueeze(-1)
     muk = mu.view(1, K)
@@ -138,9 +184,36 @@ def doubled_layer(mu: Tensor, W: Tensor, ex: Tensor, a: Tensor, tau: Tensor, g: 
     Rc = a_s.unsqueeze(-1) * delta.unsqueeze(-1) * hc_opp * W / (4 * mu) * ex.to(dt)
     Tc = a_s.unsqueeze(-1) * delta.unsqueeze(-1) * hc_same * W / (4 * mu) * ex.to(dt)
     E = torch.exp(-delta)
-    for _ in range(n_d):
-        R, T, Rc, Tc, E = double_once(R, T, Rc, Tc, E)
-    return R, T, Rc, Tc, E
+    return _double_each(R, T, Rc, Tc, E, n_d)
+
+
+def _double_each(R: Tensor, T: Tensor, Rc: Tensor, Tc: Tensor, E: Tensor, n_d: Tensor):
+    """Double each layer of a batch ``n_d`` ``(*shape)`` times (:func:`double_once`), stopping early where it is
+    opaque (every transmission below √eps/100: further doublings change R by O(T²), below rounding)."""
+    K = R.shape[-1]
+    shape = torch.broadcast_shapes(R.shape[:-2], T.shape[:-2], Rc.shape[:-1], Tc.shape[:-1], E.shape, n_d.shape)
+    R, T = R.expand(*shape, K, K).reshape(-1, K, K), T.expand(*shape, K, K).reshape(-1, K, K)
+    Rc, Tc = Rc.expand(*shape, K).reshape(-1, K), Tc.expand(*shape, K).reshape(-1, K)
+    E, n_d = E.expand(shape).reshape(-1), n_d.expand(shape).reshape(-1)
+    opaque = (torch.finfo(E.dtype).eps ** 0.5) / 100
+    for step in range(int(n_d.max()) if n_d.numel() else 0):
+        with torch.no_grad():
+            busy = (n_d > step) & ((T.amax((-2, -1)) > opaque) | (Tc.amax(-1) > opaque) | (E > opaque))
+        idx = busy.nonzero().squeeze(1)
+        if idx.numel() == 0:
+            break
+        if idx.numel() == n_d.numel():
+            R, T, Rc, Tc, E = double_once(R, T, Rc, Tc, E)
+            continue
+        new = double_once(R[idx], T[idx], Rc[idx], Tc[idx], E[idx])
+        R, T, Rc, Tc, E = (x.index_copy(0, idx, y) for x, y in zip((R, T, Rc, Tc, E), new))
+    return (
+        R.reshape(*shape, K, K),
+        T.reshape(*shape, K, K),
+        Rc.reshape(*shape, K),
+        Tc.reshape(*shape, K),
+        E.reshape(shape),
+    )
 
 
 def double_once(R: Tensor, T: Tensor, Rc: Tensor, Tc: Tensor, E: Tensor):
@@ -150,7 +223,7 @@ def double_once(R: Tensor, T: Tensor, Rc: Tensor, Tc: Tensor, E: Tensor):
     ``(*shape, K)``; ``E`` ``(*shape)``); the layer must be up-down symmetric (homogeneous), as every doubled layer is.
     """
     eye = torch.eye(R.shape[-1], dtype=R.dtype, device=R.device)
-    X = torch.linalg.solve(eye - R @ R, eye.expand_as(R))
+    X = flux_solve(eye - R @ R, eye.expand_as(R))
     u = X @ (R @ Tc.unsqueeze(-1) + E.unsqueeze(-1).unsqueeze(-1) * Rc.unsqueeze(-1))
     dn = Tc.unsqueeze(-1) + R @ u
     Rc, Tc = Rc + (T @ u)[..., 0], (T @ dn)[..., 0] + E.unsqueeze(-1) * Tc
@@ -189,20 +262,20 @@ def add_elements(elements, zero: Tensor) -> tuple[list[Tensor], list[Tensor]]:
     Ra, Ea = [torch.zeros(*shape, K, K, dtype=dt, device=dev)], [zero]
     for Rt, Rb_, Td, Tu, Eu, Ed in elements:
         A = eyeK - Ra[-1] @ Rt
-        dcut = torch.linalg.solve(A, (Ea[-1] + mv(Ra[-1], Eu)).unsqueeze(-1))[..., 0]
-        Ra.append(Rb_ + Td @ torch.linalg.solve(A, Ra[-1] @ Tu))
+        dcut = flux_solve(A, (Ea[-1] + mv(Ra[-1], Eu)).unsqueeze(-1))[..., 0]
+        Ra.append(Rb_ + Td @ flux_solve(A, Ra[-1] @ Tu))
         Ea.append(Ed + mv(Td, dcut))
     Rb, Eb = [torch.zeros(*shape, K, K, dtype=dt, device=dev)], [zero]
     for Rt, Rb_, Td, Tu, Eu, Ed in reversed(elements):
         B = eyeK - Rb[-1] @ Rb_
-        ucut = torch.linalg.solve(B, (Eb[-1] + mv(Rb[-1], Ed)).unsqueeze(-1))[..., 0]
-        Rb.append(Rt + Tu @ torch.linalg.solve(B, Rb[-1] @ Td))
+        ucut = flux_solve(B, (Eb[-1] + mv(Rb[-1], Ed)).unsqueeze(-1))[..., 0]
+        Rb.append(Rt + Tu @ flux_solve(B, Rb[-1] @ Td))
         Eb.append(Eu + mv(Tu, ucut))
     Rb, Eb = Rb[::-1], Eb[::-1]
     u, dn = [], []
     for j in range(len(elements) + 1):
         C = eyeK - Rb[j] @ Ra[j]
-        uj = torch.linalg.solve(C, (Eb[j] + mv(Rb[j], Ea[j])).unsqueeze(-1))[..., 0]
+        uj = flux_solve(C, (Eb[j] + mv(Rb[j], Ea[j])).unsqueeze(-1))[..., 0]
         u.append(uj.sum(-1))
         dn.append((Ea[j] + mv(Ra[j], uj)).sum(-1))
     return u, dn
@@ -248,6 +321,14 @@ def _by_empty_layers(props, per_segment: int, thin: float) -> ReflectanceResult:
     return ReflectanceResult(**out)
 
 
+def _in_float64(props):
+    """``props`` cast to float64, keeping broadcast (stride-0) dimensions broadcast: the indices must stay one set."""
+    from dataclasses import replace
+
+    fields = ("mua", "mus", "g", "n", "thickness", "n_above", "n_below")
+    return replace(props, **{f: compact(getattr(props, f)).double().expand(getattr(props, f).shape) for f in fields})
+
+
 def adding_doubling_reflectance(
     props, illumination: str = "collimated", per_segment: int = 8, thin: float = 1e-9
 ) -> ReflectanceResult:
@@ -267,6 +348,11 @@ def adding_doubling_reflectance(
     props = check_props(props, "adding_doubling")
     if illumination != "collimated":
         raise ValidationError("illumination", illumination, "'collimated' (adding-doubling)", source="adding_doubling")
+    if props.dtype != torch.float64:  # computed in float64, returned in the input dtype (module docstring)
+        res = adding_doubling_reflectance(_in_float64(props), illumination, per_segment, thin)
+        return ReflectanceResult(
+            *(getattr(res, f).to(props.dtype) for f in ("diffuse", "specular", "transmittance", "absorbed"))
+        )
     n_ext, src = stack_indices(props)
     if math.prod(n_ext.shape[:-1]) != 1:
         raise ValidationError(

@@ -67,7 +67,7 @@ from ..errors import ValidationError
 from ..numerics import gauss_legendre
 from ..tissue.properties import OpticalProperties
 from ._common import BIG_THICKNESS_MM, ReflectanceResult, check_props, effective_indices, phi1
-from .adding_doubling import add_elements, double_once, doubled_layer, legendre_polynomials
+from .adding_doubling import add_elements, double_once, doubled_layer, flux_solve, legendre_polynomials
 
 __all__ = [
     "adding_table_reflectance",
@@ -665,7 +665,7 @@ def adding_table_reflectance(
     for Rt, Rb_, Td, Tu, Eu, Ed in reversed(elements):
         B = eye - Rb @ Rb_
         rhs = torch.cat([Rb @ Td, (Eb + (Rb @ Ed[..., None])[..., 0])[..., None]], -1)
-        sol = torch.linalg.solve(B, rhs)
+        sol = flux_solve(B, rhs, SOURCE)  # a closed bin (clear layer under TIR) carries no flux
         Rb = Rt + Tu @ sol[..., :K]
         Eb = Eu + (Tu @ sol[..., K:])[..., 0]
     diffuse = Eb.sum(-1)

@@ -126,3 +126,26 @@ def test_adding_doubling_thin_layer_independent_of_the_batch():
     )
     torch.testing.assert_close(batch.diffuse[0], alone.diffuse, rtol=1e-9, atol=1e-12)
     torch.testing.assert_close(batch.diffuse[1], r.diffuse, rtol=1e-9, atol=1e-12)
+
+
+def test_adding_table_float32_matches_float64():
+    # the worst of 2000 stress stacks: float32 Rd was off by 2.6e-2 (near-lossless multiple reflection); adding-table
+    # now solves in float64 and returns float32
+    p = OpticalProperties.from_tensors(
+        *(
+            torch.tensor([[v]], dtype=F32)
+            for v in (
+                [0.0, 0.01211, 0.356808, 0.0],
+                [0.0, 0.004615, 0.0, 10000.0],
+                [0.506111, 0.414394, 0.772159, 0.887467],
+                [1.0, 1.907591, 1.630338, 1.0],
+            )
+        ),
+        torch.tensor([7.733957, 0.0, 0.004481, math.inf], dtype=F32),
+        2.0,
+        2.0,
+    )
+    a, b = reflectance(p, "adding-table"), reflectance(p.to(F64), "adding-table")
+    assert a.diffuse.dtype == F32 and a.transmittance.dtype == F32
+    assert 0.8 < float(b.diffuse) < 1
+    assert abs(float(a.diffuse) - float(b.diffuse)) < 1e-6

@@ -8,6 +8,7 @@ double-``where`` idiom (the argument of a risky branch is replaced inside the br
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import torch
 from torch import Tensor
@@ -24,6 +25,8 @@ __all__ = [
     "effective_indices",
     "interface_reflectivities",
     "compact",
+    "in_float64",
+    "result_as",
     "BIG_THICKNESS_MM",
 ]
 
@@ -142,6 +145,26 @@ def compact(x: Tensor) -> Tensor:
     """
     idx = [slice(None) if (s != 0 or n == 1) else slice(0, 1) for s, n in zip(x.stride(), x.shape)]
     return x[tuple(idx)]
+
+
+def in_float64(props: OpticalProperties) -> OpticalProperties:
+    """``props`` cast to float64 (gradients flow through the cast), keeping broadcast (stride-0) dimensions broadcast
+    (adding-doubling needs its indices to stay one set; deduplication finds shared layers)."""
+    fields = ("mua", "mus", "g", "n", "thickness", "n_above", "n_below")
+    return replace(props, **{f: compact(getattr(props, f)).double().expand(getattr(props, f).shape) for f in fields})
+
+
+def result_as(res: ReflectanceResult, dtype: torch.dtype) -> ReflectanceResult:
+    """``res`` with every output cast to ``dtype`` (a lazy transmittance and absorption stay lazy)."""
+    if res._absorbed is not None:
+        return ReflectanceResult(
+            res.diffuse.to(dtype), res.specular.to(dtype), res.transmittance.to(dtype), res.absorbed.to(dtype)
+        )
+    return ReflectanceResult(
+        res.diffuse.to(dtype),
+        res.specular.to(dtype),
+        rest=lambda: (res.transmittance.to(dtype), res.absorbed.to(dtype)),
+    )
 
 
 def stack_indices(props: OpticalProperties) -> tuple[Tensor, Tensor]:

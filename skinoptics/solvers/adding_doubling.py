@@ -48,7 +48,7 @@ from torch import Tensor
 from .. import fresnel
 from ..errors import SolverError, ValidationError
 from ..numerics import gauss_legendre
-from ._common import BIG_THICKNESS_MM, ReflectanceResult, check_props, compact, stack_indices
+from ._common import BIG_THICKNESS_MM, ReflectanceResult, check_props, in_float64, result_as, stack_indices
 
 __all__ = [
     "adding_doubling_reflectance",
@@ -321,14 +321,6 @@ def _by_empty_layers(props, per_segment: int, thin: float) -> ReflectanceResult:
     return ReflectanceResult(**out)
 
 
-def _in_float64(props):
-    """``props`` cast to float64, keeping broadcast (stride-0) dimensions broadcast: the indices must stay one set."""
-    from dataclasses import replace
-
-    fields = ("mua", "mus", "g", "n", "thickness", "n_above", "n_below")
-    return replace(props, **{f: compact(getattr(props, f)).double().expand(getattr(props, f).shape) for f in fields})
-
-
 def adding_doubling_reflectance(
     props, illumination: str = "collimated", per_segment: int = 8, thin: float = 1e-9
 ) -> ReflectanceResult:
@@ -349,10 +341,7 @@ def adding_doubling_reflectance(
     if illumination != "collimated":
         raise ValidationError("illumination", illumination, "'collimated' (adding-doubling)", source="adding_doubling")
     if props.dtype != torch.float64:  # computed in float64, returned in the input dtype (module docstring)
-        res = adding_doubling_reflectance(_in_float64(props), illumination, per_segment, thin)
-        return ReflectanceResult(
-            *(getattr(res, f).to(props.dtype) for f in ("diffuse", "specular", "transmittance", "absorbed"))
-        )
+        return result_as(adding_doubling_reflectance(in_float64(props), illumination, per_segment, thin), props.dtype)
     n_ext, src = stack_indices(props)
     if math.prod(n_ext.shape[:-1]) != 1:
         raise ValidationError(

@@ -66,7 +66,7 @@ from .. import fresnel
 from ..errors import ValidationError
 from ..numerics import gauss_legendre
 from ..tissue.properties import OpticalProperties
-from ._common import BIG_THICKNESS_MM, ReflectanceResult, check_props, effective_indices, phi1
+from ._common import BIG_THICKNESS_MM, ReflectanceResult, check_props, effective_indices, in_float64, phi1, result_as
 from .adding_doubling import add_elements, double_once, doubled_layer, flux_solve, legendre_polynomials
 
 __all__ = [
@@ -345,8 +345,9 @@ def layer_operators(table: LayerTable, a: Tensor, tau: Tensor, g: Tensor, exact_
     full = _full_index(K).to(dev)
     Wout = W[:, None]
     RT = torch.cat([v[:, full].reshape(-1, K, K) * Wout, v[:, KK + full].reshape(-1, K, K) * Wout], -2)
-    RT = _renormalise(RT, 1 - absorbed - ball)
-    RTc = _renormalise(v[:, 2 * KK : 2 * KK + 2 * K, None], (1 - absorbed_c - E)[:, None])[..., 0]
+    # 1 − e^{−τ'/μ} by expm1: 1 − ball cancels to float32 rounding in thin layers (f32/f64 Rd gap 1e-2)
+    RT = _renormalise(RT, -torch.expm1(-tau_r.unsqueeze(-1) / mu) - absorbed)
+    RTc = _renormalise(v[:, 2 * KK : 2 * KK + 2 * K, None], (-torch.expm1(-tau_r) - absorbed_c)[:, None])[..., 0]
     R, T = RT[:, :K], RT[:, K:] + torch.diag_embed(ball)
     Rc, Tc = RTc[:, :K], RTc[:, K:]
     m_max = int(m.max()) if m.numel() else 0
@@ -548,7 +549,8 @@ def _unique_stacks(props, illumination, table, full):
 def _check(props, table: LayerTable):
     lo, hi = table.g_range
     g = props.g
-    bad = (g < lo) | (g > hi)
+    tol = torch.finfo(torch.float32).eps  # a float32 g of 0.98 is 0.98000002 once solved in float64
+    bad = (g < lo - tol) | (g > hi + tol)
     if bool(bad.any()):
         v = float(g[bad].reshape(-1)[0])
         raise ValidationError(
@@ -581,6 +583,11 @@ def adding_table_reflectance(
     and layers, per-layer doubling counts), and compiling it at the bench's 256² ran for over 12 minutes; a
     compiled caller runs it eagerly.
 
+    Precision: computed in float64 whatever the input dtype; other dtypes (float32) are cast in and the results cast
+    back (gradients flow). In float32 the near-lossless, thick stacks of the stress box (Rd ≈ 0.9–1, multiple
+    reflection under lossless doubled layers) differed from float64 by up to 2.6e-2 in Rd (156 of 2000 stress stacks
+    above 1e-4); solving in float64 costs 1.3× the float32 time on a CPU (2000 stacks × 4 wavelengths × 6 layers).
+
     Returns
     -------
     ReflectanceResult
@@ -592,6 +599,8 @@ def adding_table_reflectance(
         raise ValidationError("illumination", illumination, "'collimated' or 'diffuse'", source=SOURCE)
     tab = load_table(table)
     _check(props, tab)
+    if props.dtype != torch.float64:  # solved in float64: float32 lost up to 2.6e-2 in Rd (notes below)
+        return result_as(adding_table_reflectance(in_float64(props), illumination, table=table, full=full), props.dtype)
     dedup = _unique_stacks(props, illumination, table, full)
     if dedup is not None:
         return dedup

@@ -67,8 +67,8 @@ from .. import fresnel
 from ..errors import ValidationError
 from ..numerics import gauss_legendre
 from ..tissue.properties import OpticalProperties
-from ._common import BIG_THICKNESS_MM, ReflectanceResult, check_props, effective_indices
-from .adding_doubling import add_elements
+from ._common import BIG_THICKNESS_MM, ReflectanceResult, check_props, effective_indices, in_float64, result_as
+from .adding_doubling import add_elements, flux_solve
 from .layer_table import (
     TABLE_FILE,
     LayerTable,
@@ -229,7 +229,8 @@ def _unique_stacks(props, illumination, table, full):
 def _check(props, table: LayerTable):
     lo, hi = table.g_range
     g = props.g
-    bad = (g < lo) | (g > hi)
+    tol = torch.finfo(torch.float32).eps  # a float32 g of 0.98 is 0.98000002 once solved in float64
+    bad = (g < lo - tol) | (g > hi + tol)
     if bool(bad.any()):
         v = float(g[bad].reshape(-1)[0])
         raise ValidationError(
@@ -262,6 +263,11 @@ def adding_table_reflectance(
     and layers, per-layer doubling counts), and compiling it at the bench's 256² ran for over 12 minutes; a
     compiled caller runs it eagerly.
 
+    Precision: computed in float64 whatever the input dtype; other dtypes (float32) are cast in and the results cast
+    back (gradients flow). In float32 the near-lossless, thick stacks of the stress box (Rd ≈ 0.9–1, multiple
+    reflection under lossless doubled layers) differed from float64 by up to 2.6e-2 in Rd (156 of 2000 stress stacks
+    above 1e-4); solving in float64 costs 1.3× the float32 time on a CPU (2000 stacks × 4 wavelengths × 6 layers).
+
     Returns
     -------
     ReflectanceResult
@@ -273,6 +279,8 @@ def adding_table_reflectance(
         raise ValidationError("illumination", illumination, "'collimated' or 'diffuse'", source=SOURCE)
     tab = load_table(table)
     _check(props, tab)
+    if props.dtype != torch.float64:  # solved in float64: float32 lost up to 2.6e-2 in Rd (notes below)
+        return result_as(adding_table_reflectance(in_float64(props), illumination, table=table, full=full), props.dtype)
     dedup = _unique_stacks(props, illumination, table, full)
     if dedup is not None:
         return dedup
@@ -346,7 +354,7 @@ def adding_table_reflectance(
     for Rt, Rb_, Td, Tu, Eu, Ed in reversed(elements):
         B = eye - Rb @ Rb_
         rhs = torch.cat([Rb @ Td, (Eb + (Rb @ Ed[..., None])[..., 0])[..., None]], -1)
-        sol = torch.linalg.solve(B, rhs)
+        sol = flux_solve(B, rhs, SOURCE)  # a closed bin (clear layer under TIR) carries no flux
         Rb = Rt + Tu @ sol[..., :K]
         Eb = Eu + (Tu @ sol[..., K:])[..., 0]
     diffuse = Eb.sum(-1)

@@ -292,8 +292,9 @@ def layer_operators(table: LayerTable, a: Tensor, tau: Tensor, g: Tensor, exact_
     full = _full_index(K).to(dev)
     Wout = W[:, None]
     RT = torch.cat([v[:, full].reshape(-1, K, K) * Wout, v[:, KK + full].reshape(-1, K, K) * Wout], -2)
-    RT = _renormalise(RT, 1 - absorbed - ball)
-    RTc = _renormalise(v[:, 2 * KK : 2 * KK + 2 * K, None], (1 - absorbed_c - E)[:, None])[..., 0]
+    # 1 − e^{−τ'/μ} by expm1: 1 − ball cancels to float32 rounding in thin layers (f32/f64 Rd gap 1e-2)
+    RT = _renormalise(RT, -torch.expm1(-tau_r.unsqueeze(-1) / mu) - absorbed)
+    RTc = _renormalise(v[:, 2 * KK : 2 * KK + 2 * K, None], (-torch.expm1(-tau_r) - absorbed_c)[:, None])[..., 0]
     R, T = RT[:, :K], RT[:, K:] + torch.diag_embed(ball)
     Rc, Tc = RTc[:, :K], RTc[:, K:]
     m_max = int(m.max()) if m.numel() else 0

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import torch
 
-from skinoptics.experiments.validate_images import ImageValidationConfig, format_table, run_image_validation
+from skinoptics.experiments.validate_images import ImageValidationConfig, format_validation_table, run_image_validation
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
@@ -76,5 +76,5 @@ if __name__ == "__main__":
         "",
         "",
     ]
-    (DOCS / "validate_images.md").write_text("\n".join(head) + format_table(res["rows"]) + "\n")
+    (DOCS / "validate_images.md").write_text("\n".join(head) + format_validation_table(res["rows"]) + "\n")
     print((DOCS / "validate_images.md").read_text())

@@ -39,7 +39,7 @@ def test_quick_bench_writes_outputs(tmp_path):
     ):
         assert (tmp_path / name).is_file() and (tmp_path / name).stat().st_size > 0, name
     rows = list(csv.DictReader(open(tmp_path / "bench_errors.csv")))
-    assert {r["solver"] for r in rows} == set(bench.SOLVERS)
+    assert {r["solver"] for r in rows} == set(bench.BENCH_SOLVERS)
     for r in res["rows"]:
         assert r["seconds"] > 0 and r["seconds_het"] > 0 and r["de_lesion_mean"] >= 0 and r["mc_noise_mean"] > 0
         assert r["de_self"] >= 0 and r["n_wl"] >= 3

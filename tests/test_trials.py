@@ -81,9 +81,9 @@ def test_sampling_modes(sampling, expect):
             dict(phantom="fitzpatrick-v", lesion="dermal", radius_mm=1.6),
         ]
     spec = spec_from_dict(raw, "s.toml")
-    from skinoptics.trials.population import sample_patients
+    from skinoptics.trials.population import sample_trial_patients
 
-    rows = sample_patients(spec.population, spec.population["patients"], 1)
+    rows = sample_trial_patients(spec.population, spec.population["patients"], 1)
     assert len(rows) == expect
     for r in rows:
         les = spec.population["lesions"][r["lesion_type"]]
@@ -416,14 +416,14 @@ def test_issa_sampler_builds_the_skin_samplers_patients():
     """sampler = "issa": each patient equals skinoptics.tissue.population.patient_model of its draw."""
     from skinoptics.tissue.population import patient_model
     from skinoptics.tissue.population import sample_patients as draw
-    from skinoptics.trials.population import build_patient, derive_seed, sample_patients
+    from skinoptics.trials.population import build_patient, derive_seed, sample_trial_patients
 
     raw = tiny_raw()
     raw["population"] = dict(
         sampler="issa", sampling="random", patients=4, groups={"caucasian": 1}, lesions=raw["population"]["lesions"]
     )
     spec = spec_from_dict(raw, "issa.toml")
-    rows = sample_patients(spec.population, 4, 11)
+    rows = sample_trial_patients(spec.population, 4, 11)
     ref = draw("caucasian", 4, derive_seed(11, "issa", "caucasian") >> 1)
     for row, params in zip(rows, ref):
         assert row["skin_type"] == "caucasian"

@@ -118,8 +118,8 @@ def render_lesion_image(
         Lens-to-skin distance [mm].
     method : str
         Analytic solver, one of :func:`skinoptics.solvers.image_solvers` (default
-        :data:`~skinoptics.solvers.DEFAULT_IMAGE_SOLVER`, ``km-calibrated``, the most accurate against Monte Carlo
-        in ``skinoptics bench``).
+        :data:`~skinoptics.solvers.DEFAULT_IMAGE_SOLVER`, ``km-calibrated``, kept for its speed; ``adding-table``
+        is the most accurate against Monte Carlo in ``skinoptics bench``).
     sensitivities, illuminant : str, optional
         Camera curves and light (names from colour-science; default ``Nikon 5100 (NPL)`` and ``LED-B3``).
     colour_correction : bool

@@ -7,8 +7,8 @@ lesion's mean sRGB, CIELAB, hue and its contrast against the surrounding skin, a
 
 Measurement choices (documented, all parameters of :class:`SweepConfig`):
 
-- **Solver**: Kubelka-Munk with the calibrated K, S mapping (``km-calibrated``), the most accurate fast solver
-  for collimated light (docs/accuracy.md).
+- **Solver**: Kubelka-Munk with the calibrated K, S mapping (``km-calibrated``), the library's fast image default
+  (``adding-table`` is more accurate and slower; docs/accuracy.md).
 - **Camera**: white LED (CIE LED-B3), Nikon D5100 sensitivities with a ColorChecker colour-correction matrix to
   linear sRGB, white-balanced on a perfect white diffuser, exposure 1 (white = 255), linear response (the paper's
   linear camera model), non-polarised, collimated normal illumination, 10 mm field of view, 128² pixels.
@@ -35,7 +35,7 @@ import numpy as np
 from .. import solvers
 from ..errors import SkinOpticsError, ValidationError
 from .options import float_list, name_list
-from .sweep_report import write_report
+from .sweep_report import write_sweep_report
 
 if TYPE_CHECKING:
     import torch
@@ -247,7 +247,7 @@ def run_sweep(out_dir, config: SweepConfig | None = None, *, force: bool = False
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=out.name + ".tmp-", dir=out.parent))
     try:
-        files = write_report(
+        files = write_sweep_report(
             tmp,
             cfg,
             rows,

@@ -1,6 +1,6 @@
 """The depth sweep's report folder: images, figure grids, tables beside the paper, plots, ``summary.md``.
 
-:func:`write_report` is called by :func:`skinoptics.experiments.sweep.run_sweep` on a fresh temporary folder that is
+:func:`write_sweep_report` is called by :func:`skinoptics.experiments.sweep.run_sweep` on a fresh temporary folder that is
 renamed into place when complete; each part of the report is one function here.
 """
 
@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_report", "grey_table", "summary_markdown"]
+__all__ = ["write_sweep_report", "grey_table", "sweep_summary_markdown"]
 
 
-def write_report(
+def write_sweep_report(
     folder: Path,
     cfg,
     rows,
@@ -66,7 +66,7 @@ def write_report(
     _plot_grey_vs_depth(folder / "grey_vs_depth.png", cfg, rows, mc_rows, paper_tables, default_grid, plt)
     _plot_hue_lightness(folder / "hue_lightness_vs_depth.png", cfg, rows, plt)
     (folder / "summary.md").write_text(
-        summary_markdown(cfg, rows, grey_md, tyndall, mc_rows, analytic_seconds, seconds)
+        sweep_summary_markdown(cfg, rows, grey_md, tyndall, mc_rows, analytic_seconds, seconds)
     )
     (folder / "sweep.json").write_text(
         json.dumps(
@@ -231,7 +231,7 @@ def _save(fig, path: Path, plt, dpi: int = 120) -> None:
     plt.close(fig)
 
 
-def summary_markdown(cfg, rows, grey_md: str, tyndall, mc_rows, analytic_seconds: float, seconds: float) -> str:
+def sweep_summary_markdown(cfg, rows, grey_md: str, tyndall, mc_rows, analytic_seconds: float, seconds: float) -> str:
     """The report's ``summary.md``: timing, configuration, grey table, lesion colours, Tyndall shift, MC overlay."""
     cfg_d = asdict(cfg)
     md = [

@@ -22,10 +22,10 @@ from .. import solvers
 from ..errors import SkinOpticsError, ValidationError
 from .options import float_list, name_list
 
-__all__ = ["run_validation", "ValidationReport", "add_parser", "DEFAULT_DEPTHS_MM"]
+__all__ = ["run_validation", "ValidationReport", "add_parser", "VALIDATION_DEPTHS_MM"]
 
 #: Lesion top depths [mm] of the default grid (the first, fourth, seventh and fourteenth of the paper's sweep)
-DEFAULT_DEPTHS_MM = (0.0258, 0.0858, 0.1458, 0.2858)
+VALIDATION_DEPTHS_MM = (0.0258, 0.0858, 0.1458, 0.2858)
 
 
 @dataclass
@@ -89,7 +89,7 @@ def run_validation(
     models=("vct-derma-model2",),
     wavelengths=None,
     n_wavelengths: int = 8,
-    depths_mm=DEFAULT_DEPTHS_MM,
+    depths_mm=VALIDATION_DEPTHS_MM,
     grey_model: str | None = "vct-derma-model1",
     grey_wavelength_nm: float = 600.0,
     n_photons: int = 10_000,
@@ -332,7 +332,7 @@ def add_parser(subparsers):
     p.add_argument(
         "--depths",
         type=float_list,
-        default=list(DEFAULT_DEPTHS_MM),
+        default=list(VALIDATION_DEPTHS_MM),
         metavar="MM,...",
         help="lesion top depths [mm] (default 0.0258,0.0858,0.1458,0.2858); the lesion-free stack is always included",
     )

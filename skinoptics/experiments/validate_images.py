@@ -214,15 +214,15 @@ def run_image_validation(
             w = csv.DictWriter(fh, fieldnames=list(rows[0]))
             w.writeheader()
             w.writerows(rows)
-        (out / "validate_images.md").write_text(format_table(rows) + "\n")
+        (out / "validate_images.md").write_text(format_validation_table(rows) + "\n")
         result["files"] = [str(out / "validate_images.csv"), str(out / "validate_images.md")]
     if verbose:
-        print(format_table(rows))
+        print(format_validation_table(rows))
         print(f"MC {mc_seconds:.1f} s; analytic " + ", ".join(f"{m} {s:.2f} s" for m, s in analytic_seconds.items()))
     return result
 
 
-def format_table(rows: list[dict]) -> str:
+def format_validation_table(rows: list[dict]) -> str:
     """Markdown table of :func:`run_image_validation` rows."""
     head = (
         "| depth [µm] | method | lateral spread | ΔE00 lesion mean | ΔE00 skin mean | ΔE00 per pixel mean | p95 | "

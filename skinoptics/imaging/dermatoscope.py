@@ -81,7 +81,8 @@ class Dermatoscope:
     camera : Camera
         Wavelength grid, illuminant, sensitivities, response, geometry (pixel pitch [mm/pixel]).
     method : str
-        Solver (``"km"`` or ``"diffusion"``).
+        Solver: any name of the registry that renders images (:func:`skinoptics.solvers.image_solvers`:
+        ``"km-calibrated"``, ``"adding-table"``, ``"km"``, ``"diffusion"``, …; see ``skinoptics render --help``).
     polarised : bool
         Cross-polarised (specular removed) or non-polarised (specular added) dermoscopy.
     contact_plate : ContactPlate or None

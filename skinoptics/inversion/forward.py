@@ -26,9 +26,10 @@ from typing import Callable, Mapping
 import torch
 from torch import Tensor
 
-from ..errors import ShapeError, ValidationError
+from ..errors import ValidationError
 from ..solvers import reflectance
 from ..solvers.table import interpolate_dense
+from ..spectra.wavelengths import check_wavelengths
 from ..tissue import OpticalProperties, SkinModel
 from .parameters import EXTRA_PARAMETERS, Bound, resolve_bounds
 
@@ -58,22 +59,6 @@ def specular_weight(specular) -> float:
     if not (0.0 <= v <= 1.0):
         raise ValidationError("specular", v, "[0, 1]", source=_SRC)
     return v
-
-
-def check_wavelengths(wavelengths, dtype=None) -> Tensor:
-    """A 1-D, finite, positive, strictly increasing wavelength grid [nm] (raises otherwise)."""
-    wl = torch.as_tensor(wavelengths)
-    if not wl.is_floating_point():
-        wl = wl.to(torch.get_default_dtype())
-    if dtype is not None:
-        wl = wl.to(dtype)
-    if wl.dim() != 1 or wl.numel() == 0:
-        raise ShapeError(f"{_SRC}: wavelengths must be a non-empty 1-D tensor [nm]; got shape {tuple(wl.shape)}")
-    if not bool(torch.isfinite(wl).all()) or bool((wl <= 0).any()):
-        raise ValidationError("wavelengths", "non-finite or ≤ 0 values", "finite values > 0 nm", source=_SRC)
-    if wl.numel() > 1 and not bool((wl[1:] > wl[:-1]).all()):
-        raise ValidationError("wavelengths", "not increasing", "a strictly increasing grid [nm]", source=_SRC)
-    return wl
 
 
 def camera_observation(camera) -> Callable[[Tensor], Tensor]:
@@ -142,7 +127,8 @@ class ForwardModel:
         if not isinstance(model, SkinModel):
             raise ValidationError("model", type(model).__name__, "a SkinModel or a phantom name", source=_SRC)
         self.model = model
-        self.wavelengths = check_wavelengths(wavelengths)
+        floating = isinstance(wavelengths, Tensor) and wavelengths.is_floating_point()
+        self.wavelengths = check_wavelengths(wavelengths, None if floating else torch.get_default_dtype(), source=_SRC)
         self.bounds: dict[str, Bound] = resolve_bounds(free, model, bounds)
         self.names = tuple(self.bounds)
         self.fixed = dict(fixed or {})

@@ -39,10 +39,10 @@ except ImportError:  # pragma: no cover - exercised only without numba
     numba = None
     HAVE_NUMBA = False
 
+from ._kernel import ROULETTE_CHANCE, WEIGHT_THRESHOLD  # MCML "CHANCE" and "WEIGHT": one home for both kernels
+
 __all__ = ["HAVE_NUMBA", "trace_packets"]
 
-WEIGHT_THRESHOLD = 1e-4  # MCML "WEIGHT" (same as _kernel.WEIGHT_THRESHOLD)
-ROULETTE_CHANCE = 0.1  # MCML "CHANCE"
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 
 

@@ -42,7 +42,7 @@ from ..units import (
     per_cm_to_per_mm,
     per_m_to_per_mm,
 )
-from .tables import check_range, interpolate, load_table
+from .tables import check_range, interpolate, load_spectrum_table
 
 __all__ = [
     "eumelanin",
@@ -68,7 +68,7 @@ __all__ = [
     "scattering_from_reduced",
     "BETA_CAROTENE_MOLAR_MASS",
     "BILIRUBIN_MOLAR_MASS",
-    "load_table",
+    "load_spectrum_table",
     "interpolate",
 ]
 
@@ -77,7 +77,7 @@ __all__ = [
 ANALYTIC_RANGE_NM = (300.0, 1100.0)
 BETA_CAROTENE_MOLAR_MASS = 536.9  # g/mol
 BILIRUBIN_MOLAR_MASS = 585.0  # g/mol
-INF = math.inf
+_INF = math.inf
 
 
 def _wl(wavelengths) -> Tensor:
@@ -267,7 +267,7 @@ CHROMOPHORES: dict[str, Chromophore] = {
             "scale on the bloodless-skin baseline",
             ("baseline",),
             _JACQUES98 + " (bloodless-skin baseline absorption)",
-            (0.0, INF),
+            (0.0, _INF),
             (0.5, 2.0),
             "Jacques 1998 baseline ×0.5–2: the spread of bloodless-tissue absorption (Jacques 2013, Fig. 4)",
         ),
@@ -314,7 +314,7 @@ CHROMOPHORES: dict[str, Chromophore] = {
             "g/L",
             ("beta_carotene",),
             "PhotochemCAD (Prahl 2017), 536.9 g/mol",
-            (0.0, INF),
+            (0.0, _INF),
             (1e-5, 2e-3),
             "Donner & Jensen 2006 (2.1e-4 g/L epidermis, 7e-5 g/L dermis); Krishnaswamy & Baranoski BioSpec "
             "(up to ≈ 1–2 mg/L with a carotene-rich diet)",
@@ -325,7 +325,7 @@ CHROMOPHORES: dict[str, Chromophore] = {
             "g/L",
             ("bilirubin",),
             "PhotochemCAD, 585 g/mol",
-            (0.0, INF),
+            (0.0, _INF),
             (1e-5, 5e-3),
             "Krishnaswamy & Baranoski BioSpec: 0.003 g/L normal to ≈ 0.5 g/L jaundice in blood; "
             "tissue ≈ blood fraction × serum level",

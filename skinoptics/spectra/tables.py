@@ -16,7 +16,7 @@ from torch import Tensor
 
 from ..errors import WavelengthRangeError
 
-__all__ = ["Table", "load_table", "interpolate", "check_range"]
+__all__ = ["Table", "load_spectrum_table", "interpolate", "check_range"]
 
 
 @dataclass(frozen=True)
@@ -34,7 +34,7 @@ class Table:
 
 
 @functools.lru_cache(maxsize=None)
-def load_table(file: str) -> Table:
+def load_spectrum_table(file: str) -> Table:
     """Parse ``skinoptics/data/<file>`` (header lines start with ``#``; first column is wavelength [nm])."""
     text = resources.files("skinoptics.data").joinpath(file).read_text(encoding="utf-8")
     lines = text.splitlines()
@@ -72,7 +72,7 @@ def interpolate(file: str, column: str, wavelengths: Tensor, *, extrapolate: boo
 
     Returns a tensor of the shape, dtype and device of ``wavelengths``.
     """
-    tab = load_table(file)
+    tab = load_spectrum_table(file)
     wl = torch.as_tensor(wavelengths)
     if not wl.is_floating_point():
         wl = wl.to(torch.get_default_dtype())

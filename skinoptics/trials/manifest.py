@@ -14,7 +14,7 @@ from pathlib import Path
 
 from ..errors import SkinOpticsError
 from .files import staged_folder
-from .population import derive_seed, sample_patients
+from .population import derive_seed, sample_trial_patients
 from .spec import TrialSpec
 
 __all__ = ["plan_trial", "manifest_schema", "software_versions", "read_meta", "MANIFEST", "META"]
@@ -83,7 +83,7 @@ def _cases(spec: TrialSpec):
     """Yield manifest rows in case order (patient-major; devices inner, so a shard holds whole patients)."""
     pop = spec.population
     seed = spec.seed
-    patients = sample_patients(pop, pop["patients"], derive_seed(seed, "population"))
+    patients = sample_trial_patients(pop, pop["patients"], derive_seed(seed, "population"))
     devices = spec.devices
     versions = json.dumps(software_versions(), sort_keys=True)
     paired = spec.data["trial"]["design"] == "paired"

@@ -2,7 +2,7 @@
 
 Today a population is a *phantom mix* (the built-in ``fitzpatrick-i`` … ``fitzpatrick-vi``, ``vct-derma-model1/2``
 or any phantom ``.toml``) + a per-patient jitter (relative factors on the phantom's map aliases, e.g.
-``epidermal_melanin``, ``blood``) + lesion types with depth/size/shape ranges. :func:`sample_patients` returns plain
+``epidermal_melanin``, ``blood``) + lesion types with depth/size/shape ranges. :func:`sample_trial_patients` returns plain
 rows (JSON-able dicts); :func:`build_patient` turns a row into a :class:`~skinoptics.tissue.SkinModel` on a worker.
 
 The row contract (what any sampler must return, one dict per patient)::
@@ -14,8 +14,8 @@ The row contract (what any sampler must return, one dict per patient)::
                   phantom's own [lesion] table), lesion_shape, lesion_depth_mm, lesion_radius_mm, lesion_aspect,
                   lesion_angle_deg, lesion_irregularity, lesion_shape_seed
 
-Plugging in other samplers (one place): add an entry to :data:`SAMPLERS` (the spec's ``population.sampler``, and
-``spec.SAMPLERS`` for validation) that returns rows of this form. The skin engineer's
+Plugging in other samplers (one place): add an entry to :data:`SAMPLERS` (the spec's ``population.sampler``; the spec
+validates against the same table) that returns rows of this form. The skin engineer's
 ``skinoptics.tissue.population.sample_patients(population, n, seed)`` fits as a sampler returning, per patient, a base
 phantom plus the calibrated layer values as ``overrides``; a lesion type from the lesion library
 (``models/lesions/*.toml``) fits as a ``lesion_type`` whose material goes into ``lesion.*`` overrides and whose
@@ -36,7 +36,7 @@ from ..errors import ValidationError
 
 __all__ = [
     "derive_seed",
-    "sample_patients",
+    "sample_trial_patients",
     "build_patient",
     "grid_size",
     "SAMPLERS",
@@ -210,7 +210,7 @@ def _issa(pop: dict, n: int, seed: int) -> list[dict]:
 SAMPLERS = {"phantom-mix": _phantom_mix, "issa": _issa}
 
 
-def sample_patients(population: dict, n: int, seed: int) -> list[dict]:
+def sample_trial_patients(population: dict, n: int, seed: int) -> list[dict]:
     """Patient rows of a validated population (``TrialSpec.population``), deterministic in ``seed``.
 
     Each row gets ``patient_index`` and ``patient_id`` (``p000000``…) on top of the sampler's fields.

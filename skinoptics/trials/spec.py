@@ -15,7 +15,8 @@ Schema (see ``models/trials/demo.toml``)::
                                 on the phantom's value, uniform in [lo, hi]
     [population.lesions.NAME]   a lesion type: weight, shape ("disk" | "ellipse" | "irregular"), depth_mm,
                                 radius_mm, melanin_scale, aspect (ellipse: minor/major), irregularity (irregular),
-                                thickness_mm, structures (list; none available yet); a number or a [lo, hi] range
+                                thickness_mm, structures (must be []: a library type brings its own structures from
+                                its TOML); a number or a [lo, hi] range
     [[population.cases]]        sampling = "table": one row per patient (phantom, lesion, depth_mm, radius_mm, …)
     [imaging]        pixels, field_of_view_mm, working_distance_mm, wavelengths_nm = [lo, hi, n], method, lateral
     [reference]      the ground-truth device (device keys; default: CIE 1931 observer, D65, cross-polarised,
@@ -41,6 +42,7 @@ from pathlib import Path, PurePosixPath
 
 from ..errors import SkinOpticsError, ValidationError
 from ..solvers import image_solvers
+from .population import SAMPLERS
 
 __all__ = [
     "TrialSpec",
@@ -58,12 +60,13 @@ __all__ = [
 
 SAMPLINGS = ("random", "sobol", "grid", "table")
 DESIGNS = ("paired", "zip")
-SAMPLERS = ("phantom-mix", "issa")
 LESION_SHAPES = ("disk", "ellipse", "irregular")
-#: Lesion structures the lesion library will provide (pigment network, dots, …); none is implemented yet.
-STRUCTURES: tuple[str, ...] = ()
+#: Structure names a spec may list itself: none yet. The eight generators of
+#: :data:`skinoptics.tissue.structures.STRUCTURES` reach a trial through the library lesion type that names them
+#: (``models/lesions/*.toml``).
+SPEC_STRUCTURES: tuple[str, ...] = ()
 #: The image solvers of the registry (:func:`skinoptics.solvers.image_solvers`; reading it does not import torch).
-METHODS = image_solvers()
+IMAGE_METHODS = image_solvers()
 RESPONSES = ("srgb", "gamma", "linear")
 #: Columns the report can rank devices by (lower is better for ΔE, higher for contrast/agreement).
 METRIC_NAMES = ("de00_lesion", "de00_skin", "abcd_agree", "contrast")
@@ -394,7 +397,7 @@ def spec_from_dict(
     ):
         raise _err(source, "imaging.wavelengths_nm", wl, "[lo, hi, n] with 360 ≤ lo < hi ≤ 830 nm, 2 ≤ n ≤ 401")
     imaging["wavelengths_nm"] = [float(wl[0]), float(wl[1]), int(wl[2])]
-    _choice(source, "imaging.method", imaging["method"], METHODS)
+    _choice(source, "imaging.method", imaging["method"], IMAGE_METHODS)
     _bool(source, "imaging.lateral", imaging["lateral"])
     fov = float(imaging["field_of_view_mm"])
     imaging["field_of_view_mm"] = fov
@@ -467,7 +470,7 @@ def _population(source, raw, base_dir, fov):
     allowed = {"sampler", "patients", "sampling", "mix", "groups", "jitter", "lesions", "cases", "grid_levels"}
     _check_keys(raw, allowed, source, "population")
     pop = dict(dict(sampler="phantom-mix", sampling="random", jitter={}, grid_levels={}), **raw)
-    _choice(source, "population.sampler", pop["sampler"], SAMPLERS)
+    _choice(source, "population.sampler", pop["sampler"], tuple(SAMPLERS))
     _choice(source, "population.sampling", pop["sampling"], SAMPLINGS)
     if pop["sampler"] == "issa":
         from ..tissue.population import list_populations, load_population
@@ -559,13 +562,13 @@ def _population(source, raw, base_dir, fov):
                     hint=f"phantom {bare[0]!r} has no [lesion] table of its own",
                 )
         st = les["structures"]
-        if not isinstance(st, list) or any(s not in STRUCTURES for s in st):
+        if not isinstance(st, list) or any(s not in SPEC_STRUCTURES for s in st):
             raise _err(
                 source,
                 f"{pre}.structures",
                 st,
                 "a list of "
-                + (", ".join(STRUCTURES) or "nothing yet (the lesion library's structure generators are not merged)"),
+                + (", ".join(SPEC_STRUCTURES) or "nothing yet: the library lesion type brings its own structures"),
             )
         for k in LESION_RANGES:
             if k == "thickness_mm" and les[k] is None:

@@ -63,6 +63,7 @@ rows), :mod:`.timing` (machine record, subprocess timing, MC timing), :mod:`.sum
 from .cli import add_parser, run
 from .config import (
     BAND_TOLERANCE,
+    BENCH_SOLVERS,
     CONVERGED_GRID,
     DEFAULT_DEV_ACCURACY,
     DEFAULT_OUT,
@@ -77,7 +78,6 @@ from .config import (
     ROW_BUDGET_S,
     SELF_TOLERANCE,
     SKIP_RULES,
-    SOLVERS,
     SPECTRAL_RANGE_NM,
     BenchConfig,
     grid_nodes,
@@ -111,6 +111,6 @@ __all__ = [
     "ROW_BUDGET_S",
     "SELF_TOLERANCE",
     "SKIP_RULES",
-    "SOLVERS",
+    "BENCH_SOLVERS",
     "SPECTRAL_RANGE_NM",
 ]

@@ -29,7 +29,7 @@ DEFAULT_OUT = Path("bench_results")
 #: current directory (the repository root when run there); absent → the columns are NaN.
 DEFAULT_DEV_ACCURACY = Path("benchmarks") / "solvers_accuracy.json"
 #: Solvers timed and compared on images: the registry's image solvers (:func:`skinoptics.solvers.image_solvers`).
-SOLVERS = solvers.image_solvers()
+BENCH_SOLVERS = solvers.image_solvers()
 #: Reference solvers: compared with MC on the 24² validation scene only (too slow for images: adding-doubling
 #: needs minutes for a 64² heterogeneous image), so they are neither timed on larger images nor recommended.
 REFERENCE_SOLVERS = solvers.reference_solvers()
@@ -134,15 +134,17 @@ def error_configs(quick: bool, solver: str | None = None):
     and each skip rule off alone (u8, float64) for every solver."""
     if quick:
         if solver is None:
-            return [BenchConfig(s, "u8") for s in SOLVERS] + [BenchConfig(solvers.DEFAULT_IMAGE_SOLVER, "p12")]
+            return [BenchConfig(s, "u8") for s in BENCH_SOLVERS] + [BenchConfig(solvers.DEFAULT_IMAGE_SOLVER, "p12")]
         return [BenchConfig(solver, "p12", "float32"), BenchConfig(solver, "u8", skip="none")]
     if solver is None:
-        return [BenchConfig(s, g) for s in SOLVERS for g in GRIDS] + [
+        return [BenchConfig(s, g) for s in BENCH_SOLVERS for g in GRIDS] + [
             BenchConfig(s, g) for s in REFERENCE_SOLVERS for g in REFERENCE_GRIDS
         ]
     errs = [BenchConfig(solver, g, "float32") for g in GRIDS]
-    errs += [BenchConfig(s, "u8", "float32") for s in SOLVERS if s != solver]
-    errs += [BenchConfig(s, "u8", skip=k) for s in SOLVERS for k in ("none",) + tuple(f"no-{r}" for r in SKIP_RULES)]
+    errs += [BenchConfig(s, "u8", "float32") for s in BENCH_SOLVERS if s != solver]
+    errs += [
+        BenchConfig(s, "u8", skip=k) for s in BENCH_SOLVERS for k in ("none",) + tuple(f"no-{r}" for r in SKIP_RULES)
+    ]
     return errs
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from ...errors import SkinOpticsError, ValidationError
 from .config import (
+    BENCH_SOLVERS,
     DEFAULT_DEV_ACCURACY,
     DEFAULT_OUT,
     MC_REF,
@@ -16,7 +17,6 @@ from .config import (
     ROW_BUDGET_S,
     SCALING_DTYPE,
     SCALING_GRID,
-    SOLVERS,
     error_configs,
     progress_write,
 )
@@ -184,7 +184,7 @@ def _scaling_rows(solver: str, quick: bool, full: bool, machine: dict, device: s
     if quick:
         plan = [(solver, (64,), False), (solver, (64,), True)]
     else:
-        others = [s for s in SOLVERS if s != solver]
+        others = [s for s in BENCH_SOLVERS if s != solver]
         plan = [(solver, (64, 128, 256, 512, 1024), b) for b in (False, True)]
         plan += [(s, (64, 256, 1024), b) for s in others for b in (False, True)]  # budget-guarded
     return timing_rows(plan, SCALING_GRID, SCALING_DTYPE, machine, device, None if full else ROW_BUDGET_S, progress)

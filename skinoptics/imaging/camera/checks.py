@@ -4,28 +4,12 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
 
 from ...errors import ShapeError, ValidationError
+from ...spectra.wavelengths import check_wavelengths  # the one grid check, re-exported for the camera modules
 
 __all__ = ["check_wavelengths", "check_positive", "check_image", "finite_range", "check_spectral_range"]
-
-
-def check_wavelengths(wavelengths) -> torch.Tensor:
-    """A wavelength grid ``(L,)`` [nm] as a floating tensor (float64 from non-tensors); non-empty, finite, strictly
-    increasing, else :class:`ShapeError` / :class:`ValidationError`."""
-    if not isinstance(wavelengths, torch.Tensor):
-        wavelengths = torch.as_tensor(np.asarray(wavelengths, dtype=np.float64))
-    if wavelengths.ndim != 1 or wavelengths.numel() == 0:
-        raise ShapeError(f"wavelengths must be a non-empty 1-D tensor (L,) [nm], got shape {tuple(wavelengths.shape)}")
-    if not torch.is_floating_point(wavelengths):
-        wavelengths = wavelengths.to(torch.float64)
-    if not bool(torch.isfinite(wavelengths).all()):
-        raise ValidationError("wavelengths", "non-finite values", "finite values [nm]")
-    if wavelengths.numel() > 1 and not bool((wavelengths[1:] > wavelengths[:-1]).all()):
-        raise ValidationError("wavelengths", "not strictly increasing", "a strictly increasing grid [nm]")
-    return wavelengths
 
 
 def check_positive(name: str, value, allowed: str = "(0, inf)", *, allow_zero: bool = False) -> None:

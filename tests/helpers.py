@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 import torch
 
 from skinoptics import OpticalProperties
@@ -29,3 +30,19 @@ def mcml_case_props(case) -> OpticalProperties:
         case["n_below"],
         layer_names=[lay["name"] for lay in layers],
     )
+
+
+def registry_solvers(*, slow_references: bool = False, only=None) -> list:
+    """Every solver of the registry (:data:`skinoptics.solvers.SOLVERS`) as pytest parameters, so a solver test
+    covers a newly registered solver without an edit. ``slow_references``: mark the comparison-only references
+    (adding-doubling) ``slow`` (for tests whose batch is too large for them in the default tier). ``only``: a
+    predicate on the :class:`~skinoptics.solvers.Solver` entry."""
+    from skinoptics.solvers import SOLVERS
+
+    out = []
+    for name, solver in SOLVERS.items():
+        if only is not None and not only(solver):
+            continue
+        marks = [pytest.mark.slow] if slow_references and solver.comparison_only else []
+        out.append(pytest.param(name, marks=marks, id=name))
+    return out

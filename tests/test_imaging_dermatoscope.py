@@ -10,6 +10,8 @@ from skinoptics.imaging.dermatoscope import Dermatoscope
 from skinoptics.imaging.lateral import apply_lateral_spread, kernel_rms_radius_mm, lesion_kernel
 from skinoptics.imaging.scene import SkipRules, reflectance_image
 
+from helpers import registry_solvers
+
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 WL = torch.linspace(420, 680, 6, dtype=torch.float64)
@@ -34,7 +36,7 @@ def test_skip_rules_exact(model2):
 
 
 @pytest.mark.parametrize("phantom", ["vct-derma-model1", "vct-derma-model2"])
-@pytest.mark.parametrize("method", ["km", "diffusion"])
+@pytest.mark.parametrize("method", registry_solvers(only=lambda s: not s.comparison_only))
 def test_substrate_rule_within_tolerance(phantom, method):
     """Semi-infinite substrate: the whole image stays within the stated tolerance of the full solve."""
     model = so.load_phantom(phantom)

@@ -24,6 +24,8 @@ from skinoptics.montecarlo import simulate
 from skinoptics.solvers import reflectance
 from skinoptics.tissue.properties import OpticalProperties
 
+from helpers import registry_solvers
+
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 F64 = torch.float64
@@ -59,8 +61,16 @@ def test_monte_carlo_absorption_matches_adding_doubling():
         assert abs(float(mean[layer]) - float(ad[layer])) < tol, (layer, float(mean[layer]), float(ad[layer]), tol)
 
 
-@pytest.mark.parametrize("method, recorded", [("km", 0.138), ("km-calibrated", 0.077), ("diffusion", 0.081)])
-def test_approximate_solvers_absorption_split(method, recorded):
+#: Worst per-layer absorption error against adding-doubling on the MCML sample, as measured for each approximate
+#: solver of the registry (adding-table 0.23 %: it is built from the same single-layer doubling). A solver registered
+#: without an entry here fails below until its error is measured and recorded.
+RECORDED_SPLIT_ERROR = {"km": 0.138, "km-calibrated": 0.077, "adding-table": 0.0023, "diffusion": 0.081}
+
+
+@pytest.mark.parametrize("method", registry_solvers(only=lambda s: not s.comparison_only))
+def test_approximate_solvers_absorption_split(method):
+    assert method in RECORDED_SPLIT_ERROR, f"{method}: no recorded per-layer absorption error (measure it)"
+    recorded = RECORDED_SPLIT_ERROR[method]
     p = _mcml_sample()
     ad = reflectance(p, "adding-doubling").absorbed[0]
     got = reflectance(p, method).absorbed[0]
@@ -69,7 +79,7 @@ def test_approximate_solvers_absorption_split(method, recorded):
     assert bool((got >= 0).all())
 
 
-@pytest.mark.parametrize("method", ["km", "km-calibrated", "diffusion", "adding-doubling"])
+@pytest.mark.parametrize("method", registry_solvers())
 def test_absorption_follows_the_absorber(method):
     # raising μa of one layer raises that layer's absorption, and lowers the light that reaches the layer below
     base = [[0.1, 0.2, 0.05]]

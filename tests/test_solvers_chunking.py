@@ -14,6 +14,8 @@ from skinoptics import solvers
 from skinoptics.solvers.kubelka_munk import km_reflectance
 from skinoptics.tissue import OpticalProperties
 
+from helpers import registry_solvers
+
 F64 = torch.float64
 
 
@@ -71,7 +73,7 @@ def test_rd_only_gradient_equals_full_solve():
         assert float(a.abs().max()) > 0
 
 
-@pytest.mark.parametrize("method", ["km", "km-calibrated", "diffusion"])
+@pytest.mark.parametrize("method", registry_solvers(slow_references=True))
 def test_chunked_equals_unchunked(method):
     props = random_stacks((7, 9), seed=3, varying_n=False)  # 2-D batch, indices broadcast over it
     one = solvers.reflectance(props, method, chunk_elements=0)

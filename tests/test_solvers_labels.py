@@ -13,7 +13,7 @@ import pytest
 from skinoptics.solvers import METHODS, reflectance
 from skinoptics.solvers.labels import BELOW, COMPARISON, MEETS, SOLVER_LABELS, comparison_only, label_text
 
-from helpers import load_mcml_dev, mcml_case_props
+from helpers import load_mcml_dev, mcml_case_props, registry_solvers
 
 # the Kubelka-Munk fast modes: the "below bar" exception is the most accurate of them (the default image solver)
 FAST = ("km", "km-calibrated")
@@ -33,7 +33,7 @@ def test_every_method_has_a_label():
     assert set(METHODS) == set(SOLVER_LABELS)
 
 
-@pytest.mark.parametrize("method", ["km", "km-calibrated", "diffusion", "adding-table"])
+@pytest.mark.parametrize("method", registry_solvers(only=lambda s: not s.comparison_only))
 def test_label_follows_from_the_measured_dev_set_error(shared_dir, method):
     lab = SOLVER_LABELS[method]
     med, p95 = dev_errors(shared_dir, method)

@@ -12,18 +12,18 @@ import torch
 from skinoptics.solvers import reflectance
 from skinoptics.solvers.diffusion import diffusion_radial_binned
 
-from helpers import load_mcml_dev, mcml_case_props
+from helpers import load_mcml_dev, mcml_case_props, registry_solvers
 
 F64 = torch.float64
 
 
-def test_dev_stacks_valid(shared_dir):
+@pytest.mark.parametrize("m", registry_solvers(slow_references=True))
+def test_dev_stacks_valid(shared_dir, m):
     for c in load_mcml_dev(shared_dir):
         p = mcml_case_props(c)
-        for m in ("km", "diffusion"):
-            r = reflectance(p, m)
-            assert 0 < float(r.diffuse) < 1
-            assert abs(float(r.specular) - c["specular"]) < 1e-6  # MCML's specular: normal-incidence Fresnel
+        r = reflectance(p, m)
+        assert 0 < float(r.diffuse) < 1
+        assert abs(float(r.specular) - c["specular"]) < 1e-6  # MCML's specular: normal-incidence Fresnel
 
 
 def test_dev_radial_profile_total(shared_dir):

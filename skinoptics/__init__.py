@@ -2,9 +2,15 @@
 
 The package reads top-down as the pipeline::
 
-    spectra → tissue → solvers → (imaging → inversion)
+    spectra → tissue → solvers → imaging → inversion → experiments → trials
 
-with :mod:`skinoptics.montecarlo` as the photon-transport reference that takes the same tissue description.
+:mod:`skinoptics.spectra` (chromophores, scattering laws), :mod:`skinoptics.tissue` (layers, phantoms, lesion types,
+structures, populations), :mod:`skinoptics.solvers` (1-D reflectance, the solver registry), :mod:`skinoptics.imaging`
+(scene, lateral spread, camera, :class:`~skinoptics.imaging.dermatoscope.Dermatoscope`, reader),
+:mod:`skinoptics.inversion` (chromophore maps from images or spectra), :mod:`skinoptics.experiments` (sweep,
+gallery, validation, bench) and :mod:`skinoptics.trials` (virtual clinical trials: spec, manifest, engine, report),
+with :mod:`skinoptics.montecarlo` as the photon-transport reference that takes the same tissue description and
+:mod:`skinoptics.cli` as the thin ``skinoptics`` command. No module imports from a later stage.
 Units: mm, 1/mm, nm throughout (see :mod:`skinoptics.units`).
 """
 

@@ -7,8 +7,8 @@ lesion's mean sRGB, CIELAB, hue and its contrast against the surrounding skin, a
 
 Measurement choices (documented, all parameters of :class:`SweepConfig`):
 
-- **Solver**: Kubelka-Munk with the calibrated K, S mapping (``km-calibrated``), the most accurate fast solver
-  for collimated light (docs/accuracy.md).
+- **Solver**: Kubelka-Munk with the calibrated K, S mapping (``km-calibrated``), the library's fast image default
+  (``adding-table`` is more accurate and slower; docs/accuracy.md).
 - **Camera**: white LED (CIE LED-B3), Nikon D5100 sensitivities with a ColorChecker colour-correction matrix to
   linear sRGB, white-balanced on a perfect white diffuser, exposure 1 (white = 255), linear response (the paper's
   linear camera model), non-polarised, collimated normal illumination, 10 mm field of view, 128² pixels.
@@ -34,7 +34,7 @@ from .. import solvers
 from ..errors import SkinOpticsError, ValidationError
 from ..outputs import check_replaceable, staged_folder
 from .options import float_list, name_list
-from .sweep_report import write_report
+from .sweep_report import write_sweep_report
 
 if TYPE_CHECKING:
     import torch
@@ -259,7 +259,7 @@ def run_sweep(out_dir, config: SweepConfig | None = None, *, force: bool = False
     mc_rows = _mc_overlay(cfg, models, cam, pitch, progress) if cfg.mc_depths_mm else []
     seconds = time.perf_counter() - t0
     with staged_folder(out, prefix=out.name + ".tmp-", kind="sweep-report") as tmp:
-        files = write_report(
+        files = write_sweep_report(
             tmp,
             cfg,
             rows,

@@ -86,8 +86,8 @@ class Dermatoscope:
     camera : Camera
         Wavelength grid, illuminant, sensitivities, response, geometry (pixel pitch [mm/pixel]).
     method : str
-        Solver, a name of :func:`skinoptics.solvers.image_solvers` (default
-        :data:`~skinoptics.solvers.DEFAULT_IMAGE_SOLVER`).
+        Solver: any name of the registry that renders images (:func:`skinoptics.solvers.image_solvers`; default
+        :data:`~skinoptics.solvers.DEFAULT_IMAGE_SOLVER`; see ``skinoptics render --help``).
     polarised : bool
         Cross-polarised (specular removed) or non-polarised (specular added) dermoscopy.
     contact_plate : ContactPlate or None

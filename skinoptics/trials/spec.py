@@ -15,7 +15,8 @@ Schema (see ``models/trials/demo.toml``)::
                                 on the phantom's value, uniform in [lo, hi]
     [population.lesions.NAME]   a lesion type: weight, shape ("disk" | "ellipse" | "irregular"), depth_mm,
                                 radius_mm, melanin_scale, aspect (ellipse: minor/major), irregularity (irregular),
-                                thickness_mm, structures (list; none available yet); a number or a [lo, hi] range
+                                thickness_mm, structures (must be []: a library type brings its own structures from
+                                its TOML); a number or a [lo, hi] range
     [[population.cases]]        sampling = "table": one row per patient (phantom, lesion, depth_mm, radius_mm, …)
     [imaging]        pixels, field_of_view_mm, working_distance_mm, wavelengths_nm = [lo, hi, n] or {camera = N}
                      (N nodes matched to each device's light and camera, projected quadrature), method, lateral
@@ -62,7 +63,7 @@ __all__ = [
 
 DESIGNS = ("paired", "zip")
 #: The image solvers of the registry (:func:`skinoptics.solvers.image_solvers`; reading it does not import torch).
-METHODS = image_solvers()
+IMAGE_METHODS = image_solvers()
 RESPONSES = ("srgb", "gamma", "linear")
 #: Columns the report can rank devices by (lower is better for ΔE, higher for contrast/agreement).
 METRIC_NAMES = ("de00_lesion", "de00_skin", "abcd_agree", "contrast")
@@ -273,7 +274,7 @@ def spec_from_dict(
         raise err(source, "imaging.wavelengths_nm", wl, grid_text)
     else:
         imaging["wavelengths_nm"] = [float(wl[0]), float(wl[1]), int(wl[2])]
-    choice(source, "imaging.method", imaging["method"], METHODS)
+    choice(source, "imaging.method", imaging["method"], IMAGE_METHODS)
     flag(source, "imaging.lateral", imaging["lateral"])
     fov = float(imaging["field_of_view_mm"])
     imaging["field_of_view_mm"] = fov

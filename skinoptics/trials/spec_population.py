@@ -8,15 +8,15 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import SkinOpticsError
+from .population import SAMPLERS
 from .spec_checks import check_keys, choice, err, num, value_range
 
 __all__ = [
     "validate_population",
     "resolve_phantom",
     "SAMPLINGS",
-    "SAMPLERS",
     "LESION_SHAPES",
-    "STRUCTURES",
+    "SPEC_STRUCTURES",
     "LESION_DEFAULTS",
     "LESION_RANGES",
     "LESION_LIMITS",
@@ -26,10 +26,11 @@ __all__ = [
 ]
 
 SAMPLINGS = ("random", "sobol", "grid", "table")
-SAMPLERS = ("phantom-mix", "issa")
 LESION_SHAPES = ("disk", "ellipse", "irregular")
-#: Lesion structures the lesion library will provide (pigment network, dots, …); none is implemented yet.
-STRUCTURES: tuple[str, ...] = ()
+#: Structure names a spec may list itself: none yet. The eight generators of
+#: :data:`skinoptics.tissue.structures.STRUCTURES` reach a trial through the library lesion type that names them
+#: (``models/lesions/*.toml``).
+SPEC_STRUCTURES: tuple[str, ...] = ()
 LESION_DEFAULTS = dict(
     weight=1.0,
     library=None,
@@ -101,7 +102,7 @@ def validate_population(source, raw, base_dir, fov):
     allowed = {"sampler", "patients", "sampling", "mix", "groups", "jitter", "lesions", "cases", "grid_levels"}
     check_keys(raw, allowed, source, "population")
     pop = dict(dict(sampler="phantom-mix", sampling="random", jitter={}, grid_levels={}), **raw)
-    choice(source, "population.sampler", pop["sampler"], SAMPLERS)
+    choice(source, "population.sampler", pop["sampler"], tuple(SAMPLERS))
     choice(source, "population.sampling", pop["sampling"], SAMPLINGS)
     if pop["sampler"] == "issa":
         from ..tissue.population import list_populations, load_population
@@ -193,13 +194,13 @@ def validate_population(source, raw, base_dir, fov):
                     hint=f"phantom {bare[0]!r} has no [lesion] table of its own",
                 )
         st = les["structures"]
-        if not isinstance(st, list) or any(s not in STRUCTURES for s in st):
+        if not isinstance(st, list) or any(s not in SPEC_STRUCTURES for s in st):
             raise err(
                 source,
                 f"{pre}.structures",
                 st,
                 "a list of "
-                + (", ".join(STRUCTURES) or "nothing yet (the lesion library's structure generators are not merged)"),
+                + (", ".join(SPEC_STRUCTURES) or "nothing yet: the library lesion type brings its own structures"),
             )
         for k in LESION_RANGES:
             if k == "thickness_mm" and les[k] is None:

@@ -198,9 +198,9 @@ def test_reflectance_jacobians_match_finite_differences():
     from skinoptics.trials.spec import load_spec
 
     trial = load_spec("demo")
-    from skinoptics.trials.population import sample_patients
+    from skinoptics.trials.population import sample_trial_patients
 
-    row = sample_patients(trial.population, 1, 5)[0]
+    row = sample_trial_patients(trial.population, 1, 5)[0]
     ps = _synthetic_patients(1)
     ps.rows = [row]
     spectra_jacobians(ps)

@@ -152,11 +152,11 @@ def test_population_limits_are_checked_at_validation(change, key, allowed):
 
 def test_grid_size_counts_without_enumerating():
     from skinoptics.trials import spec_from_dict
-    from skinoptics.trials.population import sample_patients
+    from skinoptics.trials.population import sample_trial_patients
 
     raw = tiny_raw()
     raw["population"].update(sampling="grid", grid_levels=dict(depth_mm=3, radius_mm=2))
     del raw["population"]["patients"]
     spec = spec_from_dict(raw)
     # 2 phantoms × (junctional: 3 depths × 2 radii + dermal: 3 × 2 × 3 irregularities) = 2 × 24
-    assert spec.population["patients"] == 48 == len(sample_patients(spec.population, 48, 0))
+    assert spec.population["patients"] == 48 == len(sample_trial_patients(spec.population, 48, 0))

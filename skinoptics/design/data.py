@@ -24,7 +24,7 @@ from torch import Tensor
 
 from ..solvers import DEFAULT_IMAGE_SOLVER, reflectance
 from ..trials.cases import make_dermatoscope
-from ..trials.population import build_patient, derive_seed, lesion_geometry, sample_patients
+from ..trials.population import build_patient, derive_seed, lesion_geometry, sample_trial_patients
 
 __all__ = ["PatientSet", "render_patients", "spectra_jacobians", "CRB_PARAMETERS"]
 
@@ -104,7 +104,7 @@ def render_patients(trial, start: dict, n: int, seed_label: str, seed: int, *, k
     """
     from ..imaging.colour import linear_srgb_to_lab_array
 
-    rows = sample_patients(trial.population, n, derive_seed(seed, seed_label))
+    rows = sample_trial_patients(trial.population, n, derive_seed(seed, seed_label))
     scope = _physics_scope(trial, start)
     ref = make_dermatoscope(
         json.dumps(trial.data["reference"], sort_keys=True), json.dumps(trial.data["imaging"], sort_keys=True)

@@ -10,17 +10,24 @@ colour fidelity (ΔE00), estimability (Cramér-Rao bound, :mod:`.fisher`) and co
 intervals (:mod:`.evaluate`) and writes a report (:mod:`.report`).
 """
 
-from .basis import NARROW_BAND_LEDS, basis_names, led_basis
-from .run import run_design
-from .spec import DesignSpec, design_from_dict, list_designs, load_design
+from importlib import import_module
 
-__all__ = [
-    "DesignSpec",
-    "load_design",
-    "design_from_dict",
-    "list_designs",
-    "run_design",
-    "led_basis",
-    "basis_names",
-    "NARROW_BAND_LEDS",
-]
+#: Public name → sub-module; imported on first use, so ``skinoptics --help`` (which imports :mod:`.cli`) does not
+#: import torch.
+_LAZY = {
+    "DesignSpec": "spec",
+    "load_design": "spec",
+    "design_from_dict": "spec",
+    "list_designs": "spec",
+    "run_design": "run",
+    "led_basis": "basis",
+    "basis_names": "basis",
+    "NARROW_BAND_LEDS": "basis",
+}
+__all__ = list(_LAZY)
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        return getattr(import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

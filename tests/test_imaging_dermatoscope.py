@@ -182,15 +182,17 @@ def test_fft_spread_equals_kornia_psf_blur():
     assert torch.allclose(spread(x, k), ref, rtol=0, atol=1e-11)
 
 
-def test_background_solved_only_under_the_lesion(model2, camera):
+def test_background_is_a_few_columns(model2, camera):
+    # lateral transport solves one background column and one secant column per mapped field with contrast (the
+    # two blood targets, the lesion), not the image again; carotene is uniform and adds none
     maps = lesion_maps()
-    scope = Dermatoscope(camera)
-    spec = reflectance_image(model2, camera.wavelengths, maps, lesion_depth_mm=0.0458)
-    stats = {}
-    bg = scope._background(model2, camera.wavelengths, maps, spec.diffuse, stats)
-    ref = reflectance_image(model2, camera.wavelengths, {k: v for k, v in maps.items() if k != "lesion_mask"}).diffuse
-    assert 0 < stats["background"]["pixels_solved"] < 24 * 24
-    assert torch.allclose(bg, ref, rtol=0, atol=1e-12)
+    out = Dermatoscope(camera).render(model2, maps, lesion_depth_mm=0.0458)
+    assert out.stats["lateral_columns"] == 4
+    assert {b["band"] for b in out.stats["lateral_bands"]} == {
+        "lesion",
+        "upper_blood_net_dermis",
+        "deep_blood_net_dermis",
+    }
 
 
 def test_depth_map_interpolation_continuous_and_exact_at_nodes(model2):

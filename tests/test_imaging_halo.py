@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-import skinoptics.imaging.lateral as lateral
+import skinoptics.imaging.halo as halo_module
 from skinoptics.errors import ShapeError, ValidationError
 from skinoptics.imaging import disk_mask
 from skinoptics.imaging.lateral import WallModel, apply_lateral_spread, wall_model
@@ -197,7 +197,7 @@ def test_coarse_grid_matches_full_resolution(optics, monkeypatch):
     stats = {}
     coarse = apply_lateral_spread(les, bg, bg_p, 0.2858, pitch, stats=stats, **kw)
     assert stats["lateral_bins"][0]["halo_coarsening"] > 1
-    monkeypatch.setattr(lateral, "HALO_SAMPLES_PER_H", 10**6)
+    monkeypatch.setattr(halo_module, "HALO_SAMPLES_PER_H", 10**6)
     stats = {}
     fine = apply_lateral_spread(les, bg, bg_p, 0.2858, pitch, stats=stats, **kw)
     assert stats["lateral_bins"][0]["halo_coarsening"] == 1

@@ -7,10 +7,9 @@ may require grad). Its skip rules are exact or carry a stated bound:
 - **negligible wavelengths** (:func:`camera_band`): wavelengths whose share of every channel's white signal is
   below ``band_tolerance`` are not solved. Since 0 ≤ R ≤ 1 the error of each white-balanced linear channel is at
   most the summed share of the dropped wavelengths (reported as ``stats["band_error_bound"]``);
-- **lateral spread** is skipped where there is no lesion contrast or where the kernel's RMS radius is below half
-  a pixel (:func:`skinoptics.imaging.lateral.apply_lateral_spread`);
-- the **background** (no-lesion) reflectance the lateral spread needs is solved only where ``lesion_mask > 0``;
-  elsewhere the with-lesion column already is the background column (exact).
+- **lateral transport** of every per-pixel map (:func:`skinoptics.imaging.lateral.lateral_transport`) solves one
+  background column plus one column per mapped field, and skips a depth band where there is no contrast or where
+  its kernel's RMS radius is below half a pixel;
 
 Gradients: every map (including the lesion depth, through the 1-D columns and the depth-node interpolation of
 the lateral kernel), the camera exposure and the blur sigma are differentiable (``tests/test_imaging_grad.py``
@@ -26,12 +25,10 @@ from torch import Tensor
 
 from ..tissue import SkinModel
 from .camera import DEFAULT_EXTINCTION_RATIO, Camera, ContactPlate, dermoscopy_reflectance
-from .lateral import apply_lateral_spread
+from .lateral import lateral_transport
 from .scene import SkipRules, reflectance_image
 
 __all__ = ["camera_band", "Dermatoscope", "DermoscopyResult"]
-
-_LESION_GEOMETRY = ("lesion_mask", "lesion_depth_mm", "lesion_thickness_mm")
 
 
 def camera_band(camera: Camera, tolerance: float = 1e-4) -> tuple[Tensor, float]:
@@ -89,7 +86,9 @@ class Dermatoscope:
         are solved as clear layers on top of the skin with air above (:meth:`ContactPlate.cover`), so light outside
         the air escape cone is trapped and returned to the skin.
     lateral : bool
-        Apply the depth-dependent lateral spread of the lesion contrast.
+        Lateral light transport of every per-pixel map (Table 2 slab, library lesions, structures, texture):
+        the contrast of each depth band spread by the kernel of its depth
+        (:func:`skinoptics.imaging.lateral.lateral_transport`).
     halo : bool
         With ``lateral``: add the side-wall loss of an absorbing lesion, the dark halo just outside its edge
         (:mod:`skinoptics.imaging.lateral`, item 7). False: the contrast-conserving spread alone (for comparison).
@@ -123,19 +122,6 @@ class Dermatoscope:
     compile: bool = False
     table_levels: int | None = None
 
-    @staticmethod
-    def _thickness(model, md) -> float:
-        """Lesion thickness [mm] for the side-wall term: the phantom's, or the mean of a ``lesion_thickness_mm``
-        map over the lesion (``lesion_mask`` > 0, or thickness > 0)."""
-        t = md.get("lesion_thickness_mm")
-        if not isinstance(t, Tensor):
-            return float(model.lesion.thickness_mm if t is None else t)
-        with torch.no_grad():
-            mask = md.get("lesion_mask")
-            where = (mask > 0) if isinstance(mask, Tensor) else (t > 0)
-            where = where & (t > 0)
-            return float(t[where].mean()) if bool(where.any()) else float(model.lesion.thickness_mm)
-
     def _solve(self, model, wl, maps, lesion_depth_mm=None):
         """:func:`reflectance_image` of ``maps`` with this dermatoscope's solver, skip rules, chunking, compile,
         table and contact-plate settings."""
@@ -151,42 +137,6 @@ class Dermatoscope:
             table_levels=self.table_levels,
             cover=self.contact_plate,
         )
-
-    def _background(self, model, wl, md, diffuse, stats):
-        """1-D reflectance without the lesion ``(B, L, H, W)``.
-
-        Where ``lesion_mask`` is 0 the lesion has zero thickness, so the with-lesion column already is the
-        background column (exact: splitting a layer at the lesion depth is a no-op) and only the pixels with
-        a lesion are solved again.
-        """
-        B, L, H, W = diffuse.shape
-        bg_maps = {k: v for k, v in md.items() if k not in _LESION_GEOMETRY}
-        mask = md.get("lesion_mask")
-        if mask is None:
-            idx = None
-        else:
-            with torch.no_grad():
-                idx = (mask.reshape(-1) > 0).nonzero().squeeze(1)
-            if idx.numel() == B * H * W:
-                idx = None
-        if idx is None:  # the lesion is everywhere: solve the whole background
-            if not bg_maps:
-                bg_maps = {"lesion_mask": torch.zeros(B, H, W, dtype=wl.dtype, device=wl.device)}
-            bg = self._solve(model, wl, bg_maps)
-            stats["background"] = dict(bg.stats, pixels_solved=B * H * W)
-            return bg.diffuse
-        flat = diffuse.permute(1, 0, 2, 3).reshape(L, B * H * W)
-        if idx.numel() == 0:
-            stats["background"] = dict(pixels_solved=0)
-            return diffuse
-        P = idx.numel()
-        sub = {k: v.to(dtype=wl.dtype, device=wl.device).reshape(1, 1, -1)[..., idx] for k, v in bg_maps.items()}
-        if not sub:
-            sub = {"lesion_mask": torch.zeros(1, 1, P, dtype=wl.dtype, device=wl.device)}
-        bg = self._solve(model, wl, sub)
-        stats["background"] = dict(bg.stats, pixels_solved=P)
-        flat = flat.index_copy(1, idx, bg.diffuse.reshape(L, P))
-        return flat.reshape(L, B, H, W).permute(1, 0, 2, 3)
 
     def render(
         self, model: SkinModel, maps, *, map_names=None, lesion_depth_mm=None, generator: torch.Generator | None = None
@@ -221,28 +171,21 @@ class Dermatoscope:
             keep, bound = torch.ones_like(wl_all, dtype=torch.bool), 0.0
         stats.update(wavelengths=int(wl_all.numel()), wavelengths_solved=int(keep.sum()), band_error_bound=bound)
         wl = wl_all[keep]
-        has_lesion = any(k in md for k in _LESION_GEOMETRY) or lesion_depth_mm is not None
         spec = self._solve(model, wl, md, lesion_depth_mm=lesion_depth_mm)
         stats["with_lesion"] = spec.stats
         diffuse = spec.diffuse
-        if self.lateral and has_lesion and model.lesion is not None:
-            bg_diffuse = self._background(model, wl, md, diffuse, stats)
-            depth = md.get(
-                "lesion_depth_mm", lesion_depth_mm if lesion_depth_mm is not None else model.lesion.default_depth_mm
-            )
-            if isinstance(depth, Tensor):
-                depth = depth.to(dtype=wl.dtype, device=wl.device)  # differentiable (node interpolation)
-            diffuse = apply_lateral_spread(
+        if self.lateral and md:  # every per-pixel map: Table 2 slabs, library lesions, structures, texture
+            diffuse = lateral_transport(
+                model,
+                wl,
+                md,
                 diffuse,
-                bg_diffuse,
-                escape_model.optical_properties(wl),
-                depth,
+                lambda m: self._solve(model, wl, m).diffuse,
                 cam.pixel_pitch_mm,
-                lesion_mask=md.get("lesion_mask"),
-                stats=stats,
-                lesion_props=model.lesion_properties(wl),
+                escape_model=escape_model,
+                lesion_depth_mm=lesion_depth_mm,
                 halo=self.halo,
-                lesion_thickness_mm=self._thickness(model, md),
+                stats=stats,
             )
         apparent = dermoscopy_reflectance(
             diffuse,

@@ -191,7 +191,7 @@ def _image_errors(path: Path, ref_path: Path) -> dict:
 
     from ...imaging import delta_e2000, srgb_encode, srgb_to_lab
 
-    a, b = torch.load(path), torch.load(ref_path)
+    a, b = torch.load(path, weights_only=True), torch.load(ref_path, weights_only=True)  # plain tensors
     lab = lambda lin: srgb_to_lab(srgb_encode(lin.double().clamp(0, 1)))  # noqa: E731
     de = delta_e2000(lab(a["linear"]), lab(b["linear"])).flatten()
     return dict(

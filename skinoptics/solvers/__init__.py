@@ -77,6 +77,10 @@ class Solver:
     comparison_only : bool
         A slow reference: compared with Monte Carlo on small scenes (``skinoptics validate``, ``skinoptics bench``'s
         reference rows), never offered for images, timed or recommended.
+    float32_tolerance : float
+        The largest |Rd(float32) − Rd(float64)| over the stress box (``tests/test_stress_solvers.py``, on inputs
+        representable in float32). 1e-4 for every solver: the two-flux solvers agree to ~1e-6 in float32; the
+        adding solvers compute in float64 whatever the input dtype and return the input dtype.
     """
 
     name: str
@@ -88,6 +92,7 @@ class Solver:
     illumination_note: str = ""
     radial_profile: str | None = None
     comparison_only: bool = False
+    float32_tolerance: float = 1e-4
 
     def __call__(self, props, illumination: str = "collimated", **options) -> "ReflectanceResult":
         if illumination not in self.illuminations:

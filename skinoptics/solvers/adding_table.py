@@ -345,9 +345,12 @@ def layer_operators(table: LayerTable, a: Tensor, tau: Tensor, g: Tensor, exact_
     full = _full_index(K).to(dev)
     Wout = W[:, None]
     RT = torch.cat([v[:, full].reshape(-1, K, K) * Wout, v[:, KK + full].reshape(-1, K, K) * Wout], -2)
-    # 1 − e^{−τ'/μ} by expm1: 1 − ball cancels to float32 rounding in thin layers (f32/f64 Rd gap 1e-2)
-    RT = _renormalise(RT, -torch.expm1(-tau_r.unsqueeze(-1) / mu) - absorbed)
-    RTc = _renormalise(v[:, 2 * KK : 2 * KK + 2 * K, None], (-torch.expm1(-tau_r) - absorbed_c)[:, None])[..., 0]
+    # the scattered totals (1 − e^{−τ'/μ} by expm1, no cancellation in thin layers) minus the interpolated absorbed
+    # fraction; in a thick layer of albedo ~1e-6 the interpolation error (~1e-7) of the absorbed fraction exceeds
+    # the scattered part and made it, and Rd, negative: a scattered total is ≥ 0
+    RT = _renormalise(RT, (-torch.expm1(-tau_r.unsqueeze(-1) / mu) - absorbed).clamp_min(0.0))
+    RTc = _renormalise(v[:, 2 * KK : 2 * KK + 2 * K, None], (-torch.expm1(-tau_r) - absorbed_c).clamp_min(0.0)[:, None])
+    RTc = RTc[..., 0]
     R, T = RT[:, :K], RT[:, K:] + torch.diag_embed(ball)
     Rc, Tc = RTc[:, :K], RTc[:, K:]
     m_max = int(m.max()) if m.numel() else 0

@@ -54,6 +54,7 @@ __all__ = [
     "adding_doubling_reflectance",
     "doubled_layer",
     "double_once",
+    "double_each",
     "add_elements",
     "flux_solve",
     "legendre_polynomials",
@@ -184,10 +185,10 @@ def doubled_layer(mu: Tensor, W: Tensor, ex: Tensor, a: Tensor, tau: Tensor, g: 
     Rc = a_s.unsqueeze(-1) * delta.unsqueeze(-1) * hc_opp * W / (4 * mu) * ex.to(dt)
     Tc = a_s.unsqueeze(-1) * delta.unsqueeze(-1) * hc_same * W / (4 * mu) * ex.to(dt)
     E = torch.exp(-delta)
-    return _double_each(R, T, Rc, Tc, E, n_d)
+    return double_each(R, T, Rc, Tc, E, n_d)
 
 
-def _double_each(R: Tensor, T: Tensor, Rc: Tensor, Tc: Tensor, E: Tensor, n_d: Tensor):
+def double_each(R: Tensor, T: Tensor, Rc: Tensor, Tc: Tensor, E: Tensor, n_d: Tensor):
     """Double each layer of a batch ``n_d`` ``(*shape)`` times (:func:`double_once`), stopping early where it is
     opaque (every transmission below √eps/100: further doublings change R by O(T²), below rounding)."""
     K = R.shape[-1]

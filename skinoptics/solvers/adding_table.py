@@ -67,7 +67,7 @@ from ..errors import ValidationError
 from ..numerics import gauss_legendre
 from ..tissue.properties import OpticalProperties
 from ._common import BIG_THICKNESS_MM, ReflectanceResult, check_props, effective_indices, in_float64, phi1, result_as
-from .adding_doubling import add_elements, double_once, doubled_layer, flux_solve, legendre_polynomials
+from .adding_doubling import add_elements, double_each, doubled_layer, flux_solve, legendre_polynomials
 
 __all__ = [
     "adding_table_reflectance",
@@ -353,21 +353,8 @@ def layer_operators(table: LayerTable, a: Tensor, tau: Tensor, g: Tensor, exact_
     RTc = RTc[..., 0]
     R, T = RT[:, :K], RT[:, K:] + torch.diag_embed(ball)
     Rc, Tc = RTc[:, :K], RTc[:, K:]
-    m_max = int(m.max()) if m.numel() else 0
-    # a layer already opaque (every transmission below √eps/100) is left as it is: further doublings would change R by
-    # O(T²), below rounding (this stops a semi-infinite layer after a few dozen instead of ~45 doublings)
-    opaque = (torch.finfo(dt).eps ** 0.5) / 100
-    for step in range(m_max):
-        with torch.no_grad():
-            busy = (m > step) & ((T.amax((-2, -1)) > opaque) | (Tc.amax(-1) > opaque) | (E > opaque))
-        idx = busy.nonzero().squeeze(1)
-        if idx.numel() == 0:
-            break
-        if idx.numel() == m.numel():
-            R, T, Rc, Tc, E = double_once(R, T, Rc, Tc, E)
-            continue
-        new = double_once(R[idx], T[idx], Rc[idx], Tc[idx], E[idx])
-        R, T, Rc, Tc, E = (x.index_copy(0, idx, y) for x, y in zip((R, T, Rc, Tc, E), new))
+    # doubled m times each, stopping once opaque (a semi-infinite layer after a few dozen instead of ~45 doublings)
+    R, T, Rc, Tc, E = double_each(R, T, Rc, Tc, E, m)
     if exact_single:
         Rc, Tc = single_scatter_correction(Rc, Tc, a, tau_s, g, K)
     return R, T, Rc, Tc, E

@@ -24,7 +24,7 @@ from skinoptics.tissue.properties import OpticalProperties
 F32, F64 = torch.float32, torch.float64
 #: The box's g range: [0, 0.98], the adding-table operators' range (g = 0.99 is checked apart).
 G_MAX = 0.98
-#: Out-of-range slack for rounding [dimensionless]: 1e-5 in float32, whose Rd agrees with float64 to ~1.4e-6 at
+#: Out-of-range slack for rounding [dimensionless]: 1e-5 in float32, whose Rd agrees with float64 to ~1.6e-6 at
 #: Rd ≈ 1 (near-lossless stacks: a sum conserving energy in float64 exceeds 1 by that); 1e-8 in float64, where a lossless
 #: semi-infinite layer doubled ~30 times by the adding solvers keeps R + T − 1 at ~2^m eps (seen: 2.6e-9 for
 #: μs 1.75e-3 /mm, g 0.98; the two-flux solvers stay below 1e-12).

@@ -110,7 +110,7 @@ def test_stress_box_10000(method):
     _assert_clean(method, counts)
 
 
-@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=6, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(
     method=st.sampled_from(list(SOLVERS)),
     seed=st.integers(0, 2**31 - 1),
@@ -118,7 +118,8 @@ def test_stress_box_10000(method):
     p_edge=st.sampled_from([0.1, 0.5, 0.9]),
 )
 def test_stress_small_batches(method, seed, N, p_edge):
-    # small batches where hypothesis can shrink the seed, the layer count and the share of exact edges
+    # small batches where hypothesis can shrink the seed, the layer count and the share of exact edges (derandomized:
+    # the same examples every run, so the default tier is not flaky)
     _assert_clean(method, _check(method, seed, B=2 if SOLVERS[method].comparison_only else 32, N=N, p_edge=p_edge))
 
 

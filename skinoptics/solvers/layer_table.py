@@ -17,7 +17,7 @@ from torch import Tensor
 
 from ..numerics import gauss_legendre
 from ._common import phi1
-from .adding_doubling import double_once, doubled_layer, legendre_polynomials
+from .adding_doubling import double_each, doubled_layer, legendre_polynomials
 
 __all__ = [
     "stream_grid",
@@ -292,26 +292,16 @@ def layer_operators(table: LayerTable, a: Tensor, tau: Tensor, g: Tensor, exact_
     full = _full_index(K).to(dev)
     Wout = W[:, None]
     RT = torch.cat([v[:, full].reshape(-1, K, K) * Wout, v[:, KK + full].reshape(-1, K, K) * Wout], -2)
-    # 1 − e^{−τ'/μ} by expm1: 1 − ball cancels to float32 rounding in thin layers (f32/f64 Rd gap 1e-2)
-    RT = _renormalise(RT, -torch.expm1(-tau_r.unsqueeze(-1) / mu) - absorbed)
-    RTc = _renormalise(v[:, 2 * KK : 2 * KK + 2 * K, None], (-torch.expm1(-tau_r) - absorbed_c)[:, None])[..., 0]
+    # the scattered totals (1 − e^{−τ'/μ} by expm1, no cancellation in thin layers) minus the interpolated absorbed
+    # fraction; in a thick layer of albedo ~1e-6 the interpolation error (~1e-7) of the absorbed fraction exceeds
+    # the scattered part and made it, and Rd, negative: a scattered total is ≥ 0
+    RT = _renormalise(RT, (-torch.expm1(-tau_r.unsqueeze(-1) / mu) - absorbed).clamp_min(0.0))
+    RTc = _renormalise(v[:, 2 * KK : 2 * KK + 2 * K, None], (-torch.expm1(-tau_r) - absorbed_c).clamp_min(0.0)[:, None])
+    RTc = RTc[..., 0]
     R, T = RT[:, :K], RT[:, K:] + torch.diag_embed(ball)
     Rc, Tc = RTc[:, :K], RTc[:, K:]
-    m_max = int(m.max()) if m.numel() else 0
-    # a layer already opaque (every transmission below √eps/100) is left as it is: further doublings would change R by
-    # O(T²), below rounding (this stops a semi-infinite layer after a few dozen instead of ~45 doublings)
-    opaque = (torch.finfo(dt).eps ** 0.5) / 100
-    for step in range(m_max):
-        with torch.no_grad():
-            busy = (m > step) & ((T.amax((-2, -1)) > opaque) | (Tc.amax(-1) > opaque) | (E > opaque))
-        idx = busy.nonzero().squeeze(1)
-        if idx.numel() == 0:
-            break
-        if idx.numel() == m.numel():
-            R, T, Rc, Tc, E = double_once(R, T, Rc, Tc, E)
-            continue
-        new = double_once(R[idx], T[idx], Rc[idx], Tc[idx], E[idx])
-        R, T, Rc, Tc, E = (x.index_copy(0, idx, y) for x, y in zip((R, T, Rc, Tc, E), new))
+    # doubled m times each, stopping once opaque (a semi-infinite layer after a few dozen instead of ~45 doublings)
+    R, T, Rc, Tc, E = double_each(R, T, Rc, Tc, E, m)
     if exact_single:
         Rc, Tc = single_scatter_correction(Rc, Tc, a, tau_s, g, K)
     return R, T, Rc, Tc, E

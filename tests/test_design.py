@@ -412,3 +412,20 @@ def test_cli_fit_png_with_a_lesion_returns_lesion_maps_with_std(tmp_path):
         assert maps[k].shape == (2, 2) and f"std_{k}" in maps.files
     truth = col.layer(col.map_targets("dermal_melanin")[0][0]).melanin
     assert float(np.median(maps["dermal_melanin"])) == pytest.approx(truth, rel=0.15)  # 8-bit PNG quantisation
+
+
+def test_free_leds_move_their_peaks_inside_the_grid_and_lower_the_objective(tmp_path):
+    raw = _raw(variables__illumination="free-leds", variables__leds=3, variables__fwhm_nm=25.0)
+    del raw["variables"]["basis"]
+    raw["constraints"]["max_leds"] = 3
+    s = design_from_dict(raw, "t.toml")
+    ps = _synthetic_patients(4)
+    dv0 = make_variables(s, "Nikon 5100 (NPL)", WL)
+    with torch.no_grad():
+        start, peaks0 = float(objective_terms(s, dv0, ps)["total"]), dv0.peaks_nm().clone()
+    rec = optimise_sensor(s, "Nikon 5100 (NPL)", ps, tmp_path / "ck.pt")
+    with torch.no_grad():
+        peaks = rec["variables"].peaks_nm()
+    assert rec["final"]["total"] < start
+    assert not torch.allclose(peaks, peaks0)  # the peaks are design variables with a gradient
+    assert bool(((peaks > 400.0) & (peaks < 700.0)).all())

@@ -6,7 +6,7 @@ its mean sRGB colour and inverted by :func:`skinoptics.inversion.fit_image` thro
 (LED-B3, Nikon D5100 + ColorChecker matrix, sRGB response; the appearance issue's device profile is not on this
 branch) with three models, each inside its cited ranges: the skin alone (epidermal melanin, eumelanin ratio, blood, SO2,
 dermal scattering), and the compound and blue naevus columns of :func:`skinoptics.inversion.lesion.lesion_column`
-(DEJ melanin, dermal melanin, lesion blood, collagen scattering, host blood and SO2). The reach of a patch is the smallest ΔE00 (CIEDE2000, colour-science) between
+(DEJ melanin, dermal melanin, lesion blood, collagen scattering, and the host's epidermal melanin, blood and SO2). The reach of a patch is the smallest ΔE00 (CIEDE2000, colour-science) between
 its colour and a model's fitted colour. The physics is not tuned to the patches. Writes
 docs/design/dermoscopy_reach.json. ``N``: patches used (every ⌈1996/N⌉-th; default all).
 """
@@ -50,7 +50,8 @@ def main(n=None) -> int:
         col = lesion_column(host, lt)
         free = tuple(k for k in ("dej_melanin", "dermal_melanin", "lesion_blood") if k in col.map_aliases)
         free = free + ("collagen_scattering",)
-        models[lt] = (col, free + ("blood", "so2"), lesion_bounds(col, free))
+        host_free = tuple(k for k in ("epidermal_melanin", "blood", "so2") if k in col.map_aliases)
+        models[lt] = (col, free + host_free, lesion_bounds(col, free))
     de = {}
     for name, (model, free, bounds) in models.items():
         with warnings.catch_warnings():

@@ -83,6 +83,7 @@ def test_cli_writes_png_linear_and_maps(tmp_path, capsys):
                 "0.6",
                 "--angle-deg",
                 "30",
+                "--clean",
                 *FAST,
             ]
         )

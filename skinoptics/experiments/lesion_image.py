@@ -92,6 +92,9 @@ def render_lesion_image(
     noise_seed: int = 0,
     edge_width_px: float = 1.0,
     quadrature: str | None = None,
+    microstructure: bool = True,
+    device_artefacts: bool = True,
+    depolarisation: bool = True,
 ):
     """Render one lesion image.
 
@@ -157,7 +160,9 @@ def render_lesion_image(
     from ..imaging import Camera, CameraGeometry, ContactPlate, disk_mask, ellipse_mask, irregular_mask
     from ..imaging.camera import DEFAULT_ILLUMINANT, DEFAULT_SENSITIVITIES
     from ..imaging.dermatoscope import Dermatoscope
+    from ..imaging.device_artefacts import DeviceArtefacts
     from ..tissue import load_phantom
+    from ..tissue.microstructure import skin_microstructure
 
     if shape not in SHAPES:
         raise ValidationError("shape", shape, "one of " + ", ".join(SHAPES), source=_SRC)
@@ -235,16 +240,23 @@ def render_lesion_image(
         lateral=lateral,
         halo=halo,
         contact_plate=ContactPlate() if contact_plate else None,
+        depolarisation=depolarisation,
+        artefacts=DeviceArtefacts(pixel_pitch_mm=pitch, bubbles_per_mm2=2.0 if contact_plate else 0.0)
+        if device_artefacts
+        else None,
     )
-    gen = torch.Generator().manual_seed(int(noise_seed)) if noise else None
+    gen = torch.Generator().manual_seed(int(noise_seed)) if noise or device_artefacts else None
+    scene, render_maps = model, maps
     if lesion_type is not None:
         from ..tissue.lesion_types import compose_lesion
 
         comp = compose_lesion(model, lesion_type, mask, pixel_pitch_mm=pitch, seed=seed, dtype=wl.dtype)
-        result = scope.render(comp.model, comp.maps, generator=gen)
+        scene, render_maps = comp.model, dict(comp.maps)
         maps = {"lesion_mask": comp.mask, **comp.maps}
-    else:
-        result = scope.render(model, maps, lesion_depth_mm=depth, generator=gen)
+    if microstructure:
+        render_maps = skin_microstructure(scene, (h, w), pitch, seed=seed, maps=render_maps).render_maps()
+        maps = {**maps, **render_maps}
+    result = scope.render(scene, render_maps, lesion_depth_mm=depth, generator=gen)
     saved = {k: v[0].detach().cpu().numpy() for k, v in maps.items()}
     saved.update(
         lesion_depth_mm=np.float64(np.nan if depth is None else depth),
@@ -437,7 +449,12 @@ def add_parser(subparsers):
         "more accurate). Default: projected for camera:N, else trapezoid",
     )
     g.add_argument("--noise", action="store_true", help="add shot and read noise")
-    g.add_argument("--noise-seed", type=int, default=0, help="noise seed (default 0)")
+    g.add_argument("--noise-seed", type=int, default=0, help="noise seed (default 0; also the device's noise)")
+    g = p.add_argument_group("realism (issue 20; each on by default)")
+    g.add_argument("--no-microstructure", action="store_true", help="no skin micro-structure (rete, pores, hair, ...)")
+    g.add_argument("--no-device", action="store_true", help="no device artefacts or PH² colour profile")
+    g.add_argument("--no-depolarisation", action="store_true", help="treat all diffuse light as depolarised")
+    g.add_argument("--clean", action="store_true", help="all three off: a clean physics image")
     p.set_defaults(func=run)
     return p
 
@@ -484,6 +501,9 @@ def run(args) -> int:
             noise=args.noise,
             noise_seed=args.noise_seed,
             quadrature=args.quadrature,
+            microstructure=not (args.no_microstructure or args.clean),
+            device_artefacts=not (args.no_device or args.clean),
+            depolarisation=not (args.no_depolarisation or args.clean),
         )
         written = _write_all(paths, result, maps)
     except (SkinOpticsError, OSError) as exc:

@@ -26,6 +26,7 @@ from torch import Tensor
 
 from ..tissue import SkinModel
 from .camera import DEFAULT_EXTINCTION_RATIO, Camera, ContactPlate, dermoscopy_reflectance
+from .device_artefacts import DeviceArtefacts
 from .lateral import apply_lateral_spread
 from .scene import SkipRules, reflectance_image
 
@@ -108,6 +109,17 @@ class Dermatoscope:
         Opt-in tabulated mode of :func:`skinoptics.imaging.scene.reflectance_image` (exact solves on the needed
         nodes of a grid over the varying maps, multilinear interpolation per pixel; its error is measured by
         ``skinoptics bench --suite speed``). None (default): every column is solved exactly.
+    depolarisation : bool
+        Cross-polarised only: the superficial backscatter that keeps its polarisation is rejected with the glare
+        (:mod:`skinoptics.imaging.polarisation`, depth-dependent retention). False (default): all diffuse light is
+        taken as depolarised.
+    artefacts : DeviceArtefacts, optional
+        The device's own rendering of the linear image (:mod:`skinoptics.imaging.device_artefacts`: illumination,
+        vignetting, MTF, chromatic aberration, mosaic, noise, demosaicing, colour profile, JPEG); ``image`` is then
+        its output. None (default): the camera's response curve alone (a clean physics image).
+
+    A ``surface_shading`` map ``(B, H, W)`` in (0, 1] among the maps (the skin relief's shading,
+    :func:`skinoptics.tissue.microstructure.skin_microstructure`) multiplies the apparent reflectance.
     """
 
     camera: Camera
@@ -122,6 +134,8 @@ class Dermatoscope:
     chunk_columns: int | None = None
     compile: bool = False
     table_levels: int | None = None
+    depolarisation: bool = False
+    artefacts: DeviceArtefacts | None = None
 
     @staticmethod
     def _thickness(model, md) -> float:
@@ -206,7 +220,8 @@ class Dermatoscope:
         """
         cam = self.camera
         wl_all = cam.wavelengths
-        md = SkinModel.maps_to_dict(maps, map_names)
+        md = dict(SkinModel.maps_to_dict(maps, map_names))
+        shading = md.pop("surface_shading", None)
         # the lateral spread's escape boundary: under a plate with air above the diffuse light escapes through the
         # air cone (the rest is trapped and returned), so its boundary is the phantom's own (air), not the fluid's
         escape_model = model
@@ -244,13 +259,24 @@ class Dermatoscope:
                 halo=self.halo,
                 lesion_thickness_mm=self._thickness(model, md),
             )
+        specular = spec.specular
+        if self.polarised and self.depolarisation:
+            from .polarisation import crossed_components, polarised_backscatter
+
+            corner = {k: v[:1, :1, :1] for k, v in md.items() if isinstance(v, Tensor)}  # a skin pixel
+            r_pol = polarised_backscatter(model, wl, method=self.method, maps=corner)
+            diffuse, kept = crossed_components(diffuse, r_pol)
+            specular = kept + specular
+            stats["polarised_backscatter"] = [float(v) for v in r_pol]
         apparent = dermoscopy_reflectance(
             diffuse,
-            spec.specular,
+            specular,
             polarised=self.polarised,
             extinction_ratio=self.extinction_ratio,
             contact_plate=self.contact_plate,
         )
+        if shading is not None:
+            apparent = apparent * shading.to(apparent)[:, None]
         if bool(keep.all()):
             full = apparent
         else:
@@ -258,4 +284,5 @@ class Dermatoscope:
             full = apparent.new_zeros(B, wl_all.numel(), H, W)
             full = full.index_copy(1, keep.nonzero().squeeze(1), apparent)
         out = cam.capture(full, generator)
-        return DermoscopyResult(out.image, out.linear, full, stats)
+        image = out.image if self.artefacts is None else self.artefacts.apply(out.linear, generator)
+        return DermoscopyResult(image, out.linear, full, stats)

@@ -26,6 +26,7 @@ from ..errors import ValidationError
 
 __all__ = [
     "STRUCTURES",
+    "rete_ridges",
     "pigment_network",
     "dots_globules",
     "streaks",
@@ -137,6 +138,46 @@ def _coverage_threshold(field, mask, coverage):
     return out
 
 
+def rete_ridges(
+    image_size,
+    pixel_pitch_mm,
+    *,
+    spacing_mm=0.1,
+    jitter=0.35,
+    batch_size=1,
+    generator=None,
+    dtype=torch.float64,
+    device=None,
+) -> Tensor:
+    """Rete-ridge field ``(B, 1, H, W)`` in [0, 1]: 0 at a dermal papilla's centre, 1 on the ridges between papillae.
+
+    The papillae are a jittered lattice of spacing ``spacing_mm`` [mm] (``jitter``, a fraction of the spacing in
+    [0, 0.5]); the value is ``t = 2 d1 / (d1 + d2)`` (``d1``, ``d2``: distances to the nearest and second-nearest
+    papilla) through a raised cosine, so the ridges have a smooth profile and a width that follows the local cell
+    size: no pixel-sharp lines. Used by :mod:`skinoptics.tissue.microstructure` (the normal skin's junction) and by
+    :func:`pigment_network` (a junctional lesion's enlarged rete).
+    """
+    h, w, p, xx, yy = _grid(image_size, pixel_pitch_mm, dtype, device)
+    s = _positive("spacing_mm", spacing_mm)
+    j = _positive("jitter", jitter, 0.0, 0.5, inclusive_lo=True)
+    gen = _gen(generator)
+    ny, nx = int(math.ceil(h * p / s)) + 3, int(math.ceil(w * p / s)) + 3
+    gy, gx = torch.meshgrid(
+        torch.arange(ny, dtype=dtype, device=device) - 1,
+        torch.arange(nx, dtype=dtype, device=device) - 1,
+        indexing="ij",
+    )
+    pts = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1) * s
+    flat = torch.stack([xx.reshape(-1), yy.reshape(-1)], -1)
+    out = []
+    for _ in range(batch_size):
+        c = pts + (_uniform(gen, *pts.shape, dtype=dtype).to(device) * 2 - 1) * j * s
+        d = torch.cdist(flat, c).topk(2, dim=-1, largest=False).values
+        t = (2 * d[:, 0] / (d[:, 0] + d[:, 1]).clamp_min(1e-12)).clamp(0, 1)
+        out.append((0.5 - 0.5 * torch.cos(math.pi * t)).reshape(h, w))
+    return torch.stack(out)[:, None]
+
+
 def pigment_network(
     image_size,
     pixel_pitch_mm,
@@ -150,36 +191,29 @@ def pigment_network(
     dtype=torch.float64,
     device=None,
 ) -> Tensor:
-    """Pigment network: the rete ridges seen from above, a honeycomb of pigmented lines around paler holes.
+    """Pigment network: melanin on the rete ridges seen from above, pigmented lines around paler holes.
 
-    Set by ``mesh_mm`` [mm], the mean hole-to-hole spacing (the rete-ridge period; typical networks have holes of
-    0.1–0.4 mm, Menzies' atlas), ``line_width_mm`` [mm], the line (ridge) width, and ``jitter`` in [0, 0.5], the
-    random displacement of the cell centres as a fraction of the mesh (0 = a regular square lattice; larger = an
-    atypical, irregular network). Cells are the Voronoi cells of the jittered lattice; the value is 1 on the cell
-    borders (where the distances to the nearest and second-nearest centre differ by less than the line width) and 0
-    in the holes, with a one-pixel soft edge. Confined to ``mask`` when given.
+    Drawn from the anatomy rather than painted: the ridges are :func:`rete_ridges` of spacing ``mesh_mm`` [mm]
+    (the hole-to-hole spacing; typical networks have holes of 0.1-0.4 mm, Menzies' atlas) and cell jitter
+    ``jitter`` in [0, 0.5] (0 = a regular lattice; larger = an atypical, irregular network). The pigment sits where
+    the melanocytic nests sit, on the ridges: a line of soft profile and mean width ``line_width_mm`` [mm], whose
+    strength varies along the ridges with a nest field (smooth noise at the mesh scale, amplitude ``jitter``), so
+    lines thicken, fade and break as in real networks. Confined to ``mask`` when given.
     """
-    h, w, p, xx, yy = _grid(image_size, pixel_pitch_mm, dtype, device)
+    h, w, p, _, _ = _grid(image_size, pixel_pitch_mm, dtype, device)
     m = _positive("mesh_mm", mesh_mm)
     lw = _positive("line_width_mm", line_width_mm, hi=m)
     j = _positive("jitter", jitter, 0.0, 0.5, inclusive_lo=True)
     gen = _gen(generator)
-    ny, nx = int(math.ceil(h * p / m)) + 2, int(math.ceil(w * p / m)) + 2
-    gy, gx = torch.meshgrid(
-        torch.arange(ny, dtype=dtype, device=device) - 0.5,
-        torch.arange(nx, dtype=dtype, device=device) - 0.5,
-        indexing="ij",
+    ridge = rete_ridges(
+        (h, w), p, spacing_mm=m, jitter=j, batch_size=batch_size, generator=gen, dtype=dtype, device=device
     )
-    pts = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1) * m
-    out = []
-    flat = torch.stack([xx.reshape(-1), yy.reshape(-1)], -1)
-    for _ in range(batch_size):
-        c = pts + (_uniform(gen, *pts.shape, dtype=dtype).to(device) * 2 - 1) * j * m
-        d = torch.cdist(flat, c)
-        two = d.topk(2, dim=-1, largest=False).values
-        gap = (two[:, 1] - two[:, 0]).reshape(h, w)  # 0 on the cell borders
-        out.append(_soft_edge(gap - lw, p))
-    return _confine(torch.stack(out)[:, None], mask)
+    t = torch.arccos((1 - 2 * ridge).clamp(-1, 1)) / math.pi  # back to the linear t: 1 on the border
+    half = lw / m  # 1 - t is about the distance to the border / mesh
+    line = (0.5 + 0.5 * torch.cos(math.pi * ((1 - t) / (2 * half)).clamp(0, 1))) * (t > 0)
+    nests = smooth_noise((h, w), p, scale_mm=m, batch_size=batch_size, generator=gen, dtype=dtype, device=device)
+    strength = (1 + 1.5 * j * nests).clamp(0, 1.5) / 1.5
+    return _confine((line * strength).clamp(0, 1), mask)
 
 
 def _disks(xx, yy, centres, radii, p):
@@ -189,6 +223,15 @@ def _disks(xx, yy, centres, radii, p):
     flat = torch.stack([xx.reshape(-1), yy.reshape(-1)], -1)
     d = torch.cdist(flat, centres) - radii[None]
     return _soft_edge(d.min(-1).values.reshape(xx.shape), p)
+
+
+def _soft_disks(xx, yy, centres, radii, p):
+    """Union (max) of soft nests ``(H, W)``: a raised cosine of radius ``radii`` [mm] plus half a pixel."""
+    if centres.shape[0] == 0:
+        return torch.zeros_like(xx)
+    flat = torch.stack([xx.reshape(-1), yy.reshape(-1)], -1)
+    r = (torch.cdist(flat, centres) / (radii[None] + 0.5 * p)).clamp(max=1.0)
+    return (0.5 + 0.5 * torch.cos(math.pi * r)).max(-1).values.reshape(xx.shape)
 
 
 def _points_in(gen, mask_b, n, h, w, p, dtype, device, region=None):
@@ -231,8 +274,9 @@ def dots_globules(
     """Dots (radius < 0.05 mm) and globules (0.05–0.15 mm, nests of melanocytes): random disks in the lesion.
 
     Set by ``density_per_mm2`` [1/mm²], the mean number per mm² of lesion area (Poisson count), and ``radius_mm``
-    ``(min, max)`` [mm], the range the radii are drawn from uniformly (dots are < 0.1 mm across, globules larger;
-    Argenziano et al. 2003 consensus). Placed uniformly inside ``mask`` (or the field).
+    ``(min, max)`` [mm], the range the radii are drawn from, log-uniformly (a spread of sizes: dots are < 0.1 mm
+    across, globules larger; Argenziano et al. 2003 consensus). Each has a soft, raised-cosine profile (a nest is
+    densest at its centre), not a hard disk. Placed uniformly inside ``mask`` (or the field).
     """
     h, w, p, xx, yy = _grid(image_size, pixel_pitch_mm, dtype, device)
     dens = _positive("density_per_mm2", density_per_mm2, inclusive_lo=True)
@@ -246,8 +290,9 @@ def dots_globules(
         area = (h * w * p * p) if mb is None else float((mb > 0.5).sum()) * p * p
         n = int(torch.poisson(torch.tensor([dens * area], dtype=torch.float64), generator=gen).item())
         c = _points_in(gen, mb, n, h, w, p, dtype, device)
-        r = r0 + (r1 - r0) * _uniform(gen, c.shape[0], dtype=dtype).to(device)
-        out.append(_disks(xx, yy, c, r, p))
+        u = _uniform(gen, c.shape[0], dtype=dtype).to(device)
+        r = r0 * (r1 / r0) ** u  # log-uniform: many small dots, fewer large globules
+        out.append(_soft_disks(xx, yy, c, r, p))
     return _confine(torch.stack(out)[:, None], mask)
 
 
@@ -276,10 +321,11 @@ def streaks(
     dtype=torch.float64,
     device=None,
 ) -> Tensor:
-    """Streaks (radial streaming / pseudopods): radial lines at the lesion periphery.
+    """Streaks (radial streaming / pseudopods): irregular lines at the lesion periphery.
 
-    Set by ``count`` (number of streaks, placed at random angles), ``length_mm`` [mm] (radial length, ±30 %
-    random), ``width_mm`` [mm] (line width) and ``start`` (where they begin, as a fraction of the lesion's
+    Set by ``count`` (number of streaks, placed at random angles), ``length_mm`` [mm] (length, ±50 % random),
+    ``width_mm`` [mm] (base width; each streak wanders, its heading a random walk of ±0.35 rad per eighth of its
+    length, and tapers to 30 % of the base width at its tip, with a Gaussian cross-section) and ``start`` (where they begin, as a fraction of the lesion's
     equivalent radius). The lesion centre and radius come from ``mask`` (default: centred, 40 % of the field). Not
     confined to the mask: streaks extend beyond the lesion body.
     """
@@ -293,11 +339,19 @@ def streaks(
     out = []
     for b in range(batch_size):
         th = _uniform(gen, n, dtype=dtype).to(device) * 2 * math.pi
-        L = ln * (0.7 + 0.6 * _uniform(gen, n, dtype=dtype).to(device))
-        u = torch.stack([torch.cos(th), torch.sin(th)], -1)
-        a = centre[b] + u * (st * radius[b])
-        e = a + u * L[:, None]
-        out.append(_soft_edge(_segments_distance(xx, yy, a, e) - wd / 2, p))
+        L = ln * (0.5 + 1.0 * _uniform(gen, n, dtype=dtype).to(device))
+        img = torch.zeros_like(xx)
+        for k in range(n):  # a wandering, tapering line: 8 segments, the heading random-walks (±0.35 rad)
+            pos = centre[b] + torch.stack([torch.cos(th[k]), torch.sin(th[k])]) * (st * radius[b])
+            ang = th[k]
+            for q in range(8):
+                ang = ang + 0.35 * (2 * _uniform(gen, 1, dtype=dtype).to(device)[0] - 1)
+                nxt = pos + torch.stack([torch.cos(ang), torch.sin(ang)]) * (L[k] / 8)
+                half = 0.5 * wd * (1 - 0.7 * q / 8)
+                d = _segments_distance(xx, yy, pos[None], nxt[None])
+                img = torch.maximum(img, torch.exp(-0.5 * (d / (0.6 * half)) ** 2))
+                pos = nxt
+        out.append(img)
     return torch.stack(out)[:, None]
 
 

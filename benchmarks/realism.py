@@ -1,0 +1,92 @@
+"""Realism benchmark (issue 20): a classifier two-sample test between 32 × 32 patches of our default renders and
+the real PH² dermoscopy dev patches, on 13 transparent patch statistics.
+
+Protocol
+--------
+- **Ours**: :func:`skinoptics.experiments.lesion_image.render_lesion_image` (the ``skinoptics render`` defaults, so
+  whatever the default render path is, is measured) of every library lesion type with an irregular outline on
+  ``skin-caucasian``, ``fitzpatrick-ii`` and ``fitzpatrick-iii``, at 0.025 mm/pixel (the PH² pixel size is not
+  published; 0.02-0.03 mm is plausible, ../shared/data/dermoscopy/README.md). Patches are cut, as the PH² patches
+  were, inside the lesion's bounding box (skin and lesion mixed).
+- **Real**: ``../shared/data/dermoscopy/ph2_patches_dev.npz`` (Mendonça et al., IEEE EMBC 2013; 1,996 patches of
+  100 images).
+- **Features** (:func:`patch_features`, CIELAB D65 of the 8-bit sRGB): mean and std of L*, a*, b*; mean |∇L*|;
+  log10 power of L* in four bands of period 2-4, 4-8, 8-16, 16-32 px; corr(L*, a*), corr(L*, b*).
+- **Classifier**: scikit-learn ``HistGradientBoostingClassifier``, five folds grouped by source image
+  (``StratifiedGroupKFold``); out-of-fold ROC AUC and accuracy. 0.5: the two sets cannot be told apart; 1: always.
+  Real against real (the 100 images split in two halves) is the floor.
+
+Usage: ``python benchmarks/realism.py [--label NAME] [--seeds 2] [--out benchmarks/realism.json]``. The JSON keeps one
+entry per label (e.g. ``before`` and ``after``) so the before/after table of docs/realism.md reads from one file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from skinoptics.experiments.realism import DATA, PHANTOMS, PITCH_MM, evaluate, render_set
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--label", default="current", help="entry name in the JSON (e.g. before, after)")
+    ap.add_argument("--seeds", type=int, default=1, help="seeds per lesion type and phantom (default 1)")
+    ap.add_argument("--pixels", type=int, default=160, help="render size [pixels] (default 160: 4 mm)")
+    ap.add_argument("--out", default=str(REPO / "benchmarks" / "realism.json"))
+    ap.add_argument(
+        "--clean",
+        action="store_true",
+        help="switch the realism parts off (no micro-structure, device artefacts or depolarisation): the 'before'",
+    )
+    ap.add_argument("--tile", help="also save a PNG tile of 64 of our patches")
+    args = ap.parse_args(argv)
+    if not DATA.exists():
+        print(f"skipped: the PH² dev patches are not at {DATA}")
+        return 0
+    d = np.load(DATA)
+    real, real_ids = d["patches"], d["image_id"]
+    t0 = time.time()
+    off = dict(microstructure=False, device_artefacts=False, depolarisation=False) if args.clean else {}
+    ours, our_ids, secs = render_set(args.seeds, args.pixels, **off)
+    res = evaluate(real, real_ids, ours, our_ids)
+    res.update(
+        render_seconds_median=float(np.median(secs)),
+        images=int(our_ids.max() + 1),
+        pixels=args.pixels,
+        pixel_pitch_mm=PITCH_MM,
+        phantoms=list(PHANTOMS),
+        seconds=round(time.time() - t0, 1),
+        clean=bool(args.clean),
+    )
+    out = Path(args.out)
+    allres = json.loads(out.read_text()) if out.exists() else {}
+    allres.pop("provenance", None)
+    allres[args.label] = res
+    out.write_text(json.dumps(allres, indent=1) + "\n")
+    if args.tile:
+        np.save(
+            Path(args.tile).with_suffix(".npy"), ours[np.random.default_rng(1).choice(len(ours), 64, replace=False)]
+        )
+    s = res["scores"]
+    print(
+        f"{args.label}: AUC all {s['all']['auc']:.3f} (acc {s['all']['accuracy']:.3f}), texture {s['texture']['auc']:.3f}, "
+        f"colour {s['colour']['auc']:.3f}, real vs real {s['real_vs_real']['auc']:.3f}; "
+        f"{sum(v['inside'] for v in res['features'].values())}/13 medians in the real IQR; {res['seconds']} s"
+    )
+    for f, v in res["features"].items():
+        print(
+            f"  {f:<14s} real {v['real_median']:7.2f} [{v['real_q1']:7.2f}, {v['real_q3']:7.2f}]  ours {v['ours_median']:7.2f}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SkinOpticsError, ValidationError
+from .gallery_sweep import SWEEP_LESION, realistic_sweep, write_sweep
 
 __all__ = [
     "default_camera",
@@ -49,8 +50,6 @@ __all__ = [
 
 #: Skin phantoms of the default gallery (regenerate on the calibrated skin with ``--phantoms``).
 GALLERY_PHANTOMS = ("fitzpatrick-i", "fitzpatrick-iii", "fitzpatrick-v")
-#: Lesion lowered in the realistic sweep: a pigmented nest 0.1 mm thick with 5 % melanosomes (dermal-nevus-like).
-SWEEP_LESION = {"thickness_mm": 0.1, "melanin": 0.05, "eumelanin_ratio": 0.9}
 _SRC = "skinoptics gallery"
 
 
@@ -84,10 +83,13 @@ def default_camera(pixels=(2, 1), field_of_view_mm: float = 1.0, wavelengths: in
     )
 
 
-def _scope(camera, method="km-calibrated"):
+def _scope(camera, method="km-calibrated", realism: bool = False):
+    """The gallery's dermatoscope; ``realism``: with the device artefacts (PH² profile) and the depolarisation."""
     from ..imaging.dermatoscope import Dermatoscope
+    from ..imaging.device_artefacts import DeviceArtefacts
 
-    return Dermatoscope(camera, method=method, polarised=True, lateral=False)
+    dev = DeviceArtefacts(pixel_pitch_mm=camera.pixel_pitch_mm) if realism else None
+    return Dermatoscope(camera, method=method, polarised=True, lateral=False, depolarisation=realism, artefacts=dev)
 
 
 def _lab(srgb) -> np.ndarray:
@@ -171,12 +173,13 @@ def render_lesion_type(
     phantom,
     lesion_type,
     *,
-    pixels: int = 96,
+    pixels: int = 240,
     field_of_view_mm: float = 6.0,
     seed: int = 0,
     camera=None,
     method: str = "km-calibrated",
     min_fraction: float = 0.05,
+    realism: bool = True,
     **parameters,
 ) -> dict:
     """Render one lesion type on a phantom and read its colours.
@@ -194,6 +197,9 @@ def render_lesion_type(
         Default :func:`default_camera` at this size.
     min_fraction : float
         Reader coverage threshold for a colour to count.
+    realism : bool
+        Skin micro-structure (seeded by ``seed``), device artefacts with the PH² profile and depolarisation, as
+        ``skinoptics render`` (issue 20); False: the clean physics tile.
     **parameters
         Lesion-type parameters (e.g. ``breslow_mm``).
 
@@ -204,6 +210,8 @@ def render_lesion_type(
         against the skin ring outside 1.3 × radius), ``core_lab`` (mean CIELAB of the central disk, 0.6 × radius),
         ``skin_lab``, ``pixel_pitch_mm``.
     """
+    import torch
+
     from ..imaging import disk_mask, irregular_mask
     from ..imaging.reader import classify_colours
     from ..tissue import load_phantom
@@ -219,7 +227,13 @@ def render_lesion_type(
     else:
         mask = disk_mask((pixels, pixels), pitch, r)
     comp = compose_lesion(model, lt, mask, pixel_pitch_mm=pitch, seed=seed, **parameters)
-    res = _scope(cam, method).render(comp.model, comp.maps)
+    maps = comp.maps
+    if realism:
+        from ..tissue.microstructure import skin_microstructure
+
+        maps = skin_microstructure(comp.model, (pixels, pixels), pitch, seed=seed, maps=maps).render_maps()
+    gen = torch.Generator().manual_seed(int(seed))
+    res = _scope(cam, method, realism).render(comp.model, maps, generator=gen)
     img = res.image.detach().clamp(0, 1)
     core = disk_mask((pixels, pixels), pitch, 0.6 * r, edge_width_px=0)[0, 0] > 0
     ring = 1.0 - disk_mask((pixels, pixels), pitch, 1.3 * r, edge_width_px=0)
@@ -255,75 +269,18 @@ def _short(names) -> str:
     return "+".join(abbrev[n] for n in names) or "-"
 
 
-def realistic_sweep(
-    phantom: str = "fitzpatrick-ii", *, depths_mm=None, camera=None, lesion=None, method: str = "km-calibrated"
-) -> list[dict]:
-    """The VCT-Derma depth sweep with a realistic patient and lesion (1-D core columns, default render path).
-
-    A pigmented nest (:data:`SWEEP_LESION`: 0.1 mm thick, 5 % melanosomes, eu/pheo 0.9, a dermal-nevus-like nest
-    added to the host tissue, not an opaque n = 1.7 slab) has its top at each of the paper's depths
-    (:data:`skinoptics.experiments.sweep.DEFAULT_DEPTHS_MM`, 25.8…285.8 µm) in ``phantom``.
-
-    Returns
-    -------
-    list of dict
-        Per depth: ``depth_um``, ``crop_grey`` (the paper's metric: mean grey of a crop 1.25 × the lesion diameter
-        around a 2 mm-radius lesion in a 10 mm field, :func:`skinoptics.experiments.sweep.measure_lesion`, 64²
-        pixels, no lateral spread), ``grey`` (Rec. 709 luma of the linear image × 255, as the paper's grey value, of the
-        lesion core), ``skin_grey``, ``lab``, ``hue_deg``, ``chroma``, ``reader`` (white judged against the skin).
-    """
-    from ..imaging import disk_mask
-    from ..tissue import load_phantom
-    from ..tissue.lesion_types import compose_lesion, lesion_type_from_dict
-    from .sweep import DEFAULT_DEPTHS_MM, measure_lesion
-
-    depths = DEFAULT_DEPTHS_MM if depths_mm is None else tuple(depths_mm)
-    spec = dict(SWEEP_LESION if lesion is None else lesion)
-    model = load_phantom(phantom) if isinstance(phantom, str) else phantom
-    cam = camera or default_camera()
-    npx, fov, radius = 64, 10.0, 2.0  # the paper's lesion (2 mm radius) in a 10 mm field, as skinoptics sweep
-    cam_img = default_camera((npx, npx), fov)
-    mask = disk_mask((npx, npx), fov / npx, radius)
-    rows = []
-    for d in depths:
-        lt = lesion_type_from_dict(
-            {
-                "lesion": {"name": f"nest@{d * 1000:.1f}um"},
-                "components": [dict(name="nest", anchor="surface", offset_mm=float(d), **spec)],
-            },
-            "realistic sweep",
-        )
-        c = core_colour(model, lt, camera=cam, method=method)
-        comp = compose_lesion(model, lt, mask, pixel_pitch_mm=fov / npx)
-        img = _scope(cam_img, method).render(comp.model, comp.maps)
-        crop = measure_lesion(img.linear, fov / npx, radius)["mean_grey"]
-        rows.append(
-            dict(
-                depth_um=round(d * 1000, 1),
-                crop_grey=crop,
-                grey=c["grey"],
-                skin_grey=c["skin_grey"],
-                lab=c["lab"],
-                hue_deg=c["hue_deg"],
-                chroma=c["chroma"],
-                delta_e00=c["delta_e00"],
-                reader=c["reader"],
-            )
-        )
-    return rows
-
-
 def run_gallery(
     out_dir,
     *,
     phantoms=GALLERY_PHANTOMS,
     lesion_types=None,
-    pixels: int = 96,
+    pixels: int = 240,
     field_of_view_mm: float = 6.0,
     seed: int = 0,
     sweep_phantom: str | None = None,
     force: bool = False,
     progress: bool = True,
+    realism: bool = True,
 ) -> dict:
     """Write the gallery, the core-colour table, the realistic sweep and a summary into ``out_dir``.
 
@@ -335,7 +292,7 @@ def run_gallery(
     import matplotlib.pyplot as plt
 
     from ..tissue.lesion_types import list_lesion_types
-    from .sweep import DEFAULT_DEPTHS_MM, PAPER_TABLE3, PAPER_TABLE4
+    from .sweep import PAPER_TABLE3, PAPER_TABLE4
 
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -360,7 +317,9 @@ def run_gallery(
     tiles, rows = {}, []
     for ph in phantoms:
         for lt in types:
-            r = render_lesion_type(ph, lt, pixels=pixels, field_of_view_mm=field_of_view_mm, seed=seed, camera=cam_img)
+            r = render_lesion_type(
+                ph, lt, pixels=pixels, field_of_view_mm=field_of_view_mm, seed=seed, camera=cam_img, realism=realism
+            )
             c = core_colour(ph, lt, camera=cam_core)
             parts = {}
             for (tname, comps), _ in READER_TARGETS.items():
@@ -421,7 +380,8 @@ def run_gallery(
     height_in = 2.45 * nr
     fig.tight_layout(rect=(0, 0, 1, 1 - 0.9 / height_in))  # 0.9 inch on top for the two-line title
     fig.suptitle(
-        f"lesion library on {field_of_view_mm:g} mm fields, km-calibrated, camera:12, polarised\nreader: W white, R red, "
+        f"lesion library on {field_of_view_mm:g} mm fields, km-calibrated, camera:12, polarised"
+        f"{', micro-structure + PH² device' if realism else ' (clean)'}\nreader: W white, R red, "
         "LB light brown, DB dark brown, BG blue-grey, K black; C = colour count",
         fontsize=7,
         y=1 - 0.2 / height_in,
@@ -459,77 +419,14 @@ def run_gallery(
     # realistic sweep
     sph = sweep_phantom or phantoms[0]
     sweep = realistic_sweep(sph, camera=cam_core)
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.6))
-    du = [d * 1000 for d in DEFAULT_DEPTHS_MM]
-    a1.plot(du, PAPER_TABLE3, "s--", label="paper Table 3 (Model 1, crop grey)")
-    a1.plot(du, PAPER_TABLE4, "o--", label="paper Table 4 (Model 2, crop grey)")
-    a1.plot(du, [r["crop_grey"] for r in sweep], "k^-", label=f"realistic nest, crop grey, {Path(str(sph)).stem}")
-    a1.plot(du, [r["grey"] for r in sweep], "kv:", label="realistic nest, core column grey")
-    a1.plot(du, [r["skin_grey"] for r in sweep], "k--", lw=0.8, label="skin grey")
-    a1.set_xlabel("lesion top depth [µm]")
-    a1.set_ylabel("grey value (linear, ×255)")
-    a1.set_title("paper: opaque 1 mm slab, unpolarised; here: 0.1 mm nest, polarised", fontsize=8)
-    a1.legend(fontsize=7)
-    a2.axis("off")
-    for k, r in enumerate(sweep):
-        srgb = np.clip(_srgb_of_lab(r["lab"]), 0, 1)
-        a2.add_patch(matplotlib.patches.Rectangle((k / len(sweep), 0.45), 1 / len(sweep) * 0.9, 0.4, color=srgb))
-        a2.text(k / len(sweep), 0.38, f"{r['depth_um']:.0f}", fontsize=6)
-        a2.text(
-            k / len(sweep),
-            0.3 - 0.08 * (k % 2),
-            _short([r["reader"]]) if r["reader"] != "unclassified" else "?",
-            fontsize=6,
-        )
-    a2.set_title("core colour vs depth (reader: LB/DB/BG/K), nest 0.1 mm, 5 % melanosomes", fontsize=8)
-    fig.tight_layout()
-    _atomic_write(out / "realistic_sweep.png", lambda p: fig.savefig(p, dpi=110, format="png"))
-    plt.close(fig)
-
-    def write_sweep(p):
-        with open(p, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(
-                [
-                    "depth_um",
-                    "paper_table3",
-                    "paper_table4",
-                    "crop_grey",
-                    "core_grey",
-                    "skin_grey",
-                    "L",
-                    "a",
-                    "b",
-                    "hue_deg",
-                    "chroma",
-                    "delta_e00",
-                    "reader",
-                ]
-            )
-            for k, r in enumerate(sweep):
-                w.writerow(
-                    [
-                        r["depth_um"],
-                        PAPER_TABLE3[k],
-                        PAPER_TABLE4[k],
-                        f"{r['crop_grey']:.2f}",
-                        f"{r['grey']:.2f}",
-                        f"{r['skin_grey']:.2f}",
-                        *(f"{v:.2f}" for v in r["lab"]),
-                        f"{r['hue_deg']:.1f}",
-                        f"{r['chroma']:.2f}",
-                        f"{r['delta_e00']:.2f}",
-                        r["reader"],
-                    ]
-                )
-
-    _atomic_write(out / "realistic_sweep.csv", write_sweep)
+    write_sweep(out, sweep, sph, _atomic_write)
     summary = dict(
         phantoms=list(phantoms),
         lesion_types=types,
         pixels=pixels,
         field_of_view_mm=field_of_view_mm,
         seed=seed,
+        realism=realism,
         seconds=round(time.time() - t0, 1),
         rows=rows,
         sweep_phantom=sph,
@@ -651,11 +548,14 @@ def add_parser(subparsers) -> None:
         help="skin phantoms, names or .toml paths (default: %(default)s)",
     )
     p.add_argument("--lesions", nargs="+", metavar="TYPE", help="lesion types (default: all built-in)")
-    p.add_argument("--pixels", type=int, default=96, help="tile size [pixels] (default 96)")
+    p.add_argument("--pixels", type=int, default=240, help="tile size [pixels] (default 240: 0.025 mm/pixel)")
     p.add_argument("--field-of-view-mm", type=float, default=6.0, metavar="MM", help="tile width [mm] (default 6)")
     p.add_argument("--seed", type=int, default=0, help="border and structure seed (default 0)")
     p.add_argument("--sweep-phantom", metavar="NAME", help="patient of the realistic sweep (default: first phantom)")
     p.add_argument("--force", action="store_true", help="replace existing outputs")
+    p.add_argument(
+        "--clean", action="store_true", help="tiles without micro-structure, device artefacts or depolarisation"
+    )
     p.set_defaults(func=_run_cli)
     q = subparsers.add_parser(
         "lesions", help="list the built-in lesion types", description="List the lesion types of models/lesions/*.toml."
@@ -681,6 +581,7 @@ def _run_cli(args) -> int:
             seed=args.seed,
             sweep_phantom=args.sweep_phantom,
             force=args.force,
+            realism=not args.clean,
         )
     except SkinOpticsError as exc:
         print(f"error: {exc}")

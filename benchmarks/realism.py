@@ -35,6 +35,39 @@ from skinoptics.experiments.realism import DATA, PHANTOMS, PITCH_MM, evaluate, r
 REPO = Path(__file__).resolve().parents[1]
 
 
+def _tile(patches, n=8, seed=1):
+    pick = np.random.default_rng(seed).choice(len(patches), n * n, replace=False)
+    p = patches[pick]
+    rows = [np.concatenate(list(p[r * n : (r + 1) * n]), 1) for r in range(n)]
+    return np.concatenate(rows, 0)
+
+
+def figure(path: Path, real, ours, label, res) -> None:
+    """Real PH² dev patches (left) beside ours (right), 64 random patches each, and the two-sample score."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4.9))
+    s = res["scores"]["all"]
+    for ax, img, title in (
+        (axes[0], _tile(real), "real: PH² dev patches (Mendonça et al. 2013)"),
+        (axes[1], _tile(ours), f"ours ({label}): skinoptics render defaults, 0.025 mm/px"),
+    ):
+        ax.imshow(img, interpolation="nearest")
+        ax.set_title(title, fontsize=8)
+        ax.axis("off")
+    fig.suptitle(
+        f"32 x 32 patches; classifier two-sample test (13 statistics, grouped 5-fold): AUC {s['auc']:.2f}, "
+        f"accuracy {s['accuracy']:.2f} (0.5 = indistinguishable)",
+        fontsize=8,
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--label", default="current", help="entry name in the JSON (e.g. before, after)")
@@ -46,7 +79,7 @@ def main(argv=None) -> int:
         action="store_true",
         help="switch the realism parts off (no micro-structure, device artefacts or depolarisation): the 'before'",
     )
-    ap.add_argument("--tile", help="also save a PNG tile of 64 of our patches")
+    ap.add_argument("--figure", help="also write a PNG: 64 real patches beside 64 of ours (8 x 8 tiles)")
     args = ap.parse_args(argv)
     if not DATA.exists():
         print(f"skipped: the PH² dev patches are not at {DATA}")
@@ -71,10 +104,8 @@ def main(argv=None) -> int:
     allres.pop("provenance", None)
     allres[args.label] = res
     out.write_text(json.dumps(allres, indent=1) + "\n")
-    if args.tile:
-        np.save(
-            Path(args.tile).with_suffix(".npy"), ours[np.random.default_rng(1).choice(len(ours), 64, replace=False)]
-        )
+    if args.figure:
+        figure(Path(args.figure), real, ours, args.label, res)
     s = res["scores"]
     print(
         f"{args.label}: AUC all {s['all']['auc']:.3f} (acc {s['all']['accuracy']:.3f}), texture {s['texture']['auc']:.3f}, "

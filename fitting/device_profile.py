@@ -5,15 +5,15 @@ What is fitted, and on what:
 - **colour rendering** (:class:`skinoptics.imaging.device_artefacts.ColourProfile`): a 3 × 3 matrix on linear RGB
   (white-balance gains folded in) and a tone exponent, so that the distributions of the patch-mean L*, a*, b* of our
   renders match those of the 1,996 real patches (squared differences of the 10 … 90 % quantiles, each feature
-  scaled by the real inter-quartile range; Adam, 300 steps);
-- **lens blur** ``mtf_sigma_px``: the value of a grid (0-1.2 px) whose renders best match the real medians of
+  scaled by the real inter-quartile range; Adam, 150 steps);
+- **lens blur** ``mtf_sigma_px``: the value of a grid (0, 0.5, 1 px) whose renders best match the real medians of
   mean |∇L*|, L* std and the two finest power bands (with the colour profile refitted at each value).
 
 Nothing of the tissue is fitted: our renders are the ``skinoptics render`` defaults (micro-structure from cited
 anatomy, ISSA-calibrated skin, library lesions), and the noise, mosaic, illumination and JPEG keep their cited
 defaults. The patches are cut as in ``benchmarks/realism.py`` (inside each lesion's bounding box).
 
-Usage: ``python fitting/device_profile.py`` (writes ``models/devices/ph2_profile.json``, the result file the
+Usage: ``python fitting/device_profile.py [--cache FILE.pt]`` (the renders kept in FILE for a rerun; writes ``models/devices/ph2_profile.json``, the result file the
 default device reads, and ``fitting/device_profile.md``; skips without ../shared). About 10 minutes on the 2-core
 machine.
 """
@@ -31,7 +31,7 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 OUT_JSON = REPO / "models" / "devices" / "ph2_profile.json"
 OUT_MD = REPO / "fitting" / "device_profile.md"
-SIGMAS = (0.0, 0.4, 0.7, 1.0, 1.2)
+SIGMAS = (0.0, 0.5, 1.0)
 QUANTILES = torch.linspace(0.1, 0.9, 9, dtype=torch.float64)
 
 
@@ -47,7 +47,7 @@ def _lab_means(profile_fn, rgb):
     return srgb_to_lab(profile_fn(rgb).clamp(0, 1)).mean((-2, -1))  # (N, 3)
 
 
-def fit_colour(rgb, real_lab_means, steps: int = 300):
+def fit_colour(rgb, real_lab_means, steps: int = 150):
     """Matrix (9) and tone (1) matching the quantiles of the patch-mean Lab; returns (ColourProfile, loss)."""
     from skinoptics.imaging.camera.sensor import srgb_encode
     from skinoptics.imaging.device_artefacts import ColourProfile
@@ -63,7 +63,7 @@ def fit_colour(rgb, real_lab_means, steps: int = 300):
         y = torch.einsum("ij,bjhw->bihw", M.view(3, 3), x)
         return srgb_encode(y.clamp(1e-6, 1.0)) ** log_tone.exp()
 
-    sub = rgb[:, :, ::2, ::2]  # every other pixel: the patch mean barely changes, 4× faster
+    sub = rgb[:, :, ::4, ::4]  # every fourth pixel: the patch mean barely changes, 16× faster
     for _ in range(steps):
         opt.zero_grad()
         q = torch.quantile(_lab_means(render, sub), QUANTILES, dim=0)
@@ -87,7 +87,13 @@ def main() -> int:
     Fr = patch_features(real)
     idx = {f: i for i, f in enumerate(FEATURES)}
     real_lab = Fr[:, [idx["L_mean"], idx["a_mean"], idx["b_mean"]]]
-    _, _, _, lin, where = render_set(1, progress=True, linear=True, device_artefacts=False)
+    cache = Path(sys.argv[sys.argv.index("--cache") + 1]) if "--cache" in sys.argv else None
+    if cache is not None and cache.exists():
+        lin, where = torch.load(cache)
+    else:
+        _, _, _, lin, where = render_set(1, progress=True, linear=True, device_artefacts=False)
+        if cache is not None:
+            torch.save((lin, where), cache)
     texture = ("grad_L", "L_std", "logP_2_4px", "logP_4_8px")
     q1, med, q3 = (np.percentile(Fr, q, axis=0) for q in (25, 50, 75))
     rows = []

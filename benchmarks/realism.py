@@ -53,7 +53,11 @@ def figure(path: Path, real, ours, label, res) -> None:
     s = res["scores"]["all"]
     for ax, img, title in (
         (axes[0], _tile(real), "real: PH² dev patches (Mendonça et al. 2013)"),
-        (axes[1], _tile(ours), f"ours ({label}): skinoptics render defaults, 0.025 mm/px"),
+        (
+            axes[1],
+            _tile(ours),
+            f"ours ({label}{', --clean' if res.get('clean') else ': skinoptics render defaults'}), 0.025 mm/px",
+        ),
     ):
         ax.imshow(img, interpolation="nearest")
         ax.set_title(title, fontsize=8)
@@ -68,6 +72,52 @@ def figure(path: Path, real, ours, label, res) -> None:
     plt.close(fig)
 
 
+def write_doc(results: dict, path: Path) -> None:
+    """docs/realism.md: the before/after table of every label in ``results`` (realism.json)."""
+    labels = [k for k in results if k != "provenance"]
+    L = [
+        "# Realism: our dermoscopy patches against real PH² dermoscopy",
+        "",
+        "![real vs ours](realism.png)",
+        "",
+        "Classifier two-sample test (issue 20): 32 × 32 patches of the `skinoptics render` defaults (every library",
+        "lesion type, irregular outline, on skin-caucasian, fitzpatrick-ii and -iii, 0.025 mm/pixel, patches inside",
+        "the lesion's bounding box) against the 1,996 PH² dev patches (Mendonça et al., IEEE EMBC 2013; their pixel",
+        "size is not published, 0.02-0.03 mm is assumed). Gradient boosting on 13 transparent statistics, five folds",
+        "grouped by source image; AUC 0.5 = indistinguishable. `before` is `--clean` (no micro-structure, no device",
+        "artefacts, no depolarisation: the previous default); `after` the new default. Regenerate:",
+        "`python benchmarks/realism.py --label before --clean` then `--label after --figure docs/realism.png`,",
+        "and `--doc`.",
+        "",
+        "| run | AUC all | accuracy all | AUC texture | AUC colour | real vs real (AUC) | medians in real IQR | "
+        "patches ours / real | render s/image (median) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for k in labels:
+        r = results[k]
+        sc = r["scores"]
+        L.append(
+            f"| {k} | {sc['all']['auc']:.3f} | {sc['all']['accuracy']:.3f} | {sc['texture']['auc']:.3f} | "
+            f"{sc['colour']['auc']:.3f} | {sc['real_vs_real']['auc']:.3f} | "
+            f"{sum(v['inside'] for v in r['features'].values())}/13 | {r['n_ours']} / {r['n_real']} | "
+            f"{r['render_seconds_median']:.1f} |"
+        )
+    L += ["", "Per-feature medians (real: median [inter-quartile range]):", ""]
+    L.append("| feature | real | " + " | ".join(labels) + " |")
+    L.append("|---|---|" + "---|" * len(labels))
+    first = results[labels[0]]["features"]
+    for f, v in first.items():
+        cells = []
+        for k in labels:
+            w = results[k]["features"][f]
+            cells.append(f"{w['ours_median']:.2f}{'' if w['inside'] else ' ✗'}")
+        L.append(
+            f"| {f} | {v['real_median']:.2f} [{v['real_q1']:.2f}, {v['real_q3']:.2f}] | " + " | ".join(cells) + " |"
+        )
+    L += ["", "✗: outside the real inter-quartile range.", ""]
+    path.write_text("\n".join(L) + "\n")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--label", default="current", help="entry name in the JSON (e.g. before, after)")
@@ -80,7 +130,11 @@ def main(argv=None) -> int:
         help="switch the realism parts off (no micro-structure, device artefacts or depolarisation): the 'before'",
     )
     ap.add_argument("--figure", help="also write a PNG: 64 real patches beside 64 of ours (8 x 8 tiles)")
+    ap.add_argument("--doc", action="store_true", help="only (re)write docs/realism.md from the JSON")
     args = ap.parse_args(argv)
+    if args.doc:
+        write_doc(json.loads(Path(args.out).read_text()), REPO / "docs" / "realism.md")
+        return 0
     if not DATA.exists():
         print(f"skipped: the PH² dev patches are not at {DATA}")
         return 0

@@ -36,9 +36,7 @@ def test_mosaic_and_demosaic_keep_a_flat_colour():
 
 def test_photon_and_read_noise_variance():
     n_fw, read = 2000.0, 4.0
-    dev = replace_noise = DeviceArtefacts.off().with_(full_well_electrons=n_fw, read_noise_electrons=read)
-    dev = replace_noise.with_()  # noise on
-    object.__setattr__(dev, "_calib", None)
+    dev = DeviceArtefacts.off().with_(noise=True, full_well_electrons=n_fw, read_noise_electrons=read)
     out = dev.sensor_rgb(flat([0.5, 0.5, 0.5], 128, 128), torch.Generator().manual_seed(1))
     expect = 0.5 / n_fw + (read / n_fw) ** 2  # Poisson (e = N lin) plus Gaussian read noise, in linear units
     assert float(out.var()) == pytest.approx(expect, rel=0.1)

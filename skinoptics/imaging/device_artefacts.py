@@ -28,7 +28,8 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
+from importlib import resources
 from pathlib import Path
 
 import torch
@@ -40,8 +41,9 @@ from .camera.sensor import add_sensor_noise, srgb_encode
 __all__ = ["ColourProfile", "DeviceArtefacts", "load_device_profile", "DEVICE_PROFILE"]
 
 _SRC = "skinoptics.imaging.device_artefacts"
-#: The device profile calibrated on the PH² dev patches by ``fitting/device_profile.py`` (its result file).
-DEVICE_PROFILE = Path(__file__).resolve().parents[2] / "models" / "devices" / "ph2_profile.json"
+#: The device profile calibrated on the PH² dev patches by ``fitting/device_profile.py`` (its result file,
+#: ``models/devices/ph2_profile.json``, shipped as package data of ``skinoptics.models``).
+DEVICE_PROFILE = Path(str(resources.files("skinoptics.models").joinpath("devices", "ph2_profile.json")))
 
 
 @dataclass(frozen=True)
@@ -111,6 +113,7 @@ class DeviceArtefacts:
     field_of_view_px: float = 768.0
     mtf_sigma_px: float | None = None
     chromatic_px: float = 0.5
+    noise: bool = True
     full_well_electrons: float = 6000.0
     read_noise_electrons: float = 3.0
     bayer: bool = True
@@ -118,7 +121,6 @@ class DeviceArtefacts:
     bubbles_per_mm2: float = 0.0
     pixel_pitch_mm: float = 0.025
     profile: ColourProfile | None = None
-    _calib: tuple = field(default=None, repr=False, compare=False)
 
     def __post_init__(self):
         for f in ("led_ripple", "vignetting"):
@@ -158,20 +160,13 @@ class DeviceArtefacts:
             read_noise_electrons=0.0,
             bayer=False,
             jpeg_quality=None,
+            noise=False,
             profile=ColourProfile(),
-        ).with_(noise=False)
+        )
 
     def with_(self, **changes) -> "DeviceArtefacts":
-        """A copy with some options changed; ``noise=False`` turns photon and read noise off."""
-        noise = changes.pop("noise", None)
-        out = replace(self, **changes)
-        if noise is False:
-            object.__setattr__(out, "_calib", "no-noise")
-        return out
-
-    @property
-    def noise(self) -> bool:
-        return self._calib != "no-noise"
+        """A copy with some options changed (:func:`dataclasses.replace`)."""
+        return replace(self, **changes)
 
     # ------------------------------------------------------------------ the steps
     def illumination(self, h: int, w: int, dtype, device) -> Tensor:

@@ -72,6 +72,29 @@ def figure(path: Path, real, ours, label, res) -> None:
     plt.close(fig)
 
 
+NOTES = """## What the default render now adds (each switchable off: `skinoptics render --clean`)
+
+- **Skin micro-structure** (`skinoptics/tissue/microstructure.py`, cited scales): the dermo-epidermal junction's rete
+  ridges (papilla spacing 0.1 mm, rete depth 0.04 mm) set the epidermal thickness and basal melanin per pixel, so
+  the faint network of normal skin and the junctional network follow from it; a capillary loop per papilla and a
+  subpapillary plexus net; follicular openings with keratin plugs; surface furrows with their shading; hairs
+  (melanised shaft and shadow); mm-scale mottling of melanin and blood.
+- **Lesion structures drawn by biology** (`skinoptics/tissue/structures.py`): the pigment network lies on the
+  rete with a nest field varying its strength; globules have soft raised-cosine profiles and log-uniform sizes;
+  streaks wander and taper.
+- **The device** (`skinoptics/imaging/device_artefacts.py`): ring-LED ripple and vignetting, Gaussian MTF and
+  lateral chromatic aberration (kornia), Bayer RGGB mosaic with photon + read noise and bilinear demosaicing
+  (kornia), the colour profile calibrated on the dev patches (`fitting/device_profile.py`: colour matrix, tone
+  exponent and blur only, never the tissue), JPEG (kornia's differentiable codec); air bubbles for contact devices.
+- **Cross-polarised physics** (`skinoptics/imaging/polarisation.py`, `docs/polarisation.md`): the superficial
+  backscatter that keeps its polarisation is rejected with the glare.
+
+Not covered here: the lateral light transport of the structures (engineer `lateral`), and the real dermoscopy
+outside shared/ that the issue keeps for the final check. The per-pixel maps make every column distinct, so a
+render solves every pixel (the timing row above; the 512² timing is in the report of issue 20).
+"""
+
+
 def write_doc(results: dict, path: Path) -> None:
     """docs/realism.md: the before/after table of every label in ``results`` (realism.json)."""
     labels = [k for k in results if k != "provenance"]
@@ -115,6 +138,20 @@ def write_doc(results: dict, path: Path) -> None:
             f"| {f} | {v['real_median']:.2f} [{v['real_q1']:.2f}, {v['real_q3']:.2f}] | " + " | ".join(cells) + " |"
         )
     L += ["", "✗: outside the real inter-quartile range.", ""]
+    last = results[labels[-1]]
+    auc = last["scores"]["all"]["auc"]
+    miss = [f for f, v in last["features"].items() if not v["inside"]]
+    L += [
+        f"## Targets ({labels[-1]})",
+        "",
+        f"- two-sample score ≤ 0.70 with all features (moonshot ≤ 0.60): AUC **{auc:.3f}**, accuracy "
+        f"{last['scores']['all']['accuracy']:.3f}: {'met' if auc <= 0.70 else 'missed'}"
+        f"{' (moonshot met)' if auc <= 0.60 else ''}.",
+        f"- every feature median inside the real IQR: {13 - len(miss)}/13"
+        + (f"; missed: {', '.join(miss)}." if miss else ": met."),
+        "",
+        NOTES,
+    ]
     path.write_text("\n".join(L) + "\n")
 
 

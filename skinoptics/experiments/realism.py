@@ -118,7 +118,8 @@ def render_set(
     """Our patches ``(N, 32, 32, 3)`` uint8 and their image ids, and the render seconds per image.
 
     Each image: one lesion type, one phantom, one seed, through ``render_lesion_image`` defaults except the
-    lesion type, the irregular outline (the type's radius), the seed and 0.025 mm/pixel; ``options`` go to
+    lesion type, the irregular outline (the type's radius), a seed of its own (outline, structures, micro-structure,
+    noise) and 0.025 mm/pixel; ``options`` go to
     ``render_lesion_image`` (e.g. ``microstructure=False``). ``linear=True``: also return the full linear camera
     images ``(1, 3, H, W)`` and each patch's ``(image index, row, column)`` (for ``fitting/device_profile.py``).
     """
@@ -138,10 +139,10 @@ def render_set(
                     lesion_type=lt,
                     shape="irregular",
                     radius_mm=radius,
-                    seed=s,
+                    seed=1000 * s + k,  # each image its own outline and micro-structure
                     pixels=(pixels, pixels),
                     pixel_pitch_mm=PITCH_MM,
-                    noise_seed=s,
+                    noise_seed=1000 * s + k,
                     **options,
                 )
                 secs.append(time.perf_counter() - t0)

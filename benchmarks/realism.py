@@ -89,6 +89,12 @@ NOTES = """## What the default render now adds (each switchable off: `skinoptics
 - **Cross-polarised physics** (`skinoptics/imaging/polarisation.py`, `docs/polarisation.md`): the superficial
   backscatter that keeps its polarisation is rejected with the glare.
 
+Seen in the figure (after): the hairs carry a magenta/green zipper fringe (bilinear demosaicing of a 2-3 px dark
+line plus the chromatic aberration), stronger than in the PH² images; lesion borders stay sharp (no lateral
+transport yet); our skin lacks the fine grain and keratin specks of real skin (mean |∇L*| 1.2 against 2.2, the
+2-4 px band 0.2 against 0.7), and the classifier still separates the sets almost perfectly. The very first
+measurement, before this work (old painted structures, clean render), read AUC 1.000, accuracy 0.987.
+
 Not covered here: the lateral light transport of the structures (engineer `lateral`), and the real dermoscopy
 outside shared/ that the issue keeps for the final check. The per-pixel maps make every column distinct, so a
 render solves every pixel (the timing row above; the 512² timing is in the report of issue 20).

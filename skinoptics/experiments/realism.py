@@ -82,7 +82,7 @@ def _corr(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 def patch_features(patches_u8: np.ndarray) -> np.ndarray:
     """The 13 statistics :data:`FEATURES` of each patch ``(N, 32, 32, 3)`` uint8 sRGB → ``(N, 13)``.
 
-    Power: |FFT(L* − mean)|² / (H W) averaged over the radial frequencies whose period lies in the band [px];
+    Power: the squared modulus of FFT(L* − mean), divided by H W, averaged over the radial frequencies whose period lies in the band [px];
     log10 of (power + 1e-4) so that a flat patch reads as the floor −4.
     """
     lab = _lab(patches_u8)

@@ -77,6 +77,9 @@ class DermoscopyResult:
 class Dermatoscope:
     """A virtual dermatoscope.
 
+    A ``surface_shading`` map ``(B, H, W)`` in (0, 1] among the maps (the skin relief's shading,
+    :func:`skinoptics.tissue.microstructure.skin_microstructure`) multiplies the apparent reflectance.
+
     Attributes
     ----------
     camera : Camera
@@ -117,9 +120,6 @@ class Dermatoscope:
         The device's own rendering of the linear image (:mod:`skinoptics.imaging.device_artefacts`: illumination,
         vignetting, MTF, chromatic aberration, mosaic, noise, demosaicing, colour profile, JPEG); ``image`` is then
         its output. None (default): the camera's response curve alone (a clean physics image).
-
-    A ``surface_shading`` map ``(B, H, W)`` in (0, 1] among the maps (the skin relief's shading,
-    :func:`skinoptics.tissue.microstructure.skin_microstructure`) multiplies the apparent reflectance.
     """
 
     camera: Camera

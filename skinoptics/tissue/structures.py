@@ -161,18 +161,24 @@ def rete_ridges(
     s = _positive("spacing_mm", spacing_mm)
     j = _positive("jitter", jitter, 0.0, 0.5, inclusive_lo=True)
     gen = _gen(generator)
-    ny, nx = int(math.ceil(h * p / s)) + 3, int(math.ceil(w * p / s)) + 3
+    ny, nx = int(math.ceil(h * p / s)) + 5, int(math.ceil(w * p / s)) + 5
     gy, gx = torch.meshgrid(
-        torch.arange(ny, dtype=dtype, device=device) - 1,
-        torch.arange(nx, dtype=dtype, device=device) - 1,
+        torch.arange(ny, dtype=dtype, device=device) - 2,
+        torch.arange(nx, dtype=dtype, device=device) - 2,
         indexing="ij",
     )
     pts = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1) * s
     flat = torch.stack([xx.reshape(-1), yy.reshape(-1)], -1)
+    # the two nearest papillae lie in the 5 x 5 cells around the pixel's cell (jitter <= 0.5 cell): a local search,
+    # so memory grows with the pixels, not pixels x papillae
+    ix = (flat[:, 0] / s).floor().long() + 2
+    iy = (flat[:, 1] / s).floor().long() + 2
+    off = torch.arange(-2, 3, device=device)
+    cand = ((iy[:, None, None] + off[None, :, None]) * nx + (ix[:, None, None] + off[None, None, :])).reshape(-1, 25)
     out = []
     for _ in range(batch_size):
         c = pts + (_uniform(gen, *pts.shape, dtype=dtype).to(device) * 2 - 1) * j * s
-        d = torch.cdist(flat, c).topk(2, dim=-1, largest=False).values
+        d = (flat[:, None, :] - c[cand]).norm(dim=-1).topk(2, dim=-1, largest=False).values
         t = (2 * d[:, 0] / (d[:, 0] + d[:, 1]).clamp_min(1e-12)).clamp(0, 1)
         out.append((0.5 - 0.5 * torch.cos(math.pi * t)).reshape(h, w))
     return torch.stack(out)[:, None]

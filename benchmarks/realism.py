@@ -97,7 +97,9 @@ measurement, before this work (old painted structures, clean render), read AUC 1
 
 Not covered here: the lateral light transport of the structures (engineer `lateral`), and the real dermoscopy
 outside shared/ that the issue keeps for the final check. The per-pixel maps make every column distinct, so a
-render solves every pixel (the timing row above; the 512² timing is in the report of issue 20).
+render solves every pixel: a 512² compound nevus at 0.025 mm/pixel (skin-caucasian, km-calibrated, camera:12) took
+a median 28.6 s by default against 8.5 s `--clean` (3 runs each, one session, 2-core machine under other load:
+3.4×; 262,144 against 65,801 columns solved). The per-image column above comes from two concurrent runs.
 """
 
 

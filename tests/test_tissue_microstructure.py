@@ -74,3 +74,9 @@ def test_junctional_lesion_basal_melanin_follows_the_rete():
 def test_raise_exception_bad_option(name, value):
     with pytest.raises(ValidationError, match=name):
         MicroStructure(**{name: value})
+
+
+def test_rete_ridges_memory_grows_with_the_pixels():
+    # 512² pixels and 27k papillae: an all-pairs distance table would need 56 GB; the local search needs ~50 MB
+    f = rete_ridges((512, 512), 0.01, spacing_mm=0.03, jitter=0.35)
+    assert f.shape == (1, 1, 512, 512) and 0 <= float(f.min()) and float(f.max()) <= 1

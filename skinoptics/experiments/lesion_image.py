@@ -72,6 +72,9 @@ def render_lesion_image(
     noise_seed: int = 0,
     edge_width_px: float = 1.0,
     quadrature: str | None = None,
+    microstructure: bool = True,
+    device_artefacts: bool = True,
+    depolarisation: bool = True,
 ):
     """Render one lesion image.
 
@@ -139,6 +142,7 @@ def render_lesion_image(
     from ..imaging.camera.grid import parse_wavelength_grid
     from ..imaging.dermatoscope import Dermatoscope
     from ..tissue import load_phantom
+    from ..tissue.microstructure import skin_microstructure
 
     if shape not in SHAPES:
         raise ValidationError("shape", shape, "one of " + ", ".join(SHAPES), source=_SRC)
@@ -190,6 +194,8 @@ def render_lesion_image(
         spectral_range_nm=grid.spectral_range_nm,
         polarised=polarised,
         contact_plate=contact_plate,
+        depolarisation=depolarisation,
+        artefacts=({"bubbles_per_mm2": 2.0} if contact_plate else True) if device_artefacts else False,
     )
     scope = Dermatoscope.from_device(
         device, wavelengths=grid, geometry=geometry, method=method, lateral=lateral, halo=halo
@@ -205,7 +211,7 @@ def render_lesion_image(
             (h, w), pitch, radius_mm, irregularity=irregularity, seed=seed, edge_width_px=edge_width_px, dtype=wl.dtype
         )
     mask = mask[:, 0]
-    gen = torch.Generator().manual_seed(int(noise_seed)) if noise else None
+    gen = torch.Generator().manual_seed(int(noise_seed)) if noise or device_artefacts else None
     from ..tissue.lesion_compose import compose_lesion
 
     if lesion_type is not None:
@@ -215,8 +221,11 @@ def render_lesion_image(
     render_maps = dict(comp.maps)
     if thickness_mm is not None:
         render_maps["lesion_thickness_mm"] = torch.full_like(comp.mask, float(thickness_mm))
-    result = scope.render(comp.model, render_maps, lesion_depth_mm=comp.lesion_depth_mm, generator=gen)
     maps = {"lesion_mask": comp.mask, **render_maps}
+    if microstructure:  # the skin's own micro-structure (issue 20), over the lesion's maps
+        render_maps = skin_microstructure(comp.model, (h, w), pitch, seed=seed, maps=render_maps).render_maps()
+        maps = {**maps, **render_maps}
+    result = scope.render(comp.model, render_maps, lesion_depth_mm=comp.lesion_depth_mm, generator=gen)
     saved = {k: v[0].detach().cpu().numpy() for k, v in maps.items()}
     saved.update(
         lesion_depth_mm=np.float64(np.nan if depth is None else depth),
@@ -409,7 +418,12 @@ def add_parser(subparsers):
         "more accurate). Default: projected for camera:N, else trapezoid",
     )
     g.add_argument("--noise", action="store_true", help="add shot and read noise")
-    g.add_argument("--noise-seed", type=int, default=0, help="noise seed (default 0)")
+    g.add_argument("--noise-seed", type=int, default=0, help="noise seed (default 0; also the device's noise)")
+    g = p.add_argument_group("realism (issue 20; each on by default)")
+    g.add_argument("--no-microstructure", action="store_true", help="no skin micro-structure (rete, pores, hair, ...)")
+    g.add_argument("--no-device", action="store_true", help="no device artefacts or PH² colour profile")
+    g.add_argument("--no-depolarisation", action="store_true", help="treat all diffuse light as depolarised")
+    g.add_argument("--clean", action="store_true", help="all three off: a clean physics image")
     p.set_defaults(func=run)
     return p
 
@@ -485,6 +499,9 @@ def run(args) -> int:
             noise=args.noise,
             noise_seed=args.noise_seed,
             quadrature=args.quadrature,
+            microstructure=not (args.no_microstructure or args.clean),
+            device_artefacts=not (args.no_device or args.clean),
+            depolarisation=not (args.no_depolarisation or args.clean),
         )
         written = _write_all(paths, result, maps)
     except (SkinOpticsError, OSError) as exc:

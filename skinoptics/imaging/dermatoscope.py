@@ -30,6 +30,7 @@ from ..solvers import DEFAULT_IMAGE_SOLVER
 from ..tissue import SkinModel
 from .camera import DEFAULT_EXTINCTION_RATIO, Camera, CameraGeometry, ContactPlate, dermoscopy_reflectance
 from .camera.grid import parse_wavelength_grid
+from .device_artefacts import DeviceArtefacts
 from .lateral import lateral_transport
 from .scene import SkipRules, reflectance_image
 
@@ -78,6 +79,9 @@ class DermoscopyResult:
 class Dermatoscope:
     """A virtual dermatoscope.
 
+    A ``surface_shading`` map ``(B, H, W)`` in (0, 1] among the maps (the skin relief's shading,
+    :func:`skinoptics.tissue.microstructure.skin_microstructure`) multiplies the apparent reflectance.
+
     Attributes
     ----------
     camera : Camera
@@ -113,6 +117,14 @@ class Dermatoscope:
         Opt-in tabulated mode of :func:`skinoptics.imaging.scene.reflectance_image` (exact solves on the needed
         nodes of a grid over the varying maps, multilinear interpolation per pixel; its error is measured by
         ``skinoptics bench --suite speed``). None (default): every column is solved exactly.
+    depolarisation : bool
+        Cross-polarised only: the superficial backscatter that keeps its polarisation is rejected with the glare
+        (:mod:`skinoptics.imaging.polarisation`, depth-dependent retention). False (default): all diffuse light is
+        taken as depolarised.
+    artefacts : DeviceArtefacts, optional
+        The device's own rendering of the linear image (:mod:`skinoptics.imaging.device_artefacts`: illumination,
+        vignetting, MTF, chromatic aberration, mosaic, noise, demosaicing, colour profile, JPEG); ``image`` is then
+        its output. None (default): the camera's response curve alone (a clean physics image).
     """
 
     camera: Camera
@@ -127,6 +139,8 @@ class Dermatoscope:
     chunk_columns: int | None = None
     compile: bool = False
     table_levels: int | None = None
+    depolarisation: bool = False
+    artefacts: DeviceArtefacts | None = None
 
     def _solve(self, model, wl, maps, lesion_depth_mm=None):
         """:func:`reflectance_image` of ``maps`` with this dermatoscope's solver, skip rules, chunking, compile,
@@ -162,7 +176,8 @@ class Dermatoscope:
         """
         cam = self.camera
         wl_all = cam.wavelengths
-        md = SkinModel.maps_to_dict(maps, map_names)
+        md = dict(SkinModel.maps_to_dict(maps, map_names))
+        shading = md.pop("surface_shading", None)
         # the lateral spread's escape boundary: under a plate with air above the diffuse light escapes through the
         # air cone (the rest is trapped and returned), so its boundary is the phantom's own (air), not the fluid's
         escape_model = model
@@ -193,13 +208,24 @@ class Dermatoscope:
                 halo=self.halo,
                 stats=stats,
             )
+        specular = spec.specular
+        if self.polarised and self.depolarisation:
+            from .polarisation import crossed_components, polarised_backscatter
+
+            corner = {k: v[:1, :1, :1] for k, v in md.items() if isinstance(v, Tensor)}  # a skin pixel
+            r_pol = polarised_backscatter(model, wl, method=self.method, maps=corner)
+            diffuse, kept = crossed_components(diffuse, r_pol)
+            specular = kept + specular
+            stats["polarised_backscatter"] = [float(v) for v in r_pol]
         apparent = dermoscopy_reflectance(
             diffuse,
-            spec.specular,
+            specular,
             polarised=self.polarised,
             extinction_ratio=self.extinction_ratio,
             contact_plate=self.contact_plate,
         )
+        if shading is not None:
+            apparent = apparent * shading.to(apparent)[:, None]
         if bool(keep.all()):
             full = apparent
         else:
@@ -207,7 +233,8 @@ class Dermatoscope:
             full = apparent.new_zeros(B, wl_all.numel(), H, W)
             full = full.index_copy(1, keep.nonzero().squeeze(1), apparent)
         out = cam.capture(full, generator)
-        return DermoscopyResult(out.image, out.linear, full, stats)
+        image = out.image if self.artefacts is None else self.artefacts.apply(out.linear, generator)
+        return DermoscopyResult(image, out.linear, full, stats)
 
     @classmethod
     def from_device(
@@ -252,7 +279,11 @@ class Dermatoscope:
         plate = d.get("contact_plate", False)
         if plate is True:
             plate = {}
-        scope = {k: d[k] for k in ("polarised", "extinction_ratio") if k in d}
+        scope = {k: d[k] for k in ("polarised", "extinction_ratio", "depolarisation") if k in d}
+        art = d.get("artefacts", False)
+        if art is not False:  # the device's own look (issue 20): True for the cited defaults, or their fields
+            fields = art if isinstance(art, dict) else {}
+            scope["artefacts"] = DeviceArtefacts(**{"pixel_pitch_mm": camera.pixel_pitch_mm, **fields})
         bad = sorted(set(options) - _RENDER_OPTIONS)
         if bad:
             raise ValidationError(bad[0], options[bad[0]], ", ".join(sorted(_RENDER_OPTIONS)), source="from_device")
@@ -285,6 +316,8 @@ DEVICE_KEYS = {
     "polarised": "cross-polarised (true) or non-polarised dermoscopy",
     "contact_plate": "false, true or {plate_index, fluid_index, plate_mm, fluid_mm}",
     "extinction_ratio": "crossed-polariser extinction",
+    "depolarisation": "cross-polarised: also reject the superficial light that keeps its polarisation (bool)",
+    "artefacts": "false, true or DeviceArtefacts fields: LED ripple, vignetting, MTF, noise, Bayer, JPEG, bubbles",
 }
 _CAMERA_ARGS = {
     "illuminant": "illuminant",

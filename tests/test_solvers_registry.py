@@ -50,7 +50,7 @@ def test_consumers_iterate_over_the_registry():
     from skinoptics.experiments import bench
     from skinoptics.experiments.validate import _methods
 
-    assert bench.SOLVERS == solvers.image_solvers()
+    assert bench.BENCH_SOLVERS == solvers.image_solvers()
     assert bench.REFERENCE_SOLVERS == solvers.reference_solvers()
     assert set(bench.DEV_KEYS) == set(solvers.SOLVERS)
     assert _methods(None) == solvers.METHODS

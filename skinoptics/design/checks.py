@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import torch
 
-from ..imaging import Camera
 from ..imaging.camera.optics import specular_fraction
+from ..imaging.dermatoscope import camera_from_device
 from ..inversion import fit_image
 from ..solvers import DEFAULT_IMAGE_SOLVER, reflectance
 
@@ -56,16 +56,15 @@ def crb_vs_inversion(
         ``truth``, ``crb``, ``empirical_std``, ``ratio`` (empirical / CRB) and ``mean_bias`` per parameter
         (units of the parameter), and ``converged`` (fraction of pixels).
     """
-    from .data import _alias_value
+    from .data import alias_value
 
     wl = wavelengths if wavelengths is not None else torch.linspace(400.0, 700.0, 31, dtype=torch.float64)
-    kw = dict(illuminant=illuminant, sensitivities=sensor, colour_correction=colour_correction)
-    cam = Camera(
-        wl, noise=True, full_well_electrons=full_well_electrons, read_noise_electrons=read_noise_electrons, **kw
-    )
-    cam_fit = Camera(wl, **kw)
+    kw = dict(illuminant=illuminant, camera=sensor, colour_correction=colour_correction)
+    noise = dict(full_well_electrons=full_well_electrons, read_noise_electrons=read_noise_electrons)
+    cam = camera_from_device({**kw, "noise": noise}, wavelengths=wl)
+    cam_fit = camera_from_device(kw, wavelengths=wl)
     w_spec = specular_fraction(polarised=True)
-    theta0 = torch.tensor([_alias_value(model, k) for k in CHECK_PARAMETERS], dtype=wl.dtype)
+    theta0 = torch.tensor([alias_value(model, k) for k in CHECK_PARAMETERS], dtype=wl.dtype)
 
     def apparent(theta):
         maps = {k: theta[i].reshape(1, 1, 1) for i, k in enumerate(CHECK_PARAMETERS)}
@@ -122,7 +121,7 @@ def lesion_round_trip(
     dict
         ``truth``, ``fit``, ``std`` and ``relative_error`` per lesion parameter.
     """
-    from ..imaging import Camera, CameraGeometry, disk_mask
+    from ..imaging import CameraGeometry, disk_mask
     from ..imaging.dermatoscope import Dermatoscope
     from ..inversion import fit_spectra
     from ..inversion.lesion import LESION_PARAMETERS, lesion_bounds, lesion_column
@@ -130,8 +129,9 @@ def lesion_round_trip(
 
     wl = torch.linspace(400.0, 700.0, 31, dtype=torch.float64)
     geom = CameraGeometry(field_of_view_mm, (pixels, pixels))
-    scope = Dermatoscope(Camera(wl, geometry=geom), method=DEFAULT_IMAGE_SOLVER, extinction_ratio=0.0)
-    scope.band_tolerance = 0.0
+    scope = Dermatoscope.from_device(
+        {"extinction_ratio": 0.0}, wavelengths=wl, geometry=geom, method=DEFAULT_IMAGE_SOLVER, band_tolerance=0.0
+    )
     lt = load_lesion_type(lesion_type) if isinstance(lesion_type, str) else lesion_type
     mask = disk_mask((pixels, pixels), geom.pixel_pitch_mm, radius_mm)[:, 0].double()
     ones = {c.name: torch.ones(1, pixels, pixels, dtype=torch.float64) for c in lt.components}
@@ -142,12 +142,14 @@ def lesion_round_trip(
     col = lesion_column(host, lt)
     free = tuple(k for k in LESION_PARAMETERS if k in col.map_aliases and not (rgb and k == "collagen_scattering"))
     if rgb:
-        kw = dict(illuminant="LED-B3", sensitivities="Nikon 5100 (NPL)", colour_correction=True)
-        cam = Camera(wl, noise=True, full_well_electrons=20000.0, read_noise_electrons=5.0, **kw)
+        kw = dict(illuminant="LED-B3", camera="Nikon 5100 (NPL)", colour_correction=True)
+        cam = camera_from_device(
+            {**kw, "noise": dict(full_well_electrons=20000.0, read_noise_electrons=5.0)}, wavelengths=wl
+        )
         crop = R[:, c - 4 : c + 4, c - 4 : c + 4][None].contiguous()
         image = cam.capture(crop, torch.Generator().manual_seed(seed)).image
         fit = fit_image(
-            image, col, camera=Camera(wl, **kw), free=free, bounds=lesion_bounds(col, free),
+            image, col, camera=camera_from_device(kw, wavelengths=wl), free=free, bounds=lesion_bounds(col, free),
             method=DEFAULT_IMAGE_SOLVER, specular=0.0, n_starts=3,
         )  # fmt: skip
         est = {k: v.reshape(-1).mean() for k, v in fit.params.items()}

@@ -6,7 +6,7 @@ from pathlib import Path
 
 __all__ = ["add_parser"]
 
-DEFAULT_SPEC = "demo"
+DEFAULT_DESIGN_SPEC = "demo"
 
 
 def _run(args) -> int:
@@ -33,7 +33,9 @@ def add_parser(subparsers) -> None:
         "a training population, then compare the design with the trial's stock devices on held-out patients. "
         "Specs: built-in names (demo) or a .toml path. Runs resume from their checkpoints.",
     )
-    p.add_argument("spec", nargs="?", default=DEFAULT_SPEC, help="built-in design spec or .toml path (default demo)")
+    p.add_argument(
+        "spec", nargs="?", default=DEFAULT_DESIGN_SPEC, help="built-in design spec or .toml path (default demo)"
+    )
     p.add_argument("--run", default=None, help="run folder (default ./design-SPEC)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run)

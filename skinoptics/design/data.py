@@ -157,7 +157,7 @@ def _column_jacobian(model, wl, fixed: dict, names, theta0, method, scaled: dict
     return torch.func.jacrev(f)(theta0).detach()
 
 
-def _alias_value(model, key: str) -> float:
+def alias_value(model, key: str) -> float:
     """Value of a map alias: its first target's field over the target's factor."""
     lname, fld, factor = model.map_targets(key)[0]
     return float(getattr(model.layer(lname), fld)) / factor
@@ -177,7 +177,7 @@ def spectra_jacobians(ps: PatientSet, *, method: str = DEFAULT_IMAGE_SOLVER) -> 
     js, jl, th = [], [], []
     for row in ps.rows:
         model = build_patient(row["phantom"], row["overrides"])
-        theta = torch.tensor([_alias_value(model, k) for k in skin_names], dtype=wl.dtype)
+        theta = torch.tensor([alias_value(model, k) for k in skin_names], dtype=wl.dtype)
         js.append(_column_jacobian(model, wl, {}, skin_names, theta, method))
         comp = compose_lesion(model, row["lesion_library"], None, dtype=wl.dtype)
         fixed = {k: v.reshape(1, 1, 1) for k, v in comp.maps.items()}

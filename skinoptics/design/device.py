@@ -84,19 +84,17 @@ class DeviceCurves:
 
     def camera(self, geometry, *, blur_sigma_mm=None, noise=None):
         """This device as a :class:`~skinoptics.imaging.Camera` (tensor illuminant and sensitivities)."""
-        from ..imaging import Camera
+        from ..imaging.dermatoscope import camera_from_device
 
-        noise = noise or {}
-        return Camera(
-            self.wavelengths,
+        device = dict(
             illuminant=self.illuminant.detach(),
-            sensitivities=self.sensitivities.detach(),
+            camera=self.sensitivities.detach(),
             exposure=float(self.exposure),
+            colour_correction=False,  # the design's curves already hold its colour-correction matrix
             blur_sigma_mm=blur_sigma_mm,
-            geometry=geometry,
-            noise=bool(noise),
-            **noise,
+            noise=dict(noise) if noise else False,
         )
+        return camera_from_device(device, wavelengths=self.wavelengths, geometry=geometry)
 
 
 class DesignVariables(torch.nn.Module):

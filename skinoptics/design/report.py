@@ -9,7 +9,7 @@ import numpy as np
 
 from .data import CRB_PARAMETERS
 
-__all__ = ["write_report"]
+__all__ = ["write_design_report"]
 
 _LIT = (
     "Literature: 10-20 bands reproduce the oxygenation maps of 101-band hyperspectral data (Ayala et al. 2022); "
@@ -87,7 +87,7 @@ def _figures(meta, held, out: Path) -> list[str]:
     return files
 
 
-def write_report(run_dir, spec, out: Path | None = None) -> dict:
+def write_design_report(run_dir, spec, out: Path | None = None) -> dict:
     """Write ``summary.md`` and the figures into ``run_dir/<outputs.report>`` (or ``out``); returns the files."""
     import torch
 

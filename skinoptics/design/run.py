@@ -189,7 +189,7 @@ def run_design(spec, run_dir, *, progress: bool = True, report: bool = True) -> 
     )
     (run / "design.json").write_text(json.dumps(meta, indent=1))
     if report:
-        from .report import write_report
+        from .report import write_design_report
 
-        meta["report"] = write_report(run, spec)
+        meta["report"] = write_design_report(run, spec)
     return meta

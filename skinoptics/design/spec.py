@@ -167,7 +167,7 @@ def _load_trial(target: str, mtime_ns: int) -> TrialSpec:
 def _sensors(source, key, v, trial: TrialSpec, start: dict):
     import torch
 
-    from ..imaging import Camera
+    from ..imaging.dermatoscope import camera_from_device
 
     if v is None:
         return [start["camera"]]
@@ -179,7 +179,7 @@ def _sensors(source, key, v, trial: TrialSpec, start: dict):
         if name.lower().startswith("cie"):
             raise _err(source, f"{key}[{i}]", name, "a camera's sensitivities (not a CIE observer)")
         try:
-            Camera(grid, illuminant=start["illuminant"], sensitivities=name)
+            camera_from_device({"illuminant": start["illuminant"], "camera": name}, wavelengths=grid)
         except (SkinOpticsError, KeyError, ValueError) as exc:
             raise _err(source, f"{key}[{i}]", name, "a colour.MSDS_CAMERA_SENSITIVITIES name", str(exc)[:200]) from exc
     return list(v)

@@ -36,8 +36,6 @@ _SRC = "skinoptics render"
 #: nevus from the lesion library (``models/lesions``).
 DEFAULT_PHANTOM = "skin-caucasian"
 DEFAULT_LESION_TYPE = "compound-nevus"
-#: The lesion type of a phantom's own ``[lesion]`` table (VCT-Derma Table 2): its slab at ``depth_mm``.
-PHANTOM_LESION_TYPE = "vct-derma-slab"
 
 
 def render_lesion_image(
@@ -212,7 +210,7 @@ def render_lesion_image(
         )
     mask = mask[:, 0]
     gen = torch.Generator().manual_seed(int(noise_seed)) if noise or device_artefacts else None
-    from ..tissue.lesion_compose import compose_lesion
+    from ..tissue.lesion_compose import PHANTOM_LESION_TYPE, compose_lesion
 
     if lesion_type is not None:
         comp = compose_lesion(model, lesion_type, mask, pixel_pitch_mm=pitch, seed=seed, dtype=wl.dtype)

@@ -10,10 +10,10 @@ The kernel (items 1–6 below, :mod:`skinoptics.imaging.lateral_kernel`) and the
 
 Model and assumptions
 ---------------------
-1.–6. The sensitivity kernel: see :mod:`skinoptics.imaging.lateral_kernel` (Born picture, pencil-beam fluence at
-   the depth of the contrast, the slab model for absorbing structures, homogenised optics, depth nodes, the
-   closed-form transfer function).
-7. The side walls of an absorbing structure, the dark halo: see :mod:`skinoptics.imaging.halo`.
+- Items 1–6, the sensitivity kernel: see :mod:`skinoptics.imaging.lateral_kernel` (Born picture, pencil-beam
+  fluence at the depth of the contrast, the slab model for absorbing structures, homogenised optics, depth nodes,
+  the closed-form transfer function).
+- Item 7, the side walls of an absorbing structure, the dark halo: see :mod:`skinoptics.imaging.halo`.
 
 It is measured against the Monte Carlo reflectance image of a finite lesion by ``skinoptics validate`` and
 ``benchmarks/rim_profile.py``.
@@ -354,7 +354,8 @@ def lateral_transport(
 
     Returns
     -------
-    Tensor ``(B, L, H, W)``: R_bg + Σ_b spread_b(w_b ΔR).
+    Tensor ``(B, L, H, W)``
+        The diffuse reflectance with lateral transport, ``R_bg + Σ_b spread_b(w_b ΔR)``.
     """
     stats = stats if stats is not None else {}
     escape_model = model if escape_model is None else escape_model

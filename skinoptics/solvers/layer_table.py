@@ -32,7 +32,7 @@ __all__ = [
     "TABLE_FILE",
 ]
 
-SOURCE = "adding_table"
+_SOURCE = "adding_table"
 
 #: The shipped table (``python fitting/adding_table.py`` writes it; provenance inside).
 TABLE_FILE = Path(__file__).resolve().parents[1] / "data" / "adding_table_k6.pt"
@@ -193,7 +193,7 @@ def load_table(path: str | None = None) -> LayerTable:
     """Read a table file written by ``fitting/adding_table.py`` (default :data:`TABLE_FILE`)."""
     p = Path(path) if path is not None else TABLE_FILE
     if not p.exists():
-        raise FileNotFoundError(f"{SOURCE}: table {p} is missing; make it with `python fitting/adding_table.py`")
+        raise FileNotFoundError(f"{_SOURCE}: table {p} is missing; make it with `python fitting/adding_table.py`")
     d = torch.load(p, map_location="cpu", weights_only=True)
     return LayerTable(d["K"], d["a_nodes"], d["tau_nodes"], d["g_nodes"], d["values"].double(), d["provenance"])
 

@@ -22,7 +22,11 @@ from .model import SkinModel
 if TYPE_CHECKING:
     from .lesion_types import LesionType
 
-__all__ = ["ComposedLesion", "compose_lesion"]
+__all__ = ["ComposedLesion", "compose_lesion", "PHANTOM_LESION_TYPE"]
+
+#: The lesion of a phantom without a library type: its own Table 2 ``[lesion]`` slab at a chosen depth
+#: (``models/lesions/vct-derma-slab.toml``).
+PHANTOM_LESION_TYPE = "vct-derma-slab"
 
 
 @dataclass(frozen=True)

@@ -111,16 +111,11 @@ def _measure(linear, core_m, skin_m, crop, metrics: dict) -> dict:
     return out, les_lab, skin_lab
 
 
-#: The lesion of a patient without a library type: the phantom's own Table 2 ``[lesion]`` slab at the patient's
-#: ``lesion_depth_mm`` (``models/lesions/vct-derma-slab.toml``).
-PHANTOM_LESION_TYPE = "vct-derma-slab"
-
-
 @lru_cache(maxsize=8)
 def _composed(pkey: str, pixels: int, pitch: float, core: float, skin: float):
     """The patient's lesion composed into the patient (cached per worker: shared by the reference and devices): a
     library type, or the phantom's own slab at ``lesion_depth_mm``."""
-    from ..tissue.lesion_compose import compose_lesion
+    from ..tissue.lesion_compose import PHANTOM_LESION_TYPE, compose_lesion
     from .population import build_patient
 
     row = json.loads(pkey)

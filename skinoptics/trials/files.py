@@ -21,13 +21,13 @@ from ..errors import SkinOpticsError
 from ..outputs import staged_folder as _staged
 from .lifeline import sigterm_raises
 
-__all__ = ["staged_folder", "run_lock", "RunLockedError", "LOCK"]
+__all__ = ["staged_trial_folder", "run_lock", "RunLockedError", "LOCK"]
 
 LOCK = "run.lock"
 
 
 @contextmanager
-def staged_folder(dst, *, prefix: str = ".staged-", kind: str = "output"):
+def staged_trial_folder(dst, *, prefix: str = ".staged-", kind: str = "output"):
     """:func:`skinoptics.outputs.staged_folder` (marked, never replacing a folder skinoptics did not create, under
     the umask) with SIGTERM turned into an exception, so a terminated ``plan`` or ``report`` leaves no staging
     folder behind."""

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from ..errors import SkinOpticsError
 from ..outputs import check_replaceable, is_owned
-from .files import staged_folder
+from .files import staged_trial_folder
 from .population import derive_seed, sample_trial_patients
 from .spec import TrialSpec
 
@@ -168,7 +168,7 @@ def plan_trial(spec: TrialSpec, run_dir, *, force: bool = False) -> dict:
             )
     check_replaceable(run, what="trial run folder")
     run.parent.mkdir(parents=True, exist_ok=True)
-    with staged_folder(run, prefix=f".{run.name}.plan-", kind="trial-run") as tmp:
+    with staged_trial_folder(run, prefix=f".{run.name}.plan-", kind="trial-run") as tmp:
         schema = manifest_schema()
         shard_size = spec.data["outputs"]["shard_size"]
         n = 0

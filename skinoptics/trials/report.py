@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SkinOpticsError
-from .files import staged_folder
+from .files import staged_trial_folder
 from .manifest import read_meta
 from .population import derive_seed
 from .results import output_folders, read_results, trial_status
@@ -186,7 +186,7 @@ def write_report(run_dir, *, out: str | None = None) -> dict:
     metric = spec["metrics"]["metric"]
     higher = HIGHER_IS_BETTER[metric]
     files = []
-    with staged_folder(rep, prefix=".report-", kind="trial-report") as tmp:
+    with staged_trial_folder(rep, prefix=".report-", kind="trial-report") as tmp:
         # metric distributions by device
         shown = [m for m in ("de00_lesion", "de00_skin", "contrast", "mean_grey") if np.isfinite(cols[m]).any()]
         fig, axes = plt.subplots(1, len(shown), figsize=(3.3 * len(shown), 3.4), squeeze=False)

@@ -44,7 +44,7 @@ from pathlib import Path
 from ..defaults import DEFAULT_COLOUR_CORRECTION, DEFAULT_IMAGE_SOLVER
 from ..errors import SkinOpticsError
 from ..solvers import image_solvers
-from .spec_checks import SpecError, check_keys, choice, err, flag, num, sub_path
+from .spec_checks import SpecError, check_choice, check_keys, err, flag, num, sub_path
 from .spec_population import LESION_SHAPES, SAMPLINGS, validate_population
 
 __all__ = [
@@ -186,7 +186,7 @@ def _device(source, prefix, raw, defaults, fov_mm):
     num(source, f"{prefix}.exposure", d["exposure"], 0.0, 100.0, "(0, 100]", lo_open=True)
     num(source, f"{prefix}.gamma", d["gamma"], 0.0, 10.0, "(0, 10]", lo_open=True)
     num(source, f"{prefix}.extinction_ratio", d["extinction_ratio"], 0.0, 1.0, "[0, 1]")
-    choice(source, f"{prefix}.response", d["response"], RESPONSES)
+    check_choice(source, f"{prefix}.response", d["response"], RESPONSES)
     d["contact_plate"] = _switch_table(
         source,
         f"{prefix}.contact_plate",
@@ -242,7 +242,7 @@ def spec_from_dict(
     if "seed" not in trial:
         raise err(source, "trial.seed", None, "an integer in [0, 2**63)", hint="missing key")
     num(source, "trial.seed", trial["seed"], 0, 2**63 - 1, "an integer in [0, 2**63)", integer=True)
-    choice(source, "trial.design", trial["design"], DESIGNS)
+    check_choice(source, "trial.design", trial["design"], DESIGNS)
 
     imaging = raw.get("imaging", {})
     check_keys(imaging, set(IMAGING_DEFAULTS), source, "imaging")
@@ -274,7 +274,7 @@ def spec_from_dict(
         raise err(source, "imaging.wavelengths_nm", wl, grid_text)
     else:
         imaging["wavelengths_nm"] = [float(wl[0]), float(wl[1]), int(wl[2])]
-    choice(source, "imaging.method", imaging["method"], IMAGE_METHODS)
+    check_choice(source, "imaging.method", imaging["method"], IMAGE_METHODS)
     flag(source, "imaging.lateral", imaging["lateral"])
     fov = float(imaging["field_of_view_mm"])
     imaging["field_of_view_mm"] = fov
@@ -310,7 +310,7 @@ def spec_from_dict(
     num(source, "metrics.crop_factor", metrics["crop_factor"], 0.5, 5.0, "[0.5, 5]")
     num(source, "metrics.core_factor", metrics["core_factor"], 0.0, 1.0, "(0, 1]", lo_open=True)
     num(source, "metrics.skin_factor", metrics["skin_factor"], 1.0, 5.0, "[1, 5]")
-    choice(source, "metrics.metric", metrics["metric"], METRIC_NAMES)
+    check_choice(source, "metrics.metric", metrics["metric"], METRIC_NAMES)
     max_r = max(pop["max_radius_mm"] * metrics["skin_factor"], 0)
     if max_r >= fov / 2 * math.sqrt(2) * 0.98:
         raise err(
@@ -324,7 +324,7 @@ def spec_from_dict(
     outputs = raw.get("outputs", {})
     check_keys(outputs, set(OUTPUT_DEFAULTS), source, "outputs")
     outputs = dict(OUTPUT_DEFAULTS, **outputs)
-    choice(source, "outputs.images", outputs["images"], ("png", "none"))
+    check_choice(source, "outputs.images", outputs["images"], ("png", "none"))
     num(source, "outputs.shard_size", outputs["shard_size"], 1, 100_000, "an integer in [1, 100000]", integer=True)
     num(source, "outputs.contact_sheet", outputs["contact_sheet"], 0, 400, "an integer in [0, 400]", integer=True)
     num(source, "outputs.bootstrap", outputs["bootstrap"], 100, 100_000, "an integer in [100, 100000]", integer=True)

@@ -11,7 +11,7 @@ from pathlib import PurePosixPath
 
 from ..errors import ValidationError
 
-__all__ = ["SpecError", "err", "check_keys", "num", "flag", "choice", "value_range", "sub_path"]
+__all__ = ["SpecError", "err", "check_keys", "num", "flag", "check_choice", "value_range", "sub_path"]
 
 
 class SpecError(ValidationError):
@@ -50,7 +50,7 @@ def flag(source, key, v):
     return v
 
 
-def choice(source, key, v, options):
+def check_choice(source, key, v, options):
     """One of ``options``."""
     if v not in options:
         raise err(source, key, v, "one of " + ", ".join(repr(o) for o in options))

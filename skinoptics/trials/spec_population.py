@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ..errors import SkinOpticsError
 from .population import SAMPLERS
-from .spec_checks import check_keys, choice, err, num, value_range
+from .spec_checks import check_choice, check_keys, err, num, value_range
 
 __all__ = [
     "validate_population",
@@ -102,8 +102,8 @@ def validate_population(source, raw, base_dir, fov):
     allowed = {"sampler", "patients", "sampling", "mix", "groups", "jitter", "lesions", "cases", "grid_levels"}
     check_keys(raw, allowed, source, "population")
     pop = dict(dict(sampler="phantom-mix", sampling="random", jitter={}, grid_levels={}), **raw)
-    choice(source, "population.sampler", pop["sampler"], tuple(SAMPLERS))
-    choice(source, "population.sampling", pop["sampling"], SAMPLINGS)
+    check_choice(source, "population.sampler", pop["sampler"], tuple(SAMPLERS))
+    check_choice(source, "population.sampling", pop["sampling"], SAMPLINGS)
     if pop["sampler"] == "issa":
         from ..tissue.population import list_populations, load_population
 
@@ -169,7 +169,7 @@ def validate_population(source, raw, base_dir, fov):
         check_keys(lraw, set(LESION_DEFAULTS), source, pre)
         les = dict(LESION_DEFAULTS, **lraw)
         num(source, f"{pre}.weight", les["weight"], 0.0, None, "a weight > 0", lo_open=True)
-        choice(source, f"{pre}.shape", les["shape"], LESION_SHAPES)
+        check_choice(source, f"{pre}.shape", les["shape"], LESION_SHAPES)
         if les["library"] is not None:
             from ..tissue.lesion_types import list_lesion_types, load_lesion_type
 
@@ -249,7 +249,7 @@ def validate_population(source, raw, base_dir, fov):
                 raise err(
                     source, f"{pre}.phantom", c["phantom"], "a phantom of population.mix: " + ", ".join(resolved_mix)
                 )
-            choice(source, f"{pre}.lesion", c["lesion"], tuple(out_les))
+            check_choice(source, f"{pre}.lesion", c["lesion"], tuple(out_les))
             row = dict(phantom=ph, lesion=c["lesion"])
             for k in (*LESION_RANGES, *jit):
                 if k in c:

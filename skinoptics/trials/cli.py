@@ -86,14 +86,17 @@ def _run(args) -> int:
     if args.spec or not planned:
         spec = load_spec(spec)
         if planned and read_meta(run)["spec_hash"] != spec.hash:  # refused, never mixed (`run` has no --force)
+            from ..outputs import is_owned
+
+            replan = (
+                f"replan it with `skinoptics trial plan {args.spec} --run {run} --force`"
+                if is_owned(run)
+                else "remove it yourself (skinoptics did not create it, so it never replaces it)"
+            )
             raise SkinOpticsError(
                 f"{Path(run).resolve()}: planned from another spec (hash {read_meta(run)['spec_hash'][:12]} ≠ "
                 f"{spec.hash[:12]}); resume it with `skinoptics trial run --run {run}` (no spec), run this spec in "
-                f"another folder (--run), or replan it with `skinoptics trial plan {args.spec} --run {run} --force`"
-            )
-        if not planned and Path(run).is_dir() and any(Path(run).iterdir()):
-            raise SkinOpticsError(
-                f"{Path(run).resolve()}: exists and is not a trial run folder; choose another folder with --run"
+                f"another folder (--run), or {replan}"
             )
         plan_trial(spec, run)
     rec = run_trial(
@@ -153,7 +156,11 @@ def add_parser(subparsers) -> None:
     pl = sub.add_parser("plan", help="write the manifest (one row per case) into the run folder")
     pl.add_argument("spec", nargs="?", default=DEFAULT_SPEC, help="built-in spec name or .toml path (default demo)")
     pl.add_argument("--run", default=None, help="run folder (default ./trial-SPEC)")
-    pl.add_argument("--force", action="store_true", help="replace a run folder that holds another spec")
+    pl.add_argument(
+        "--force",
+        action="store_true",
+        help="replace a run folder of another spec (only one that `plan` created; never a folder of other files)",
+    )
     pl.set_defaults(func=_plan)
     r = sub.add_parser("run", help="run or resume the cases (plans first when needed)")
     r.add_argument(

@@ -1,8 +1,9 @@
 """Files of a run folder: atomic folder writes and the run lock.
 
-A folder is built under a temporary name beside its destination and renamed into place only when complete, so a
-crash (or a SIGTERM) never leaves a half-written manifest or report. The temporary folder gets the permissions a
-plain ``mkdir`` would give under the current umask (``tempfile.mkdtemp`` makes it 0700).
+:func:`staged_folder` is :func:`skinoptics.outputs.staged_folder` (a folder is built under a temporary name beside
+its destination, marked as skinoptics's, and renamed into place only when complete; a folder skinoptics did not
+create is never replaced) with SIGTERM turned into :class:`SystemExit` while it is staged, so a terminated ``plan``
+or ``report`` removes its temporary folder as an exception does.
 
 One ``trial run`` at a time per run folder: :func:`run_lock` holds an exclusive ``flock`` on ``RUN/run.lock``, which
 the kernel releases when the holder exits, however it dies (a stale lock never blocks).
@@ -12,44 +13,25 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import socket
-import tempfile
 import time
 from contextlib import contextmanager
 from pathlib import Path
 
 from ..errors import SkinOpticsError
+from ..outputs import staged_folder as _staged_folder
 from .lifeline import sigterm_raises
 
-__all__ = ["staged_folder", "run_lock", "RunLockedError", "LOCK", "umask"]
+__all__ = ["staged_folder", "run_lock", "RunLockedError", "LOCK"]
 
 LOCK = "run.lock"
 
 
-def umask() -> int:
-    """The process umask (read without changing it for longer than two system calls)."""
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
 @contextmanager
-def staged_folder(dst, *, prefix: str = ".staged-"):
-    """Yield a fresh temporary folder beside ``dst``; on normal exit it replaces ``dst`` (an existing ``dst`` is
-    removed first), on any exception or SIGTERM it is deleted and ``dst`` is left as it was."""
-    dst = Path(dst)
-    with sigterm_raises():
-        tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=dst.parent))
-        try:
-            os.chmod(tmp, 0o777 & ~umask())
-            yield tmp
-            if dst.exists():
-                shutil.rmtree(dst)
-            os.replace(tmp, dst)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
+def staged_folder(dst, **kwargs):
+    """:func:`skinoptics.outputs.staged_folder` (same arguments) under :func:`~.lifeline.sigterm_raises`."""
+    with sigterm_raises(), _staged_folder(dst, **kwargs) as tmp:
+        yield tmp
 
 
 class RunLockedError(SkinOpticsError):

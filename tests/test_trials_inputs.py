@@ -45,7 +45,7 @@ def test_second_driver_on_a_locked_folder_is_refused(tmp_path):
     assert run_trial(run, engine="serial", progress=False)["cases_run"] == 4  # the lock is gone with its holder
 
 
-def test_truncated_part_is_reported_refused_then_recomputed(tmp_path, done_run):
+def test_truncated_part_is_reported_refused_then_recomputed(tmp_path, done_run, capsys):
     """A truncated part: status names it, report and read_results refuse it clearly, run quarantines and redoes it."""
     import shutil
 
@@ -57,6 +57,8 @@ def test_truncated_part_is_reported_refused_then_recomputed(tmp_path, done_run):
     st = trial_status(run)
     assert (st["cases_done"], st["complete"], list(st["damaged"])) == (2, False, [1])
     assert "part-00001.parquet" in st["damaged"][1]
+    assert main(["trial", "status", str(run)]) == 0
+    assert "shard 1 is not done: part-00001.parquet" in capsys.readouterr().out
     for reader in (read_results, write_report):
         with pytest.raises(SkinOpticsError, match=r"part-00001\.parquet.*trial run --run"):
             reader(run)

@@ -86,14 +86,17 @@ def _run(args) -> int:
     if args.spec or not planned:
         spec = load_spec(spec)
         if planned and read_meta(run)["spec_hash"] != spec.hash:  # refused, never mixed (`run` has no --force)
+            from ..outputs import is_owned
+
+            replan = (
+                f"replan it with `skinoptics trial plan {args.spec} --run {run} --force`"
+                if is_owned(run)
+                else "remove it yourself (skinoptics did not create it, so it never replaces it)"
+            )
             raise SkinOpticsError(
                 f"{Path(run).resolve()}: planned from another spec (hash {read_meta(run)['spec_hash'][:12]} ≠ "
                 f"{spec.hash[:12]}); resume it with `skinoptics trial run --run {run}` (no spec), run this spec in "
-                f"another folder (--run), or replan it with `skinoptics trial plan {args.spec} --run {run} --force`"
-            )
-        if not planned and Path(run).is_dir() and any(Path(run).iterdir()):
-            raise SkinOpticsError(
-                f"{Path(run).resolve()}: exists and is not a trial run folder; choose another folder with --run"
+                f"another folder (--run), or {replan}"
             )
         plan_trial(spec, run)
     rec = run_trial(

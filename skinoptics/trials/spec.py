@@ -15,8 +15,7 @@ Schema (see ``models/trials/demo.toml``)::
                                 on the phantom's value, uniform in [lo, hi]
     [population.lesions.NAME]   a lesion type: weight, shape ("disk" | "ellipse" | "irregular"), depth_mm,
                                 radius_mm, melanin_scale, aspect (ellipse: minor/major), irregularity (irregular),
-                                thickness_mm, structures (must be []: a library type brings its own structures from
-                                its TOML); a number or a [lo, hi] range
+                                thickness_mm, structures ([]: from the library type); a number or a [lo, hi] range
     [[population.cases]]        sampling = "table": one row per patient (phantom, lesion, depth_mm, radius_mm, …)
     [imaging]        pixels, field_of_view_mm, working_distance_mm, wavelengths_nm = [lo, hi, n], method, lateral
     [reference]      the ground-truth device (device keys; default: CIE 1931 observer, D65, cross-polarised,
@@ -61,9 +60,7 @@ __all__ = [
 SAMPLINGS = ("random", "sobol", "grid", "table")
 DESIGNS = ("paired", "zip")
 LESION_SHAPES = ("disk", "ellipse", "irregular")
-#: Structure names a spec may list itself: none yet. The eight generators of
-#: :data:`skinoptics.tissue.structures.STRUCTURES` reach a trial through the library lesion type that names them
-#: (``models/lesions/*.toml``).
+#: Structures a spec may list itself: none yet (the library lesion type brings its own, from tissue.structures).
 SPEC_STRUCTURES: tuple[str, ...] = ()
 #: The image solvers of the registry (:func:`skinoptics.solvers.image_solvers`; reading it does not import torch).
 IMAGE_METHODS = image_solvers()

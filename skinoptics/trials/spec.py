@@ -15,8 +15,7 @@ Schema (see ``models/trials/demo.toml``)::
                                 on the phantom's value, uniform in [lo, hi]
     [population.lesions.NAME]   a lesion type: weight, shape ("disk" | "ellipse" | "irregular"), depth_mm,
                                 radius_mm, melanin_scale, aspect (ellipse: minor/major), irregularity (irregular),
-                                thickness_mm, structures (must be []: a library type brings its own structures from
-                                its TOML); a number or a [lo, hi] range
+                                thickness_mm, structures ([]: from the library type); a number or a [lo, hi] range
     [[population.cases]]        sampling = "table": one row per patient (phantom, lesion, depth_mm, radius_mm, …)
     [imaging]        pixels, field_of_view_mm, working_distance_mm, wavelengths_nm = [lo, hi, n] or {camera = N}
                      (N nodes matched to each device's light and camera, projected quadrature), method, lateral

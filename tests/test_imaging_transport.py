@@ -83,6 +83,27 @@ def test_table2_slab_renders_as_the_two_solve_path(model2):
     assert torch.allclose(got, ref, rtol=0, atol=1e-10)
 
 
+def test_background_is_the_surrounding_skin_for_a_field_filling_lesion(model2):
+    # a lesion covering 70 % of the field: the background column is the skin at the border, not the lesion
+    n, pitch = 20, 0.05
+    mask = disk_mask((n, n), pitch, 0.48, edge_width_px=0.0)[:, 0].double()
+    assert float(mask.mean()) > 0.6
+    cl = compose_lesion(model2, "junctional-nevus-dense", mask, pixel_pitch_mm=pitch, profiles=uniform(mask))
+    flat = reflectance_image(cl.model, WL, cl.maps).diffuse
+    stats = {}
+    lateral_transport(
+        cl.model, WL, cl.maps, flat, lambda m: reflectance_image(cl.model, WL, m).diffuse, pitch, stats=stats
+    )
+    bg = stats["lateral_background"]
+    # the lesion pieces are absent from the background (an image-wide median would have taken the lesion's)
+    assert bg["living_epidermis+basal_melanin.thickness_mm"] == 0.0
+    assert bg["living_epidermis+suprabasal_melanin.thickness_mm"] == 0.0
+    host = sum(v for k, v in bg.items() if k.startswith("living_epidermis") and k.endswith(".thickness_mm"))
+    assert host == pytest.approx(model2.layer("living_epidermis").thickness_mm)
+    walls = [b for band in stats["lateral_bands"] for b in band["lateral_bins"] if "halo_window" in b]
+    assert walls, "the absorbing basal band carries the side-wall term"
+
+
 def test_texture_step_is_blurred_and_contrast_conserved(model2):
     n, pitch = 48, 0.05
     blood = torch.full((1, n, n), 0.02, dtype=torch.float64)
@@ -117,7 +138,7 @@ def test_moved_interface_sits_at_the_junction(model2):
     assert band["band"] == "living_epidermis"
     depths = sorted(b["depth_mm"] for b in band["lateral_bins"])
     sc = model2.layer("stratum_corneum").thickness_mm
-    # the nodes bracket sc + 0.04 (the median is 0.08: the thinner half moved the junction up)
+    # the nodes bracket sc + 0.04 (the border median is 0.04: the thicker half leaves the junction at sc + 0.04)
     assert depths[0] <= sc + 0.04 + 1e-9 and depths[-1] >= sc + 0.04 - 1e-9
     assert depths[-1] <= sc + 0.08 + 0.02
 

@@ -269,10 +269,14 @@ LESION_DEPTH_BIN_MM = 0.005
 LESION_GEOMETRY = ("lesion_mask", "lesion_depth_mm", "lesion_thickness_mm")
 
 
-def _median(v: Tensor) -> Tensor:
-    """Lower median of a map, 0-dim (an actual pixel value, so a set of thickness maps stays consistent; its
-    gradient goes to that pixel)."""
-    return v.reshape(-1).median()
+def _border_median(v: Tensor) -> Tensor:
+    """Lower median, 0-dim, of a ``(B, H, W)`` map over the image border (first and last rows and columns): the
+    skin around a centred lesion, however much of the field the lesion fills. An actual pixel value, so a set of
+    thickness maps stays consistent; its gradient goes to that pixel."""
+    if v.shape[-2] <= 2 or v.shape[-1] <= 2:
+        return v.reshape(-1).median()
+    edge = torch.cat([v[..., 0, :], v[..., -1, :], v[..., 1:-1, 0], v[..., 1:-1, -1]], -1)
+    return edge.reshape(-1).median()
 
 
 def _column(props: OpticalProperties, c: int) -> OpticalProperties:
@@ -311,9 +315,9 @@ def lateral_transport(
     the depth where it arises (:func:`spread_contrast`: the pencil-beam kernel, the slab model and the side-wall
     halo term wherever the band's tissue absorbs diffuse light, μa ≥ μs′):
 
-    1. **Background**: every map at its median over the batch and image (an actual pixel value: a lesion that
-       covers less than half the field leaves the host skin; the sub-layer thickness maps of a composed lesion stay
-       consistent), the Table 2 lesion absent. One column, solved with ``solve``; ΔR = ``diffuse`` − R_bg.
+    1. **Background**: every map at its median over the image border of every batch element (an actual pixel
+       value: the skin around a centred lesion, however much of the field it fills; the sub-layer thickness maps of
+       a composed lesion stay consistent), the Table 2 lesion absent. One column, solved with ``solve``; ΔR = ``diffuse`` − R_bg.
     2. **Bands**: one per layer whose fields are mapped (``"LAYER.FIELD"`` targets of every map, aliases resolved
        with their factors), plus the Table 2 lesion (``lesion_mask`` / ``lesion_depth_mm`` /
        ``lesion_thickness_mm`` and the lesion material maps). Band b's linearised contrast is
@@ -349,8 +353,9 @@ def lateral_transport(
     halo : bool
         The side-wall term (:mod:`skinoptics.imaging.halo`) on absorbing bands.
     stats : dict, optional
-        Filled with ``lateral_columns`` (the extra 1-D columns solved) and ``lateral_bands`` (per band its layer and
-        its depth-node records).
+        Filled with ``lateral_columns`` (the extra 1-D columns solved), ``lateral_background`` (the background
+        value of every mapped ``LAYER.FIELD``) and ``lateral_bands`` (per band its layer and its depth-node
+        records).
 
     Returns
     -------
@@ -376,7 +381,7 @@ def lateral_transport(
             continue
         for lname, fld, factor in model.map_targets(key):
             targets[(lname, fld)] = v * factor if factor != 1.0 else v
-    bg = {t: _median(v) for t, v in targets.items()}
+    bg = {t: _border_median(v) for t, v in targets.items()}
     # the columns: background, one secant column per target with contrast, the lesion column
     cols: list[dict] = [{}]
     slopes: list[tuple[tuple[str, str], float]] = []
@@ -422,6 +427,7 @@ def lateral_transport(
             col_maps[k] = row(vals)
     r_cols = solve(col_maps)[0, :, 0]  # (L, C), differentiable (the split follows the maps)
     stats["lateral_columns"] = C
+    stats["lateral_background"] = {f"{t[0]}.{t[1]}": float(v.detach()) for t, v in bg.items()}
     if layer_maps:  # differentiable too: the kernel optics follow the background maps
         props = escape_model.optical_properties(wavelengths, layer_maps)  # (1, 1, C, L, N)
         bg_props = _column(props, 0)

@@ -1,7 +1,7 @@
 """Dermoscopic structures with and without lateral transport (issue 21): library lesions rendered at a dermoscopic
 pixel size through :func:`skinoptics.imaging.lateral.lateral_transport`, the one path every patient now takes.
 
-Run (about 2-4 min on the 2-core machine, one thread; no MC is run)::
+Run (about 1 min on the 2-core machine, one thread; no MC is run)::
 
     python benchmarks/lateral_structures.py
 

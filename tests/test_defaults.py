@@ -171,7 +171,7 @@ def test_shipped_trial_specs_and_calibration_use_the_default_solver():
     assert "METHOD = DEFAULT_IMAGE_SOLVER" in text
 
 
-README_EXAMPLE_START = "wl = camera_matched_wavelengths(12)"
+README_EXAMPLE_START = "scope = Dermatoscope.from_device("
 
 
 def _readme_first_example() -> str:
@@ -179,7 +179,7 @@ def _readme_first_example() -> str:
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
     block = next((b for b in blocks if README_EXAMPLE_START in b), None)
     if block is None:
-        pytest.skip("the README's render example (camera_matched_wavelengths(12) … Dermatoscope(cam)) is gone")
+        pytest.fail(f"the README's render example (a python block with {README_EXAMPLE_START!r}) is gone")
     return block
 
 
@@ -197,7 +197,8 @@ def test_readme_python_example_renders_what_the_cli_renders(tmp_path):
     cam = ns["cam"]
     h, w = cam.geometry.image_size
     out = tmp_path / "lesion.png"
-    argv = ["render", "-o", str(out), "--linear", str(tmp_path / "lin.npy"), "--phantom", "skin-caucasian"]
+    # the example is the clean physics image: the CLI's micro-structure, polariser depth model and device look off
+    argv = ["render", "-o", str(out), "--linear", str(tmp_path / "lin.npy"), "--phantom", "skin-caucasian", "--clean"]
     argv += ["--lesion", "junctional-nevus-dense", "--seed", "1", "--radius-mm", "1.5", "--size", str(h), str(w)]
     argv += ["--fov-mm", f"{cam.geometry.field_of_view_mm:g}"]
     assert main(argv) == 0

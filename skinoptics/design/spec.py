@@ -30,14 +30,13 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import tomllib
 from dataclasses import dataclass
 from functools import lru_cache
-from importlib import resources
 from pathlib import Path
 
 from ..errors import SkinOpticsError
 from ..trials.spec import SpecError, TrialSpec, load_spec
+from ..trials.spec_checks import list_model_specs, read_spec_file
 from .basis import basis_names
 
 __all__ = ["DesignSpec", "load_design", "design_from_dict", "list_designs", "ILLUMINATIONS", "OBJECTIVES"]
@@ -266,8 +265,7 @@ def design_from_dict(raw: dict, source: str = "<dict>", *, base_dir: Path | None
 
 def list_designs() -> list[str]:
     """Names of the built-in design specs (``models/designs/*.toml``)."""
-    d = resources.files("skinoptics.models").joinpath("designs")
-    return sorted(e.name[:-5] for e in d.iterdir() if e.name.endswith(".toml"))
+    return list_model_specs("designs")
 
 
 def load_design(name_or_path) -> DesignSpec:
@@ -278,16 +276,5 @@ def load_design(name_or_path) -> DesignSpec:
     SpecError
         Naming the file and the dotted key, the value and what is allowed.
     """
-    s = str(name_or_path)
-    p = Path(s)
-    if not s.endswith(".toml") and not p.exists():
-        if s not in list_designs():
-            raise SkinOpticsError(f"{s}: not a built-in design spec ({', '.join(list_designs())}) nor a .toml file")
-        p = Path(str(resources.files("skinoptics.models").joinpath("designs", f"{s}.toml")))
-    if not p.is_file():
-        raise SkinOpticsError(f"{p}: design spec file not found")
-    try:
-        raw = tomllib.loads(p.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise SkinOpticsError(f"{p}: not valid TOML: {exc}") from exc
+    p, _, raw = read_spec_file(name_or_path, "designs", "design spec")
     return design_from_dict(raw, str(p), base_dir=p.parent)

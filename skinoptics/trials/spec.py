@@ -35,7 +35,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -43,7 +42,7 @@ from pathlib import Path
 from ..defaults import DEFAULT_COLOUR_CORRECTION, DEFAULT_IMAGE_SOLVER
 from ..errors import SkinOpticsError
 from ..solvers import image_solvers
-from .spec_checks import SpecError, check_choice, check_keys, err, flag, num, sub_path
+from .spec_checks import SpecError, check_choice, check_keys, err, flag, list_model_specs, num, read_spec_file, sub_path
 from .spec_population import LESION_SHAPES, SAMPLINGS, validate_population
 
 __all__ = [
@@ -348,8 +347,7 @@ def builtin_spec_path(name: str) -> Path:
 
 def list_specs() -> list[str]:
     """Names of the built-in trial specs."""
-    d = resources.files("skinoptics.models").joinpath("trials")
-    return sorted(e.name[:-5] for e in d.iterdir() if e.name.endswith(".toml"))
+    return list_model_specs("trials")
 
 
 def load_spec(name_or_path) -> TrialSpec:
@@ -360,17 +358,5 @@ def load_spec(name_or_path) -> TrialSpec:
     SpecError
         Naming the file and the dotted key, the value and what is allowed.
     """
-    s = str(name_or_path)
-    p = Path(s)
-    if not s.endswith(".toml") and not p.exists():
-        if s not in list_specs():
-            raise SkinOpticsError(f"{s}: not a built-in trial spec ({', '.join(list_specs())}) nor a .toml file")
-        p = builtin_spec_path(s)
-    if not p.is_file():
-        raise SkinOpticsError(f"{p}: trial spec file not found")
-    text = p.read_text(encoding="utf-8")
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SkinOpticsError(f"{p}: not valid TOML: {exc}") from exc
+    p, text, raw = read_spec_file(name_or_path, "trials", "trial spec")
     return spec_from_dict(raw, str(p), text=text, base_dir=p.parent)

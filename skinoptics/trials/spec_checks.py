@@ -7,11 +7,24 @@ Shared by :mod:`skinoptics.trials.spec` (trial, imaging, devices, metrics, outpu
 from __future__ import annotations
 
 import math
-from pathlib import PurePosixPath
+import tomllib
+from importlib import resources
+from pathlib import Path, PurePosixPath
 
-from ..errors import ValidationError
+from ..errors import SkinOpticsError, ValidationError
 
-__all__ = ["SpecError", "err", "check_keys", "num", "flag", "check_choice", "value_range", "sub_path"]
+__all__ = [
+    "list_model_specs",
+    "read_spec_file",
+    "SpecError",
+    "err",
+    "check_keys",
+    "num",
+    "flag",
+    "check_choice",
+    "value_range",
+    "sub_path",
+]
 
 
 class SpecError(ValidationError):
@@ -93,3 +106,33 @@ def sub_path(source, key, v):
             hint="path escapes the run folder",
         )
     return str(p)
+
+
+def list_model_specs(folder: str) -> list[str]:
+    """Names of the built-in specs in ``models/FOLDER/*.toml`` (shipped as ``skinoptics.models``)."""
+    d = resources.files("skinoptics.models").joinpath(folder)
+    return sorted(e.name[:-5] for e in d.iterdir() if e.name.endswith(".toml"))
+
+
+def read_spec_file(name_or_path, folder: str, what: str) -> tuple[Path, str, dict]:
+    """A spec's path, text and parsed TOML: a built-in name of ``models/FOLDER`` or a ``.toml`` path.
+
+    Raises
+    ------
+    SkinOpticsError
+        Neither a built-in name (listed) nor a file, or not valid TOML (naming the file and the TOML error).
+    """
+    s = str(name_or_path)
+    p = Path(s)
+    if not s.endswith(".toml") and not p.exists():
+        names = list_model_specs(folder)
+        if s not in names:
+            raise SkinOpticsError(f"{s}: not a built-in {what} ({', '.join(names)}) nor a .toml file")
+        p = Path(str(resources.files("skinoptics.models").joinpath(folder, f"{s}.toml")))
+    if not p.is_file():
+        raise SkinOpticsError(f"{p}: {what} file not found")
+    text = p.read_text(encoding="utf-8")
+    try:
+        return p, text, tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SkinOpticsError(f"{p}: not valid TOML: {exc}") from exc

@@ -252,7 +252,8 @@ def _atomic_write(path: Path, write) -> None:
         raise
 
 
-def _short(names) -> str:
+def colour_codes(names) -> str:
+    """The reader's colour names as the gallery's short codes (``LB+DB``; ``-`` for none)."""
     abbrev = {"white": "W", "red": "R", "light brown": "LB", "dark brown": "DB", "blue-grey": "BG", "black": "K"}
     return "+".join(abbrev[n] for n in names) or "-"
 
@@ -360,7 +361,7 @@ def run_gallery(
             ax.set_xticks([])
             ax.set_yticks([])
             rd = r["reader"]
-            ax.set_xlabel(f"{_short(rd.colours(0))} (C={int(rd.count[0])})", fontsize=7)
+            ax.set_xlabel(f"{colour_codes(rd.colours(0))} (C={int(rd.count[0])})", fontsize=7)
             if i == 0:
                 ax.set_title(Path(str(ph)).stem, fontsize=8)
             if j == 0:
@@ -511,7 +512,8 @@ def _structures_figure(path: Path, seed: int) -> None:
     plt.close(fig)
 
 
-def _srgb_of_lab(lab) -> np.ndarray:
+def srgb_of_lab(lab) -> np.ndarray:
+    """CIELAB (D65) → sRGB in [0, 1] for the gallery's colour swatches."""
     from ..imaging.colour import lab_to_srgb_array
 
     return lab_to_srgb_array(lab)

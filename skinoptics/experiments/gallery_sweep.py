@@ -87,7 +87,7 @@ def write_sweep(out: Path, sweep: list[dict], sph, atomic_write) -> None:
     import matplotlib
     import matplotlib.pyplot as plt
 
-    from .gallery import _short, _srgb_of_lab
+    from .gallery import colour_codes, srgb_of_lab
     from .sweep import DEFAULT_DEPTHS_MM, PAPER_TABLE3, PAPER_TABLE4
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.6))
@@ -103,13 +103,13 @@ def write_sweep(out: Path, sweep: list[dict], sph, atomic_write) -> None:
     a1.legend(fontsize=7)
     a2.axis("off")
     for k, r in enumerate(sweep):
-        srgb = np.clip(_srgb_of_lab(r["lab"]), 0, 1)
+        srgb = np.clip(srgb_of_lab(r["lab"]), 0, 1)
         a2.add_patch(matplotlib.patches.Rectangle((k / len(sweep), 0.45), 1 / len(sweep) * 0.9, 0.4, color=srgb))
         a2.text(k / len(sweep), 0.38, f"{r['depth_um']:.0f}", fontsize=6)
         a2.text(
             k / len(sweep),
             0.3 - 0.08 * (k % 2),
-            _short([r["reader"]]) if r["reader"] != "unclassified" else "?",
+            colour_codes([r["reader"]]) if r["reader"] != "unclassified" else "?",
             fontsize=6,
         )
     a2.set_title("core colour vs depth (reader: LB/DB/BG/K), nest 0.1 mm, 5 % melanosomes", fontsize=8)

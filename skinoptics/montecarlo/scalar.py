@@ -1,6 +1,6 @@
 """Packet-serial Monte Carlo transport compiled with numba — the default CPU path of :func:`simulate`.
 
-Same physics and the same conventions as the vectorised torch kernel in ``_kernel.py`` / ``transport.py``
+Same physics and the same conventions as the vectorised torch kernel in ``step_kernel.py`` / ``transport.py``
 (MCML, Wang, Jacques & Zheng 1995, Comput. Methods Programs Biomed. 47:131-146; section numbers refer to the
 MCML manual, Wang & Jacques 1992):
 
@@ -39,7 +39,7 @@ except ImportError:  # pragma: no cover - exercised only without numba
     numba = None
     HAVE_NUMBA = False
 
-from ._kernel import ROULETTE_CHANCE, WEIGHT_THRESHOLD  # MCML "CHANCE" and "WEIGHT": one home for both kernels
+from .step_kernel import ROULETTE_CHANCE, WEIGHT_THRESHOLD  # MCML "CHANCE" and "WEIGHT": one home for both kernels
 
 __all__ = ["HAVE_NUMBA", "trace_packets"]
 
@@ -86,7 +86,7 @@ def _fresnel(cos_i, n1, n2):
 
 @_jit
 def _cylinder_distance(x, y, z, ux, uy, uz, inside, cx, cy, R, zt, zb):
-    """Distance [mm] to the inclusion surface and whether it is the side (see _kernel.inclusion_distances)."""
+    """Distance [mm] to the inclusion surface and whether it is the side (see step_kernel.inclusion_distances)."""
     inf = math.inf
     dx, dy = x - cx, y - cy
     d_side = inf

@@ -20,8 +20,8 @@ import torch
 
 from ..errors import ShapeError, ValidationError
 from ..fresnel import normal_incidence, unpolarised
-from . import _kernel as K
 from . import scalar
+from . import step_kernel as K
 from .inclusion import Cylinder
 from .result import ImageGrid, MCResult
 from .transport import accumulate, trace_numba, trace_torch

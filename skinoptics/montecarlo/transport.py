@@ -19,8 +19,8 @@ import time
 import torch
 from torch import Tensor
 
-from . import _kernel as K
 from . import scalar
+from . import step_kernel as K
 
 __all__ = ["accumulate", "segment_add", "trace_torch", "trace_numba", "compiled_step"]
 

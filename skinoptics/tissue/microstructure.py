@@ -47,7 +47,7 @@ import torch
 from torch import Tensor
 
 from ..errors import ValidationError
-from .structures import _grid, rete_ridges, smooth_noise
+from .structures import pixel_grid, rete_ridges, smooth_noise
 
 __all__ = ["MicroStructure", "SkinTexture", "skin_microstructure"]
 
@@ -199,7 +199,7 @@ def skin_microstructure(
     opt = options or MicroStructure()
     base = dict(maps or {})
     dtype = dtype or next((v.dtype for v in base.values() if isinstance(v, Tensor)), torch.float64)
-    h, w, p, xx, yy = _grid(image_size, pixel_pitch_mm, dtype, None)
+    h, w, p, xx, yy = pixel_grid(image_size, pixel_pitch_mm, dtype, None)
     B = next((v.shape[0] for v in base.values() if isinstance(v, Tensor)), 1)
     area = h * w * p * p
     names = set(model.layer_names)

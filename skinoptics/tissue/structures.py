@@ -41,7 +41,9 @@ __all__ = [
 _SRC = "skinoptics.tissue.structures"
 
 
-def _grid(image_size, pixel_pitch_mm, dtype, device):
+def pixel_grid(image_size, pixel_pitch_mm, dtype, device):
+    """Pixel-centre coordinates [mm] of an ``image_size`` grid of ``pixel_pitch_mm`` [mm/pixel] (the structure
+    generators' shared grid; checks the size)."""
     h, w = (image_size, image_size) if isinstance(image_size, int) else tuple(image_size)
     if not (isinstance(h, int) and isinstance(w, int) and h >= 1 and w >= 1):
         raise ValidationError("image_size", image_size, "an int or (H, W) of positive ints", source=_SRC)
@@ -83,7 +85,7 @@ def _lesion_geometry(mask, b, h, w, p, dtype, device):
     m = torch.as_tensor(mask, dtype=dtype, device=device)
     m = m.reshape(m.shape[0], h, w) if m.dim() == 4 else m
     area = m.sum((-2, -1)).clamp_min(1e-12)
-    _, _, _, xx, yy = _grid((h, w), p, dtype, device)
+    _, _, _, xx, yy = pixel_grid((h, w), p, dtype, device)
     cx = (m * xx).sum((-2, -1)) / area
     cy = (m * yy).sum((-2, -1)) / area
     return torch.stack([cx, cy], -1).expand(b, 2), torch.sqrt(area * p * p / math.pi).expand(b)
@@ -109,7 +111,7 @@ def smooth_noise(
 
     Gaussian values on a lattice of spacing ``scale_mm`` [mm], bicubic-interpolated to the pixels.
     """
-    h, w, p, _, _ = _grid(image_size, pixel_pitch_mm, dtype, device)
+    h, w, p, _, _ = pixel_grid(image_size, pixel_pitch_mm, dtype, device)
     s = _positive("scale_mm", scale_mm)
     gh, gw = max(2, int(math.ceil(h * p / s)) + 2), max(2, int(math.ceil(w * p / s)) + 2)
     g = torch.randn(batch_size, 1, gh, gw, generator=_gen(generator), dtype=torch.float64).to(
@@ -157,7 +159,7 @@ def rete_ridges(
     size: no pixel-sharp lines. Used by :mod:`skinoptics.tissue.microstructure` (the normal skin's junction) and by
     :func:`pigment_network` (a junctional lesion's enlarged rete).
     """
-    h, w, p, xx, yy = _grid(image_size, pixel_pitch_mm, dtype, device)
+    h, w, p, xx, yy = pixel_grid(image_size, pixel_pitch_mm, dtype, device)
     s = _positive("spacing_mm", spacing_mm)
     j = _positive("jitter", jitter, 0.0, 0.5, inclusive_lo=True)
     gen = _gen(generator)
@@ -206,7 +208,7 @@ def pigment_network(
     strength varies along the ridges with a nest field (smooth noise at the mesh scale, amplitude ``jitter``), so
     lines thicken, fade and break as in real networks. Confined to ``mask`` when given.
     """
-    h, w, p, _, _ = _grid(image_size, pixel_pitch_mm, dtype, device)
+    h, w, p, _, _ = pixel_grid(image_size, pixel_pitch_mm, dtype, device)
     m = _positive("mesh_mm", mesh_mm)
     lw = _positive("line_width_mm", line_width_mm, hi=m)
     j = _positive("jitter", jitter, 0.0, 0.5, inclusive_lo=True)
@@ -284,7 +286,7 @@ def dots_globules(
     across, globules larger; Argenziano et al. 2003 consensus). Each has a soft, raised-cosine profile (a nest is
     densest at its centre), not a hard disk. Placed uniformly inside ``mask`` (or the field).
     """
-    h, w, p, xx, yy = _grid(image_size, pixel_pitch_mm, dtype, device)
+    h, w, p, xx, yy = pixel_grid(image_size, pixel_pitch_mm, dtype, device)
     dens = _positive("density_per_mm2", density_per_mm2, inclusive_lo=True)
     r0, r1 = (float(radius_mm), float(radius_mm)) if isinstance(radius_mm, (int, float)) else map(float, radius_mm)
     _positive("radius_mm", r0)
@@ -335,7 +337,7 @@ def streaks(
     equivalent radius). The lesion centre and radius come from ``mask`` (default: centred, 40 % of the field). Not
     confined to the mask: streaks extend beyond the lesion body.
     """
-    h, w, p, xx, yy = _grid(image_size, pixel_pitch_mm, dtype, device)
+    h, w, p, xx, yy = pixel_grid(image_size, pixel_pitch_mm, dtype, device)
     n = int(_positive("count", count, inclusive_lo=True))
     ln = _positive("length_mm", length_mm)
     wd = _positive("width_mm", width_mm)
@@ -442,7 +444,7 @@ def peppering(
     ~0.01–0.03 mm: melanophages are 20–40 µm cells), ``coverage`` (lesion fraction of the clusters, as
     :func:`regression_areas`) and ``scale_mm`` [mm] (cluster size). Confined to ``mask``.
     """
-    h, w, p, xx, yy = _grid(image_size, pixel_pitch_mm, dtype, device)
+    h, w, p, xx, yy = pixel_grid(image_size, pixel_pitch_mm, dtype, device)
     dens = _positive("density_per_mm2", density_per_mm2, inclusive_lo=True)
     r = _positive("radius_mm", radius_mm)
     gen = _gen(generator)
@@ -494,7 +496,7 @@ def vessels(
     (branches 0.7 × as long and wide, ±25–45°), as the arborising vessels of basal cell carcinoma. Centres inside
     ``mask``; dotted vessels are confined to it.
     """
-    h, w, p, xx, yy = _grid(image_size, pixel_pitch_mm, dtype, device)
+    h, w, p, xx, yy = pixel_grid(image_size, pixel_pitch_mm, dtype, device)
     if kind not in ("dotted", "linear", "arborising"):
         raise ValidationError("kind", kind, "'dotted', 'linear' or 'arborising'", source=_SRC)
     gen = _gen(generator)

@@ -125,3 +125,22 @@ def test_staged_folder_follows_the_umask(tmp_path):
     finally:
         os.umask(old)
     assert stat.S_IMODE((tmp_path / "out").stat().st_mode) == 0o755
+
+
+def test_plan_force_refuses_a_folder_a_driver_is_running_on(tmp_path):
+    """rel-trials' note on issue 25: `plan --force` could move a run folder from under a running driver."""
+    from skinoptics.trials.files import RunLockedError, run_lock
+
+    specs = tmp_path / "specs"
+    a = write_spec(specs, tiny_text(patients=2, pixels=16, wavelengths=4), "a.toml")
+    b = write_spec(specs, tiny_text(patients=4, pixels=16, wavelengths=4), "b.toml")
+    run = tmp_path / "run"
+    assert main(["trial", "plan", str(a), "--run", str(run)]) == 0
+    with run_lock(run):  # a driver holds the folder
+        before = _snapshot(run)
+        assert main(["trial", "plan", str(b), "--run", str(run), "--force"]) == 2
+        assert _snapshot(run) == before
+    assert main(["trial", "plan", str(b), "--run", str(run), "--force"]) == 0  # once it is gone, replanning works
+    with pytest.raises(RunLockedError):  # and the lock is a real one: a second holder is refused
+        with run_lock(run), run_lock(run):
+            pass

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import json
 import platform
+from contextlib import nullcontext
 from pathlib import Path
 
 from ..errors import SkinOpticsError
 from ..outputs import check_replaceable, is_owned
-from .files import staged_trial_folder
+from .files import run_lock, staged_trial_folder
 from .population import derive_seed, sample_trial_patients
 from .spec import TrialSpec
 
@@ -168,7 +169,9 @@ def plan_trial(spec: TrialSpec, run_dir, *, force: bool = False) -> dict:
             )
     check_replaceable(run, what="trial run folder")
     run.parent.mkdir(parents=True, exist_ok=True)
-    with staged_trial_folder(run, prefix=f".{run.name}.plan-", kind="trial-run") as tmp:
+    # a run folder being replaced is locked first, so `plan --force` never moves a folder from under a running driver
+    locked = run_lock(run) if (run / META).is_file() and is_owned(run) else nullcontext()
+    with locked, staged_trial_folder(run, prefix=f".{run.name}.plan-", kind="trial-run") as tmp:
         schema = manifest_schema()
         shard_size = spec.data["outputs"]["shard_size"]
         n = 0

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from .errors import SkinOpticsError
 
-__all__ = ["MARKER", "is_owned", "check_replaceable", "staged_folder"]
+__all__ = ["MARKER", "is_owned", "check_replaceable", "staged_folder", "follow_umask"]
 
 #: The marker file in every folder that skinoptics created whole (JSON: tool, kind).
 MARKER = ".skinoptics-output"
@@ -113,6 +113,12 @@ def staged_folder(dst, *, prefix: str = ".staged-", kind: str = "output"):
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def follow_umask(path, mode: int = 0o666) -> None:
+    """Give ``path`` the permissions a plain ``open``/``mkdir`` would under the current umask (``mode`` & ~umask):
+    ``tempfile.mkstemp`` files are 0600 and ``mkdtemp`` folders 0700, whatever the umask."""
+    os.chmod(path, mode & ~_umask())
 
 
 def _umask() -> int:

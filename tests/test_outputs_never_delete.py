@@ -144,3 +144,15 @@ def test_plan_force_refuses_a_folder_a_driver_is_running_on(tmp_path):
     with pytest.raises(RunLockedError):  # and the lock is a real one: a second holder is refused
         with run_lock(run), run_lock(run):
             pass
+
+
+def test_atomically_written_files_follow_the_umask(tmp_path):
+    """Issue 25 item 10: files written through mkstemp (bench and gallery outputs) were 0600 whatever the umask."""
+    from skinoptics.experiments.bench.summary import write_text
+
+    old = os.umask(0o022)
+    try:
+        write_text(tmp_path / "summary.md", "x")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "summary.md").stat().st_mode) == 0o644

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SkinOpticsError, ValidationError
+from ..outputs import follow_umask
 from ..solvers import DEFAULT_IMAGE_SOLVER
 from .gallery_sweep import SWEEP_LESION, realistic_sweep, write_sweep
 
@@ -246,6 +247,7 @@ def _atomic_write(path: Path, write) -> None:
     os.close(fd)
     try:
         write(Path(tmp))
+        follow_umask(tmp)  # mkstemp makes 0600
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

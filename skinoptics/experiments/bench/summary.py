@@ -9,6 +9,7 @@ import os
 import tempfile
 from pathlib import Path
 
+from ...outputs import follow_umask
 from .config import HET_SIZE, REF_DEPTHS_MM, REF_PHOTONS, REFERENCE_SOLVERS, SELF_TOLERANCE
 
 __all__ = ["pareto_front", "recommend", "markdown_table", "summary_markdown", "write_csv", "write_text"]
@@ -64,6 +65,7 @@ def write_text(path, text: str) -> None:
     try:
         with os.fdopen(fd, "w", newline="") as fh:
             fh.write(text)
+        follow_umask(tmp)  # mkstemp makes 0600
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

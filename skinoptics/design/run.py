@@ -52,6 +52,13 @@ def _patients(path: Path, make) -> PatientSet:
     return ps
 
 
+def _write_json(path: Path, obj) -> None:
+    """Write JSON through a temporary file and a rename, so a killed run never leaves it half-written."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    tmp.replace(path)
+
+
 def _check_folder(run: Path, spec) -> dict:
     meta_p = run / "design.json"
     if meta_p.is_file():
@@ -64,7 +71,7 @@ def _check_folder(run: Path, spec) -> dict:
         return meta
     run.mkdir(parents=True, exist_ok=True)
     meta = dict(spec_hash=spec.hash, name=spec.name, source=spec.source, timings={})
-    meta_p.write_text(json.dumps(meta, indent=1))
+    _write_json(meta_p, meta)
     return meta
 
 
@@ -167,7 +174,7 @@ def run_design(spec, run_dir, *, progress: bool = True, report: bool = True) -> 
         crb_median=crb_rows,
         bands=bands,
     )
-    (run / "heldout.json").write_text(json.dumps(held, indent=1))
+    _write_json(run / "heldout.json", held)
     with torch.no_grad():
         peaks = dv.peaks_nm()
         meta.update(
@@ -187,7 +194,7 @@ def run_design(spec, run_dir, *, progress: bool = True, report: bool = True) -> 
     meta["timings"] = dict(
         train_patients_s=t_train, optimise_s=t_opt, total_s=time.perf_counter() - t0, patients_cached=True
     )
-    (run / "design.json").write_text(json.dumps(meta, indent=1))
+    _write_json(run / "design.json", meta)
     if report:
         from .report import write_design_report
 

@@ -81,8 +81,9 @@ def _figures(meta, held, out: Path) -> list[str]:
     data = [[v for v, d in zip(cols[held["metric"]], cols["device"]) if d == n] for n in names]
     ax.boxplot(data, showfliers=False)
     ax.set_xticks(range(1, len(names) + 1), names, fontsize=7)
-    ax.set_ylabel(held["metric"])
-    ax.set_title("held-out patients")
+    labels = {"de00_lesion": "lesion ΔE00 vs ground truth (CIEDE2000)", "de00_skin": "skin ΔE00 vs ground truth"}
+    ax.set_ylabel(labels.get(held["metric"], held["metric"]))
+    ax.set_title("held-out patients (one box per device; lower is better)")
     _save(fig, out / "heldout.png", files)
     return files
 
